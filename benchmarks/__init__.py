@@ -1,0 +1,1 @@
+"""Benchmarks of symheli (not tests: no timing assertions)."""

@@ -1,0 +1,186 @@
+"""Fixed-step integration with the time loop inside CasADi (``mapaccum``).
+
+The SOLA tuning law (24) switches through Σ (25), which is discontinuous, so
+adaptive integrators collapse their step at the switching surface (see
+docs/critic.md). All closed loops of symheli are therefore integrated with the
+classical fixed-step Runge–Kutta 4 method (order 4 where the right-hand side
+is smooth), with per-step inputs held constant over a step (zero-order hold).
+
+The loop over steps runs in CasADi — in its virtual machine or, by default
+when a C compiler is available, as compiled C — never in Python. Long runs
+are cut into chunks; between chunks the states are checked for NaN/Inf and
+for user stop conditions, and a run that fails keeps everything computed
+before the failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from .compiled import CompilerUnavailableError, compile_function
+
+__all__ = ["FixedStepResult", "FixedStepSimulator", "rk4_step"]
+
+Backend = Literal["auto", "compiled", "vm"]
+
+
+def rk4_step(rhs: ca.Function, dt: float, name: str = "rk4_step") -> ca.Function:
+    """One classical RK4 step of ``rhs(x, t, w) -> xdot`` with ``w`` held.
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        Right-hand side with inputs (x, t, w) and one output xdot.
+    dt : float
+        Step size.
+    name : str
+        Name of the returned Function.
+
+    Returns
+    -------
+    casadi.Function
+        ``name(x, t, w) -> x_next`` (SX if ``rhs`` is SX-expandable).
+    """
+    x = ca.SX.sym("x", rhs.size1_in(0))
+    t = ca.SX.sym("t")
+    w = ca.SX.sym("w", rhs.size1_in(2))
+    h = float(dt)
+    k1 = rhs(x, t, w)
+    k2 = rhs(x + h / 2 * k1, t + h / 2, w)
+    k3 = rhs(x + h / 2 * k2, t + h / 2, w)
+    k4 = rhs(x + h * k3, t + h, w)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x, t, w], [xn], ["x", "t", "w"], ["x_next"])
+
+
+@dataclass
+class FixedStepResult:
+    """Outcome of a fixed-step run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N+1,)
+        Times of the stored states (t[0] is the initial time).
+    x : ndarray, shape (N+1, n)
+        States; rows after a failure are absent (the arrays are truncated).
+    success : bool
+        True if all requested steps were taken.
+    status : str
+        ``"ok"``, ``"nonfinite"`` or the name of the stop condition that fired.
+    message : str
+        Human-readable description of the outcome.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    success: bool
+    status: str
+    message: str
+
+
+@dataclass
+class FixedStepSimulator:
+    """Run ``step(x, t, w)`` for many steps with the loop in CasADi.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        One-step map (see :func:`rk4_step`).
+    dt : float
+        Step size (used to build the time grid).
+    chunk : int
+        Steps per ``mapaccum`` call; states are checked between chunks.
+    backend : {"auto", "compiled", "vm"}
+        ``"compiled"`` generates and compiles C (cached), ``"vm"`` uses
+        CasADi's SX virtual machine, ``"auto"`` compiles if a compiler works.
+    """
+
+    step: ca.Function
+    dt: float
+    chunk: int = 2000
+    backend: Backend = "auto"
+    _cache: dict[int, ca.Function] = field(default_factory=dict, init=False, repr=False)
+
+    def _loop(self, n: int) -> ca.Function:
+        if n not in self._cache:
+            fun = self.step.mapaccum(f"{self.step.name()}_loop{n}", n, 1)
+            if self.backend in ("auto", "compiled"):
+                try:
+                    fun = compile_function(fun)
+                except CompilerUnavailableError:
+                    if self.backend == "compiled":
+                        raise
+            self._cache[n] = fun
+        return self._cache[n]
+
+    def run(
+        self,
+        x0: np.ndarray,
+        t0: float,
+        n_steps: int,
+        w: np.ndarray | None = None,
+        stop: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, str, str]] | None = None,
+    ) -> FixedStepResult:
+        """Integrate ``n_steps`` steps from ``(t0, x0)``.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n,)
+            Initial state.
+        t0 : float
+            Initial time.
+        n_steps : int
+            Number of steps.
+        w : ndarray, shape (n_steps, nw), optional
+            Per-step held inputs (noise samples, disturbances). Default zeros.
+        stop : callable, optional
+            ``stop(t, x) -> (bad_mask, status, message)`` evaluated on each
+            chunk of stored states; the run ends before the first bad row.
+
+        Returns
+        -------
+        FixedStepResult
+        """
+        n = self.step.size1_in(0)
+        nw = self.step.size1_in(2)
+        x0 = np.asarray(x0, dtype=float).reshape(n)
+        if w is None:
+            w = np.zeros((n_steps, nw))
+        w = np.asarray(w, dtype=float).reshape(n_steps, nw)
+        t_all = t0 + self.dt * np.arange(n_steps + 1)
+        xs = [x0[None, :]]
+        done = 0
+        xk = x0
+        status, message = "ok", f"{n_steps} steps of dt={self.dt:g} completed"
+        while done < n_steps:
+            k = min(self.chunk, n_steps - done)
+            fun = self._loop(k)
+            out = np.array(fun(xk, t_all[done : done + k][None, :], w[done : done + k].T)).T
+            bad = ~np.isfinite(out).all(axis=1)
+            st, msg = "nonfinite", ""
+            if stop is not None:
+                mask, s_st, s_msg = stop(t_all[done + 1 : done + k + 1], out)
+                first_stop = np.argmax(mask) if mask.any() else k
+                first_nan = np.argmax(bad) if bad.any() else k
+                if first_stop < first_nan:
+                    st, msg = s_st, s_msg
+                bad = bad | mask
+            if bad.any():
+                i = int(np.argmax(bad))
+                xs.append(out[:i])
+                t_fail = t_all[done + i + 1]
+                status = st
+                message = msg or f"non-finite state at t={t_fail:.6g} (step {done + i + 1})"
+                done += i
+                return FixedStepResult(
+                    t_all[: done + 1], np.vstack(xs), False, status, message
+                )
+            xs.append(out)
+            xk = out[-1]
+            done += k
+        return FixedStepResult(t_all, np.vstack(xs), True, status, message)
