@@ -1,0 +1,376 @@
+"""Reference trajectories ρ_d(t), ψ_d(t) as CasADi expressions of time.
+
+A reference is a desired NED position ρ_d(t) ∈ R³ and heading ψ_d(t). The
+tracking controller needs ρ_d and its first four time derivatives (the thrust
+dynamic extension makes the position output relative degree four) and ψ_d
+with two derivatives; all are obtained by CasADi's differentiation of the one
+expression, never typed by hand.
+
+Built-in shapes: :func:`hover`, :func:`circle`, :func:`helix`,
+:func:`figure_eight`; :func:`custom` takes user expressions (Python callables
+of an SX time symbol, or strings such as ``"2*cos(0.5*t)"`` parsed by a small
+safe expression parser, see :func:`parse_expression`).
+
+:meth:`Reference.check_feasible` refuses a reference whose required attitude
+(from the differential flatness of position and yaw, see docs/controller.md)
+reaches |φ| or |θ| ≥ π/2 − margin on a time grid, or that asks for
+a downward acceleration ≥ ḡ (thrust cannot pull down).
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import _validation as v
+from .errors import ParameterError, SingularAttitudeError
+
+__all__ = [
+    "Reference",
+    "circle",
+    "custom",
+    "figure_eight",
+    "helix",
+    "hover",
+    "parse_expression",
+]
+
+REFERENCE_OUTPUTS = (
+    "rho_d",
+    "rho_d_dot",
+    "rho_d_ddot",
+    "rho_d_dddot",
+    "rho_d_ddddot",
+    "psi_d",
+    "psi_d_dot",
+    "psi_d_ddot",
+)
+
+_FUNCS: dict[str, Callable] = {
+    "sin": ca.sin,
+    "cos": ca.cos,
+    "tan": ca.tan,
+    "exp": ca.exp,
+    "log": ca.log,
+    "sqrt": ca.sqrt,
+    "tanh": ca.tanh,
+    "sinh": ca.sinh,
+    "cosh": ca.cosh,
+    "atan": ca.atan,
+    "atan2": ca.atan2,
+    "fabs": ca.fabs,
+    "abs": ca.fabs,
+}
+_CONSTS = {"pi": math.pi, "e": math.e}
+
+
+def parse_expression(text: str, t: ca.SX, *, name: str = "expression") -> ca.SX:
+    """Parse a scalar expression of ``t`` into SX, safely (no ``eval``).
+
+    Allowed: numbers, ``t``, ``pi``, ``e``, + − * / **, unary ±, parentheses
+    and the functions sin cos tan exp log sqrt tanh sinh cosh atan atan2 abs.
+
+    Raises
+    ------
+    ParameterError
+        If the text is not a valid expression of that form; the message names
+        ``name`` and the offending token.
+    """
+    if not isinstance(text, str):
+        raise ParameterError(f"{name} must be a string expression of t; got {text!r}")
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as exc:
+        raise ParameterError(f"{name}: cannot parse {text!r}: {exc.msg}") from None
+
+    def walk(node: ast.AST) -> ca.SX | float:
+        if isinstance(node, ast.Expression):
+            return walk(node.body)
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, (int, float))
+            and not isinstance(node.value, bool)
+        ):
+            return float(node.value)
+        if isinstance(node, ast.Name):
+            if node.id == "t":
+                return t
+            if node.id in _CONSTS:
+                return _CONSTS[node.id]
+            raise ParameterError(f"{name}: unknown name {node.id!r} in {text!r} (only t, pi, e)")
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            val = walk(node.operand)
+            return -val if isinstance(node.op, ast.USub) else val
+        if isinstance(node, ast.BinOp):
+            a, b = walk(node.left), walk(node.right)
+            if isinstance(node.op, ast.Add):
+                return a + b
+            if isinstance(node.op, ast.Sub):
+                return a - b
+            if isinstance(node.op, ast.Mult):
+                return a * b
+            if isinstance(node.op, ast.Div):
+                return a / b
+            if isinstance(node.op, ast.Pow):
+                return a**b
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
+            fn = _FUNCS.get(node.func.id)
+            if fn is None:
+                raise ParameterError(
+                    f"{name}: unknown function {node.func.id!r} in {text!r}; allowed: {sorted(_FUNCS)}"
+                )
+            return fn(*[walk(a) for a in node.args])
+        raise ParameterError(f"{name}: unsupported syntax {ast.dump(node)[:60]!r} in {text!r}")
+
+    out = walk(tree)
+    return ca.SX(out) if not isinstance(out, ca.SX) else out
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A desired trajectory: NED position ρ_d(t) and heading ψ_d(t).
+
+    Parameters
+    ----------
+    name : str
+        Short description (e.g. ``"helix"``).
+    rho : callable
+        ``rho(t: SX) -> SX`` (3×1) desired position [m], NED (z down).
+    psi : callable
+        ``psi(t: SX) -> SX`` scalar desired heading [rad].
+    spec : dict
+        JSON-serialisable description (kind and parameters), for reports.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``reference(t) -> (rho_d, rho_d_dot, …, rho_d_ddddot, psi_d, psi_d_dot, psi_d_ddot)``.
+    """
+
+    name: str
+    rho: Callable[[ca.SX], ca.SX]
+    psi: Callable[[ca.SX], ca.SX]
+    spec: dict = field(default_factory=dict)
+    function: ca.Function = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        t = ca.SX.sym("t")
+        r = ca.SX(self.rho(t))
+        if r.shape not in ((3, 1), (1, 3)):
+            raise ParameterError(f"reference {self.name!r}: rho(t) must have 3 entries; got shape {r.shape}")
+        r = ca.reshape(r, 3, 1)
+        s = ca.SX(self.psi(t))
+        if s.shape != (1, 1):
+            raise ParameterError(f"reference {self.name!r}: psi(t) must be scalar; got shape {s.shape}")
+        derivs = [r]
+        for _ in range(4):
+            derivs.append(ca.jacobian(derivs[-1], t))
+        s1 = ca.jacobian(s, t)
+        s2 = ca.jacobian(s1, t)
+        fun = ca.Function("reference", [t], [*derivs, s, s1, s2], ["t"], list(REFERENCE_OUTPUTS))
+        object.__setattr__(self, "function", fun)
+
+    # ------------------------------------------------------------------ numeric
+    def evaluate(self, times: np.ndarray) -> dict[str, np.ndarray]:
+        """Evaluate all outputs on a time grid (vectorised with ``Function.map``).
+
+        Returns
+        -------
+        dict
+            Output name → array of shape (len(times), 3) or (len(times),).
+        """
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        fm = self.function.map(len(times))
+        outs = fm(times[None, :])
+        res = {}
+        for k, val in zip(REFERENCE_OUTPUTS, outs, strict=True):
+            arr = np.array(val)
+            res[k] = arr.T if arr.shape[0] == 3 else arr.reshape(-1)
+        return res
+
+    def flat_attitude(self, times: np.ndarray, gravity: float) -> dict[str, np.ndarray]:
+        """Attitude and thrust per unit mass required by the reference (flatness).
+
+        The thrust direction is fixed by the acceleration: with thrust along
+        −z_b, ρ̈ = ḡ e3 − (ζ/m) R e3, so R e3 = (ḡ e3 − ρ̈_d)/‖ḡ e3 − ρ̈_d‖ and
+        ζ/m = ‖ḡ e3 − ρ̈_d‖. Expressed in the heading frame, b = R_z(ψ_d)ᵀ R e3 =
+        (cφ sθ, −sφ, cφ cθ), which gives φ_d = −asin(b_y), θ_d = atan2(b_x, b_z).
+        """
+        ev = self.evaluate(times)
+        a = gravity * np.array([0.0, 0.0, 1.0]) - ev["rho_d_ddot"]
+        nrm = np.linalg.norm(a, axis=1)
+        b3 = a / np.maximum(nrm, 1e-300)[:, None]
+        c, s = np.cos(ev["psi_d"]), np.sin(ev["psi_d"])
+        bx = c * b3[:, 0] + s * b3[:, 1]
+        by = -s * b3[:, 0] + c * b3[:, 1]
+        bz = b3[:, 2]
+        phi = -np.arcsin(np.clip(by, -1.0, 1.0))
+        theta = np.arctan2(bx, bz)
+        return {"phi": phi, "theta": theta, "thrust_per_mass": nrm, "bz": bz}
+
+    def check_feasible(
+        self, t0: float, t1: float, gravity: float, margin: float = 0.05, n_grid: int = 2001
+    ) -> None:
+        """Refuse a reference whose required attitude nears the singularity.
+
+        Raises
+        ------
+        SingularAttitudeError
+            With the first time and the angle at which |φ_d| or |θ_d| reaches
+            π/2 − margin, or at which the thrust would have to point down.
+        """
+        times = np.linspace(t0, t1, max(int(n_grid), 2))
+        att = self.flat_attitude(times, gravity)
+        limit = math.pi / 2 - margin
+        if not np.all(np.isfinite(att["phi"]) & np.isfinite(att["theta"])):
+            i = int(np.argmax(~(np.isfinite(att["phi"]) & np.isfinite(att["theta"]))))
+            raise SingularAttitudeError(
+                f"reference {self.name!r}: non-finite required attitude at t={times[i]:.4g} s"
+            )
+        bad_thrust = (att["bz"] <= math.cos(limit)) | (att["thrust_per_mass"] <= 1e-9)
+        for label, ang in (("roll phi", att["phi"]), ("pitch theta", att["theta"])):
+            bad = (np.abs(ang) >= limit) | bad_thrust
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise SingularAttitudeError(
+                    f"reference {self.name!r} requires {label} = {ang[i]:.4g} rad "
+                    f"(|angle| >= pi/2 - {margin:g} = {limit:.4g}) at t = {times[i]:.4g} s; "
+                    "slow it down or reduce its accelerations"
+                )
+
+
+def _vec3(name: str, value: Sequence[float]) -> tuple[float, float, float]:
+    a = v.vector(name, value, 3)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def hover(position: Sequence[float] = (0.0, 0.0, -10.0), heading: float = 0.0) -> Reference:
+    """Hover at a fixed NED ``position`` [m] with fixed ``heading`` [rad]."""
+    p = _vec3("position", position)
+    h = v.finite("heading", heading)
+    return Reference(
+        "hover",
+        lambda t: ca.DM(p) + 0 * t,
+        lambda t: h + 0 * t,
+        {"kind": "hover", "position": list(p), "heading": h},
+    )
+
+
+def circle(
+    radius: float = 5.0,
+    period: float = 20.0,
+    center: Sequence[float] = (0.0, 0.0, -10.0),
+    heading: str = "tangent",
+) -> Reference:
+    """Level circle of ``radius`` [m] flown in ``period`` [s] around ``center``.
+
+    ``heading="tangent"`` turns the nose along the path; ``"fixed"`` keeps ψ_d = 0.
+    """
+    return helix(radius=radius, period=period, climb_rate=0.0, center=center, heading=heading, _kind="circle")
+
+
+def helix(
+    radius: float = 5.0,
+    period: float = 20.0,
+    climb_rate: float = 0.5,
+    center: Sequence[float] = (0.0, 0.0, -10.0),
+    heading: str = "tangent",
+    _kind: str = "helix",
+) -> Reference:
+    """Climbing helix: circle of ``radius`` [m], ``period`` [s], climb ``climb_rate`` [m/s].
+
+    Starts at ``center + (radius, 0, 0)``; the altitude increases (z decreases,
+    NED) at ``climb_rate``.
+    """
+    r = v.positive("radius", radius)
+    T = v.positive("period", period)
+    c = v.finite("climb_rate", climb_rate)
+    ctr = _vec3("center", center)
+    if heading not in ("tangent", "fixed"):
+        raise ParameterError(f"heading must be 'tangent' or 'fixed'; got {heading!r}")
+    w = 2 * math.pi / T
+
+    def rho(t: ca.SX) -> ca.SX:
+        return ca.vertcat(ctr[0] + r * ca.cos(w * t), ctr[1] + r * ca.sin(w * t), ctr[2] - c * t)
+
+    def psi(t: ca.SX) -> ca.SX:
+        return (w * t + math.pi / 2) if heading == "tangent" else 0 * t
+
+    spec = {"kind": _kind, "radius": r, "period": T, "center": list(ctr), "heading": heading}
+    if _kind == "helix":
+        spec["climb_rate"] = c
+    return Reference(_kind, rho, psi, spec)
+
+
+def figure_eight(
+    size: float = 6.0,
+    period: float = 30.0,
+    center: Sequence[float] = (0.0, 0.0, -10.0),
+    vertical: float = 0.5,
+    heading: float = 0.0,
+) -> Reference:
+    """Lemniscate-like figure eight: x = a sin(ωt), y = (a/2) sin(2ωt), z with a small bob.
+
+    ``size`` a [m], ``period`` [s] for one full eight, ``vertical`` the
+    amplitude [m] of a z oscillation at 2ω, fixed ``heading`` [rad].
+    """
+    a = v.positive("size", size)
+    T = v.positive("period", period)
+    ctr = _vec3("center", center)
+    vz = v.finite("vertical", vertical)
+    h = v.finite("heading", heading)
+    w = 2 * math.pi / T
+
+    def rho(t: ca.SX) -> ca.SX:
+        return ca.vertcat(
+            ctr[0] + a * ca.sin(w * t),
+            ctr[1] + 0.5 * a * ca.sin(2 * w * t),
+            ctr[2] + vz * ca.sin(2 * w * t),
+        )
+
+    spec = {"kind": "figure_eight", "size": a, "period": T, "center": list(ctr), "vertical": vz, "heading": h}
+    return Reference("figure_eight", rho, lambda t: h + 0 * t, spec)
+
+
+def custom(
+    rho: Sequence[str] | Callable[[ca.SX], ca.SX],
+    psi: str | Callable[[ca.SX], ca.SX] = "0",
+    name: str = "custom",
+) -> Reference:
+    """User reference from three expressions of t (strings or callables) and a heading.
+
+    Examples
+    --------
+    >>> ref = custom(["3*cos(0.2*t)", "3*sin(0.2*t)", "-10 - 0.1*t"], "0.2*t")
+    """
+    if callable(rho):
+        rho_fn = rho
+        spec_rho: object = getattr(rho, "__name__", "callable")
+    else:
+        if isinstance(rho, str) or len(rho) != 3:
+            raise ParameterError(f"rho must be three expressions of t; got {rho!r}")
+        texts = [str(s) for s in rho]
+        for i, s in enumerate(texts):
+            parse_expression(s, ca.SX.sym("t"), name=f"rho[{i}]")
+
+        def rho_fn(t: ca.SX) -> ca.SX:
+            return ca.vertcat(*[parse_expression(s, t, name=f"rho[{i}]") for i, s in enumerate(texts)])
+
+        spec_rho = texts
+    if callable(psi):
+        psi_fn = psi
+        spec_psi: object = getattr(psi, "__name__", "callable")
+    else:
+        text = str(psi)
+        parse_expression(text, ca.SX.sym("t"), name="psi")
+
+        def psi_fn(t: ca.SX) -> ca.SX:
+            return parse_expression(text, t, name="psi")
+
+        spec_psi = text
+    return Reference(name, rho_fn, psi_fn, {"kind": "custom", "rho": spec_rho, "psi": spec_psi})

@@ -1,0 +1,400 @@
+"""Scenarios: everything a closed-loop run needs, as one frozen validated dataclass.
+
+A scenario names the helicopter parameters, the reference, the tracking gains,
+the critic settings, the disturbances and sensor noise, the initial offset
+from the reference, the duration, the fixed integration step and the random
+seed. It can be built in Python, loaded from a TOML file
+(:meth:`Scenario.from_toml`) or from a dict (:meth:`Scenario.from_dict`);
+unknown keys, wrong types and bad values are refused with a
+:class:`~symheli.errors.ScenarioError` naming the key.
+
+Shipped scenarios live in ``symheli/scenarios/*.toml``; :func:`load_scenario`
+accepts their names (``"helix"`` — the default —, ``"hover"``,
+``"figure_eight"``, ``"small"``) or a path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _validation as v
+from . import reference as refmod
+from .errors import ParameterError, ScenarioError, ShapeError, SingularAttitudeError
+from .params import HeliParams
+from .reference import Reference
+from .tracking import TrackingGains
+
+__all__ = [
+    "CriticSettings",
+    "DisturbanceSettings",
+    "ReferenceSpec",
+    "Scenario",
+    "available_scenarios",
+    "load_scenario",
+]
+
+_REFERENCE_KINDS = {
+    "hover": refmod.hover,
+    "circle": refmod.circle,
+    "helix": refmod.helix,
+    "figure_eight": refmod.figure_eight,
+    "custom": refmod.custom,
+}
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """Which reference to fly: a ``kind`` and the keyword arguments of its builder.
+
+    Parameters
+    ----------
+    kind : str
+        One of ``hover``, ``circle``, ``helix``, ``figure_eight``, ``custom``.
+    options : dict
+        Keyword arguments of :mod:`symheli.reference`'s builder of that kind
+        (for ``custom``: ``rho`` = three expressions of t, ``psi`` = one).
+    """
+
+    kind: str = "helix"
+    options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in _REFERENCE_KINDS:
+            raise ScenarioError(
+                f"reference.kind must be one of {sorted(_REFERENCE_KINDS)}; got {self.kind!r}"
+            )
+        object.__setattr__(self, "options", dict(self.options))
+        self.build()  # validate the options now
+
+    def build(self) -> Reference:
+        """Construct the :class:`~symheli.reference.Reference`."""
+        builder = _REFERENCE_KINDS[self.kind]
+        try:
+            return builder(**self.options)
+        except TypeError as exc:
+            raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+        except (ParameterError, ShapeError) as exc:
+            raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable representation."""
+        return {"kind": self.kind, **self.options}
+
+    def __hash__(self) -> int:
+        return hash((self.kind, repr(sorted(self.options.items()))))
+
+
+@dataclass(frozen=True, kw_only=True)
+class CriticSettings:
+    """Settings of the SOLA critic in the helicopter loop (eqs. 11, 21–25).
+
+    Parameters
+    ----------
+    enabled : bool
+        If False, û_e ≡ 0 (feedforward only) and Γ̂ is frozen.
+    alpha1, alpha2 : float
+        Learning gain of the HJB-residual term and of the stabilising term of (24), > 0.
+    Q : tuple of 6 float
+        Diagonal of the state penalty Q(e) = eᵀ diag(Q) e, each ≥ 0 (not all 0).
+    B_e : tuple of 4 float
+        Diagonal of the input weight B_e (4×4 positive definite), each > 0.
+    basis : str
+        ``"paper"`` (the 42-term elementwise basis) or ``"quadratic"`` (21 terms).
+    probing_amplitude : tuple of 4 float
+        Amplitude of the exploration signal added to û_e (thrust [N], torques [N·m]), ≥ 0.
+    probing_decay : float
+        Time constant [s] of its exponential decay, > 0.
+    weights0 : float
+        Initial value of every weight Γ̂(0).
+    """
+
+    enabled: bool = True
+    alpha1: float = 20.0
+    alpha2: float = 1.0
+    Q: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    B_e: tuple[float, ...] = (0.05, 1.0, 1.0, 1.0)
+    basis: str = "paper"
+    probing_amplitude: tuple[float, ...] = (0.5, 0.02, 0.02, 0.02)
+    probing_decay: float = 10.0
+    weights0: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ParameterError(f"enabled must be true or false; got {self.enabled!r}")
+        object.__setattr__(self, "alpha1", v.positive("alpha1", self.alpha1))
+        object.__setattr__(self, "alpha2", v.positive("alpha2", self.alpha2))
+        q = v.vector("Q", self.Q, 6)
+        if (q < 0).any() or not (q > 0).any():
+            raise ParameterError(f"Q must be >= 0 with at least one entry > 0; got {q.tolist()}")
+        object.__setattr__(self, "Q", tuple(float(x) for x in q))
+        b = v.vector("B_e", self.B_e, 4)
+        for i, bi in enumerate(b):
+            v.positive(f"B_e[{i}]", float(bi))
+        object.__setattr__(self, "B_e", tuple(float(x) for x in b))
+        if self.basis not in ("paper", "quadratic"):
+            raise ParameterError(f"basis must be 'paper' or 'quadratic'; got {self.basis!r}")
+        a = v.vector("probing_amplitude", self.probing_amplitude, 4)
+        if (a < 0).any():
+            raise ParameterError(f"probing_amplitude must be >= 0; got {a.tolist()}")
+        object.__setattr__(self, "probing_amplitude", tuple(float(x) for x in a))
+        object.__setattr__(self, "probing_decay", v.positive("probing_decay", self.probing_decay))
+        object.__setattr__(self, "weights0", v.finite("weights0", self.weights0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DisturbanceSettings:
+    """Bounded disturbances τ_d(t) (4) and sensor noise ξ(t) (5).
+
+    τ_d is a seeded sum of sinusoids whose norm never exceeds the bounds
+    (‖τ_d1‖ ≤ force_bound, ‖τ_d2‖ ≤ torque_bound). The sensor noise is
+    seeded, uniform in [−b, b] per component and held over each step; it is
+    added to the state the controller measures.
+
+    Parameters
+    ----------
+    force_bound : float
+        Bound on the disturbance force [N], ≥ 0.
+    torque_bound : float
+        Bound on the disturbance torque [N·m], ≥ 0.
+    noise_position, noise_attitude, noise_velocity, noise_rate : float
+        Per-component bounds of ξ on ρ [m], Θ [rad], v [m/s], ω [rad/s], ≥ 0.
+    """
+
+    force_bound: float = 0.0
+    torque_bound: float = 0.0
+    noise_position: float = 0.0
+    noise_attitude: float = 0.0
+    noise_velocity: float = 0.0
+    noise_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, v.nonnegative(f.name, getattr(self, f.name)))
+
+    @property
+    def noise_bounds(self) -> np.ndarray:
+        """Per-component bound of ξ ∈ R¹² (ρ, Θ, v, ω)."""
+        return np.repeat([self.noise_position, self.noise_attitude, self.noise_velocity, self.noise_rate], 3)
+
+    @property
+    def active(self) -> bool:
+        """True if any bound is non-zero."""
+        return any(getattr(self, f.name) > 0 for f in dataclasses.fields(self))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One closed-loop run of the helicopter (Fig. 2).
+
+    Parameters
+    ----------
+    name : str
+        Short name, used for report folders.
+    duration : float
+        Flight time [s], > 0.
+    dt : float
+        Fixed integration (and control) step [s], 0 < dt ≤ 0.05.
+    seed : int
+        Seed of the disturbance and noise generators.
+    params : HeliParams
+        Helicopter parameters.
+    reference : ReferenceSpec
+        The trajectory to fly.
+    gains : TrackingGains
+        Kinematic/feedforward controller gains.
+    critic : CriticSettings
+        SOLA critic settings.
+    disturbance : DisturbanceSettings
+        Disturbance and noise bounds.
+    initial_offset : tuple of 12 float
+        x(0) − x_ref(0): offset of (ρ, Θ, v, ω) from the state on the reference.
+    singularity_margin : float
+        A run stops when |θ| ≥ π/2 − margin; references are refused likewise.
+    """
+
+    name: str = "helix"
+    duration: float = 30.0
+    dt: float = 0.001
+    seed: int = 0
+    params: HeliParams = field(default_factory=HeliParams)
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    gains: TrackingGains = field(default_factory=TrackingGains)
+    critic: CriticSettings = field(default_factory=CriticSettings)
+    disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
+    initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+    singularity_margin: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name or "/" in self.name:
+            raise ScenarioError(f"name must be a non-empty string without '/'; got {self.name!r}")
+        object.__setattr__(self, "duration", v.positive("duration", self.duration))
+        dt = v.positive("dt", self.dt)
+        if dt > 0.05 or dt > self.duration:
+            raise ScenarioError(f"dt must be in (0, min(0.05, duration)]; got {self.dt!r}")
+        object.__setattr__(self, "dt", dt)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ScenarioError(f"seed must be a non-negative integer; got {self.seed!r}")
+        for name, typ in (
+            ("params", HeliParams),
+            ("reference", ReferenceSpec),
+            ("gains", TrackingGains),
+            ("critic", CriticSettings),
+            ("disturbance", DisturbanceSettings),
+        ):
+            if not isinstance(getattr(self, name), typ):
+                raise ScenarioError(
+                    f"{name} must be a {typ.__name__}; got {type(getattr(self, name)).__name__}"
+                )
+        off = v.vector("initial_offset", self.initial_offset, 12)
+        object.__setattr__(self, "initial_offset", tuple(float(x) for x in off))
+        m = v.positive("singularity_margin", self.singularity_margin)
+        if m >= math.pi / 2:
+            raise ScenarioError(f"singularity_margin must be < pi/2; got {m!r}")
+        try:
+            self.reference.build().check_feasible(0.0, self.duration, self.params.gravity, m)
+        except SingularAttitudeError as exc:
+            raise ScenarioError(f"reference: {exc}") from None
+
+    @property
+    def n_steps(self) -> int:
+        """Number of fixed steps, round(duration / dt)."""
+        return round(self.duration / self.dt)
+
+    def replace(self, **changes: Any) -> Scenario:
+        """Copy with top-level fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    # ----------------------------------------------------------- serialisation
+    def to_dict(self) -> dict:
+        """JSON/TOML-serialisable representation (round-trips through from_dict)."""
+        return {
+            "name": self.name,
+            "duration": self.duration,
+            "dt": self.dt,
+            "seed": self.seed,
+            "singularity_margin": self.singularity_margin,
+            "initial_offset": list(self.initial_offset),
+            "params": self.params.to_dict(),
+            "reference": self.reference.to_dict(),
+            "gains": self.gains.to_dict(),
+            "critic": {f.name: _plain(getattr(self.critic, f.name)) for f in dataclasses.fields(self.critic)},
+            "disturbance": {
+                f.name: getattr(self.disturbance, f.name) for f in dataclasses.fields(self.disturbance)
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "scenario") -> Scenario:
+        """Build from a nested dict (as read from TOML), refusing unknown keys.
+
+        Raises
+        ------
+        ScenarioError
+            Naming the offending key (``section.key``), with expected and received values.
+        """
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{source}: expected a table of settings; got {type(data).__name__}")
+        sections = {
+            "params": HeliParams,
+            "gains": TrackingGains,
+            "critic": CriticSettings,
+            "disturbance": DisturbanceSettings,
+        }
+        top = {f.name for f in dataclasses.fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in top:
+                raise ScenarioError(f"{source}: unknown key {key!r}; valid keys: {sorted(top)}")
+            if key in sections:
+                kwargs[key] = _build_section(sections[key], value, f"{source}: {key}")
+            elif key == "reference":
+                if not isinstance(value, dict):
+                    raise ScenarioError(f"{source}: reference must be a table; got {value!r}")
+                opts = dict(value)
+                kind = opts.pop("kind", "helix")
+                try:
+                    kwargs[key] = ReferenceSpec(kind, opts)
+                except ScenarioError as exc:
+                    raise ScenarioError(f"{source}: {exc}") from None
+            else:
+                kwargs[key] = value
+        try:
+            return cls(**kwargs)
+        except (ParameterError, ShapeError) as exc:
+            raise ScenarioError(f"{source}: {_key_hint(exc)}") from None
+        except ScenarioError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Scenario:
+        """Load a scenario file.
+
+        Raises
+        ------
+        ScenarioError
+            If the file is missing, is not valid TOML, or has bad settings.
+        """
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+        return cls.from_dict(data, source=str(path))
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _key_hint(exc: Exception) -> str:
+    return str(exc)
+
+
+def _build_section(cls: type, value: Any, where: str) -> Any:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where} must be a table; got {value!r}")
+    valid = {f.name for f in dataclasses.fields(cls) if f.init}
+    for key in value:
+        if key not in valid:
+            raise ScenarioError(f"{where}: unknown key {key!r}; valid keys: {sorted(valid)}")
+    converted = {k: (tuple(val) if isinstance(val, list) else val) for k, val in value.items()}
+    if cls is HeliParams and "inertia" in converted:
+        converted["inertia"] = tuple(tuple(r) if isinstance(r, list) else r for r in converted["inertia"])
+    try:
+        return cls(**converted)
+    except (ParameterError, ShapeError) as exc:
+        raise ScenarioError(f"{where}.{exc}") from None
+    except TypeError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+
+
+def available_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    files = resources.files("symheli").joinpath("scenarios")
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
+    """Load a shipped scenario by name (default ``"helix"``) or a TOML file by path."""
+    if name_or_path is None:
+        name_or_path = "helix"
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return Scenario.from_toml(p)
+    names = available_scenarios()
+    if str(name_or_path) not in names:
+        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file, and not one of {names}")
+    res = resources.files("symheli").joinpath("scenarios", f"{name_or_path}.toml")
+    return Scenario.from_dict(tomllib.loads(res.read_text()), source=f"scenario {name_or_path!r}")
