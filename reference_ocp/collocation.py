@@ -1,0 +1,552 @@
+"""Direct collocation of ẋ = F(x, u, t[, p]) with running cost L(x, u, t[, p]).
+
+The NLP is built from ONE interval Function — collocation equations and
+quadrature of the running cost on one mesh interval — ``map``ped over the
+mesh, expanded to SX and solved by IPOPT with the exact Hessian. The initial
+state x0, the initial time t0 and optional parameters p are NLP parameters,
+so one solver object serves every solve and each solve can warm-start from
+the previous primal-dual solution.
+
+Transcription on interval k, [t_k, t_k + h_k] (absolute t_k = t0 + τ_k), with
+the scheme's matrices C, D, b (:mod:`reference_ocp.scheme`)::
+
+    Σ_j C[j, r] x_{k,j} − h_k F(x_{k,r}, u_{k,r}, t_k + c_r h_k, p) = 0     r = 1 … d
+    x_{k+1,0} = Σ_j D[j] x_{k,j}      (Legendre; for Radau x_{k+1,0} = x_{k,d})
+    J = Σ_k h_k Σ_r b_r L(x_{k,r}, u_{k,r}, t_k + c_r h_k, p) + Φ(x_N, t0 + T, p)
+
+with x_{0,0} = x0 a parameter.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from symheli.errors import ParameterError, ShapeError
+
+from .options import CollocationOptions
+from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
+from .scheme import CollocationScheme
+
+__all__ = ["CollocationOCP", "Guess"]
+
+#: An initial guess: a previous result, or a pair of callables (x(t), u(t)) of
+#: an array of absolute times (K,) returning arrays (n, K) and (m, K).
+Guess = CollocationResult | tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]
+
+_SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+
+
+class CollocationOCP:
+    """Direct-collocation transcription of a finite-horizon optimal-control problem.
+
+    Minimise ``∫_{t0}^{t0+T} L(x, u, t[, p]) dt + Φ(x(t0+T)[, t0+T[, p]])``
+    subject to ``ẋ = F(x, u, t[, p])``, ``x(t0) = x0`` and optional simple
+    bounds, over the mesh given by ``options`` (or ``mesh``).
+
+    Parameters
+    ----------
+    F : casadi.Function
+        Dynamics with inputs (x (n×1), u (m×1), t (1×1)[, p (np×1)]) and first
+        output ẋ (n×1).
+    L : casadi.Function
+        Running cost with inputs (x, u, t[, p]) (same convention) and first
+        output a scalar.
+    n, m : int
+        State and input dimensions.
+    options : CollocationOptions
+        Transcription and IPOPT settings; ``options.horizon`` must be set
+        unless ``mesh`` is given.
+    terminal_cost : casadi.Function, optional
+        Φ with inputs (x), (x, t) or (x, t, p) and a scalar output, evaluated at
+        the end of the window.
+    mesh : array_like, optional
+        Explicit breakpoints 0 = τ_0 < … < τ_N relative to t0; replaces the
+        mesh described by ``options`` (intervals, horizon, grading).
+    x_bounds, u_bounds : pair of array_like, optional
+        (lower, upper) bounds of length n (resp. m), ±inf allowed, imposed at
+        every collocation point (and mesh point).
+    name : str
+        Name of the generated Functions and of the solver.
+
+    Raises
+    ------
+    ShapeError
+        If F, L, terminal_cost, mesh or the bounds do not have the documented
+        signature or shape.
+    ParameterError
+        If the horizon is missing or the mesh is not increasing.
+
+    Notes
+    -----
+    Building costs :attr:`build_time` seconds once; every :meth:`solve` reuses
+    the same IPOPT solver. Variables are the mesh states x_1 … x_N, the
+    interior collocation states and one control per collocation point.
+    """
+
+    def __init__(
+        self,
+        F: ca.Function,
+        L: ca.Function,
+        n: int,
+        m: int,
+        options: CollocationOptions,
+        terminal_cost: ca.Function | None = None,
+        *,
+        mesh: Sequence[float] | np.ndarray | None = None,
+        x_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        u_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        name: str = "ocp",
+    ) -> None:
+        t_start = time.perf_counter()
+        if not isinstance(options, CollocationOptions):
+            raise ParameterError(f"options must be a CollocationOptions; got {type(options).__name__}")
+        for label, val in (("n", n), ("m", m)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+                raise ShapeError(f"{label} must be a positive integer; got {val!r}")
+        n, m = int(n), int(m)
+        np_F = _check_signature("F", F, n, m, rows_out=n)
+        np_L = _check_signature("L", L, n, m, rows_out=1)
+        if np_F is not None and np_L is not None and np_F != np_L:
+            raise ShapeError(f"F and L disagree on the size of p; F has {np_F}, L has {np_L}")
+        np_T = _check_terminal(terminal_cost, n) if terminal_cost is not None else None
+        sizes = [s for s in (np_F, np_L, np_T) if s is not None]
+        if len(set(sizes)) > 1:
+            raise ShapeError(f"F, L and terminal_cost disagree on the size of p; got {sizes}")
+        self.F, self.L, self.terminal_cost = F, L, terminal_cost
+        self.n, self.m, self.np = n, m, (sizes[0] if sizes else 0)
+        self.options = options
+        self.name = name
+        self.scheme = CollocationScheme(options.scheme, options.degree)
+        self.mesh = options.mesh() if mesh is None else _check_mesh(mesh)
+        self.intervals = self.mesh.size - 1
+        self.horizon = float(self.mesh[-1])
+        self._x_bounds = _check_bounds("x_bounds", x_bounds, n)
+        self._u_bounds = _check_bounds("u_bounds", u_bounds, m)
+        self._bounded = bool(
+            np.any(np.isfinite(self._x_bounds)) or np.any(np.isfinite(self._u_bounds))
+        )
+        self.interval = self._interval_function()
+        self._build_nlp()
+        self._warm_solver: ca.Function | None = None
+        self._last: CollocationResult | None = None
+        self._derived: dict[str, CollocationOCP] = {}
+        self.build_time = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------------ build
+    def _interval_function(self) -> ca.Function:
+        """The collocation equations and cost quadrature of one interval (named Function)."""
+        n, m, d, s = self.n, self.m, self.options.degree, self.scheme
+        xa = ca.MX.sym("xa", n)
+        Xi = ca.MX.sym("Xi", n, s.interior)
+        xb = ca.MX.sym("xb", n)
+        U = ca.MX.sym("U", m, d)
+        tk = ca.MX.sym("t")
+        h = ca.MX.sym("h")
+        p = ca.MX.sym("p", self.np)
+        Xc = ca.horzcat(Xi, xb) if s.name == "radau" else Xi  # (n, d) at the collocation points
+        Xall = ca.horzcat(xa, Xc)
+        tc = tk + h * ca.DM(s.nodes).T
+        args = [Xc, U, tc] + ([ca.repmat(p, 1, d)] if self.np else [])
+        Fc = self.F.map(d)(*args[: self.F.n_in()])
+        Lc = self.L.map(d)(*args[: self.L.n_in()])
+        Fc = Fc[0] if isinstance(Fc, (list, tuple)) else Fc
+        Lc = Lc[0] if isinstance(Lc, (list, tuple)) else Lc
+        defect = ca.mtimes(Xall, ca.DM(s.C)) - h * Fc
+        cont = xb - ca.mtimes(Xall, ca.DM(s.D)) if s.name == "legendre" else ca.MX(n, 0)
+        cost = h * ca.mtimes(Lc, ca.DM(s.b))
+        return ca.Function(
+            f"{self.name}_interval",
+            [xa, Xi, xb, U, tk, h, p],
+            [defect, cont, cost],
+            ["xa", "Xi", "xb", "U", "t", "h", "p"],
+            ["defect", "continuity", "cost"],
+        )
+
+    def _build_nlp(self) -> None:
+        n, m, N, d, s = self.n, self.m, self.intervals, self.options.degree, self.scheme
+        Xm = ca.MX.sym("X", n, N)
+        Xi = ca.MX.sym("Xi", n, s.interior * N)
+        U = ca.MX.sym("U", m, d * N)
+        x0 = ca.MX.sym("x0", n)
+        t0 = ca.MX.sym("t0")
+        p = ca.MX.sym("p", self.np)
+        tau = ca.DM(self.mesh[:-1]).T
+        h = ca.DM(np.diff(self.mesh)).T
+        xa = ca.horzcat(x0, Xm[:, : N - 1])
+        defect, cont, cost = self.interval.map(N)(xa, Xi, Xm, U, t0 + tau, h, p)
+        J = ca.sum2(cost)
+        if self.terminal_cost is not None:
+            targs = [Xm[:, N - 1], t0 + self.horizon, p][: self.terminal_cost.n_in()]
+            Jt = self.terminal_cost(*targs)
+            J = J + (Jt[0] if isinstance(Jt, (list, tuple)) else Jt)
+        w = ca.vertcat(ca.vec(Xm), ca.vec(Xi), ca.vec(U))
+        g = ca.vertcat(ca.vec(defect), ca.vec(cont))
+        self._nlp = {"x": w, "p": ca.vertcat(x0, t0, p), "f": J, "g": g}
+        self._nw, self._ng = w.numel(), g.numel()
+        self._sizes = (n * N, n * s.interior * N, m * d * N)
+        xlb, xub = self._x_bounds
+        ulb, uub = self._u_bounds
+        nx_nodes = N + s.interior * N
+        self._lbx = np.concatenate([np.tile(xlb, nx_nodes), np.tile(ulb, d * N)])
+        self._ubx = np.concatenate([np.tile(xub, nx_nodes), np.tile(uub, d * N)])
+        self.solver = self._make_solver(warm=False)
+
+    def _make_solver(self, *, warm: bool) -> ca.Function:
+        ipopt = self.options.ipopt_options
+        if warm:
+            ipopt.update(
+                {
+                    "warm_start_init_point": "yes",
+                    "mu_init": 1e-9,
+                    "warm_start_bound_push": 1e-9,
+                    "warm_start_mult_bound_push": 1e-9,
+                    "warm_start_slack_bound_push": 1e-9,
+                }
+            )
+        opts: dict[str, Any] = {
+            "expand": self.options.expand,
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": ipopt,
+        }
+        return ca.nlpsol(f"{self.name}_{'warm' if warm else 'nlp'}", "ipopt", self._nlp, opts)
+
+    # ------------------------------------------------------------------ solve
+    @property
+    def variables(self) -> int:
+        """Number of NLP variables."""
+        return self._nw
+
+    @property
+    def constraints(self) -> int:
+        """Number of NLP equality constraints."""
+        return self._ng
+
+    def node_times(self, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Absolute times of the state nodes (N, d+1) and control nodes (N, d)."""
+        h = np.diff(self.mesh)
+        tx = t0 + self.mesh[:-1, None] + h[:, None] * np.concatenate(([0.0], self.scheme.nodes))[None, :]
+        return tx, tx[:, 1:]
+
+    def solve(
+        self,
+        x0: Sequence[float] | np.ndarray,
+        t0: float = 0.0,
+        *,
+        p: Sequence[float] | np.ndarray | None = None,
+        warm_start: bool | None = None,
+        guess: Guess | None = None,
+    ) -> CollocationResult:
+        """Solve from state ``x0`` at time ``t0``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Initial state (an NLP parameter).
+        t0 : float
+            Initial time (an NLP parameter; F and L see t = t0 + τ).
+        p : array_like, shape (np,), optional
+            Extra parameters of F, L and the terminal cost (required iff np > 0).
+        warm_start : bool, optional
+            Start from this problem's previous solution (primal and dual).
+            Default ``options.warm_start``. Ignored when ``guess`` is given.
+        guess : CollocationResult or (x_fn, u_fn), optional
+            Initial guess. A result of this same problem is used exactly
+            (primal and dual); a result of another problem (other mesh or
+            horizon) or a pair of callables of absolute time is sampled at
+            this problem's nodes. Default (no guess, no warm start): x ≡ x0, u ≡ 0.
+
+        Returns
+        -------
+        CollocationResult
+            With ``success=False`` and IPOPT's status if IPOPT did not converge.
+
+        Raises
+        ------
+        ShapeError, ParameterError
+            If x0, t0 or p have the wrong shape or are not finite.
+        """
+        x0 = _vector("x0", x0, self.n)
+        if isinstance(t0, bool) or not isinstance(t0, (int, float, np.integer, np.floating)):
+            raise ParameterError(f"t0 must be a real number; got {t0!r}")
+        t0 = float(t0)
+        if not math.isfinite(t0):
+            raise ParameterError(f"t0 must be finite; got {t0!r}")
+        if self.np and p is None:
+            raise ShapeError(f"p is required: expected a vector of length {self.np}, got None")
+        pv = _vector("p", p if p is not None else [], self.np)
+        warm = self.options.warm_start if warm_start is None else bool(warm_start)
+        args: dict[str, Any] = {
+            "p": np.concatenate([x0, [t0], pv]),
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "lbg": 0.0,
+            "ubg": 0.0,
+        }
+        dual = None
+        if guess is not None:
+            if isinstance(guess, CollocationResult) and guess.get("_owner") is self:
+                args["x0"], dual = guess["_w"], (guess["_lam_x"], guess["_lam_g"])
+            else:
+                args["x0"] = self._sample_guess(guess, t0)
+        elif warm and self._last is not None:
+            args["x0"], dual = self._last["_w"], (self._last["_lam_x"], self._last["_lam_g"])
+        else:
+            args["x0"] = self._pack(np.tile(x0[:, None, None], (1, self.intervals, self.options.degree + 1)),
+                                    np.zeros((self.m, self.intervals, self.options.degree)))
+        solver = self.solver
+        if dual is not None:
+            args["lam_x0"], args["lam_g0"] = dual
+            if self._bounded:
+                if self._warm_solver is None:
+                    self._warm_solver = self._make_solver(warm=True)
+                solver = self._warm_solver
+        t_solve = time.perf_counter()
+        try:
+            sol = solver(**args)
+            stats = solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", -1))
+            w = np.array(sol["x"]).ravel()
+            lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
+            lam_p = np.array(sol["lam_p"]).ravel()
+            value = float(sol["f"])
+            error = ""
+        except RuntimeError as exc:  # evaluation errors inside CasADi/IPOPT: a failed result
+            status, iters, error = "Exception", -1, f": {exc}"
+            w = np.full(self._nw, np.nan)
+            lam_x, lam_g = np.full(self._nw, np.nan), np.full(self._ng, np.nan)
+            lam_p, value = np.full(self.n + 1 + self.np, np.nan), float("nan")
+        solve_time = time.perf_counter() - t_solve
+        success = status in _SUCCESS and bool(np.all(np.isfinite(w)))
+        X, U = self._unpack(w, x0)
+        traj = PolynomialTrajectory(self.scheme, t0, self.mesh, X, U)
+        _, tu = self.node_times(t0)
+        res = CollocationResult(
+            success=success,
+            status=status,
+            message=f"IPOPT returned {status} after {iters} iterations{error}",
+            iterations=iters,
+            value=value,
+            value_gradient=-lam_p[: self.n],
+            x0=x0,
+            t0=t0,
+            p=pv,
+            u0=traj.control(t0),
+            t_mesh=t0 + self.mesh,
+            x_mesh=np.concatenate([x0[:, None], X[:, :, -1] if self.scheme.name == "radau"
+                                   else w[: self._sizes[0]].reshape(self.intervals, self.n).T], axis=1),
+            t_colloc=tu.ravel(),
+            x_colloc=X[:, :, 1:].reshape(self.n, -1),
+            u_colloc=U.reshape(self.m, -1),
+            trajectory=traj,
+            build_time=self.build_time,
+            solve_time=solve_time,
+            warm_started=dual is not None,
+            _w=w,
+            _lam_x=lam_x,
+            _lam_g=lam_g,
+            _owner=self,
+        )
+        if success:
+            self._last = res
+        return res
+
+    # ---------------------------------------------------------- error checks
+    def extended(self) -> CollocationOCP:
+        """The same problem with the horizon doubled (the mesh appended to itself).
+
+        The first half of the mesh is unchanged, so the difference of the two
+        solutions isolates the effect of the horizon. Built once and cached.
+        """
+        if "extended" not in self._derived:
+            mesh = np.concatenate([self.mesh, self.horizon + self.mesh[1:]])
+            self._derived["extended"] = self._like(mesh, "x2T")
+        return self._derived["extended"]
+
+    def refined(self) -> CollocationOCP:
+        """The same problem with every mesh interval bisected. Built once and cached."""
+        if "refined" not in self._derived:
+            mid = 0.5 * (self.mesh[:-1] + self.mesh[1:])
+            mesh = np.sort(np.concatenate([self.mesh, mid]))
+            self._derived["refined"] = self._like(mesh, "h2")
+        return self._derived["refined"]
+
+    def estimate_error(
+        self, result: CollocationResult, *, horizon: bool = True, mesh: bool = True
+    ) -> tuple[ErrorEstimate | None, ErrorEstimate | None]:
+        """Estimate the horizon and mesh errors of ``result`` by two auxiliary solves.
+
+        Solves :meth:`extended` (horizon doubled) and :meth:`refined` (mesh
+        bisected) from the same x0, t0, p, each started from ``result``'s
+        polynomials, and returns the absolute changes of value and u0.
+
+        Returns
+        -------
+        (horizon_error, mesh_error) : tuple of ErrorEstimate or None
+        """
+        out: list[ErrorEstimate | None] = []
+        for flag, make in ((horizon, self.extended), (mesh, self.refined)):
+            if not flag:
+                out.append(None)
+                continue
+            aux_ocp = make()
+            aux = aux_ocp.solve(result.x0, result.t0, p=result.p if self.np else None,
+                                guess=result if result.success else None, warm_start=False)
+            out.append(ErrorEstimate.between(result, aux))
+        return out[0], out[1]
+
+    def _like(self, mesh: np.ndarray, suffix: str) -> CollocationOCP:
+        return CollocationOCP(
+            self.F, self.L, self.n, self.m, self.options, self.terminal_cost,
+            mesh=mesh, x_bounds=self._x_bounds, u_bounds=self._u_bounds, name=f"{self.name}_{suffix}",
+        )
+
+    # --------------------------------------------------------------- packing
+    def _pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Decision vector from node arrays X (n, N, d+1) and U (m, N, d)."""
+        s = self.scheme
+        if s.name == "radau":
+            Xm = X[:, :, -1]
+        else:
+            Xm = np.concatenate([X[:, 1:, 0], (X[:, -1, :] @ s.D)[:, None]], axis=1)
+        Xi = X[:, :, 1 : 1 + s.interior]
+        return np.concatenate([Xm.T.ravel(), Xi.transpose(1, 2, 0).ravel(), U.transpose(1, 2, 0).ravel()])
+
+    def _unpack(self, w: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node arrays X (n, N, d+1) and U (m, N, d) from the decision vector."""
+        n, m, N, d, s = self.n, self.m, self.intervals, self.options.degree, self.scheme
+        a, b, _ = self._sizes
+        Xm = w[:a].reshape(N, n).T
+        Xi = w[a : a + b].reshape(N, s.interior, n).transpose(2, 0, 1)
+        U = w[a + b :].reshape(N, d, m).transpose(2, 0, 1)
+        xa = np.concatenate([x0[:, None], Xm[:, :-1]], axis=1)
+        parts = [xa[:, :, None], Xi] + ([Xm[:, :, None]] if s.name == "radau" else [])
+        return np.concatenate(parts, axis=2), U
+
+    def _sample_guess(self, guess: Guess, t0: float) -> np.ndarray:
+        tx, tu = self.node_times(t0)
+        if isinstance(guess, CollocationResult):
+            fx = lambda t: guess.state(t, extrapolate=True)  # noqa: E731
+            fu = lambda t: guess.control(t, extrapolate=True)  # noqa: E731
+        else:
+            try:
+                fx, fu = guess
+            except (TypeError, ValueError) as exc:
+                raise ShapeError(
+                    "guess must be a CollocationResult or a pair (x_fn, u_fn) of callables; "
+                    f"got {type(guess).__name__}"
+                ) from exc
+        X = np.asarray(fx(tx.ravel()), dtype=float)
+        U = np.asarray(fu(tu.ravel()), dtype=float)
+        if X.shape != (self.n, tx.size):
+            raise ShapeError(
+                f"guess x_fn returned the wrong shape; expected {(self.n, tx.size)}, got {X.shape}"
+            )
+        if U.shape != (self.m, tu.size):
+            raise ShapeError(
+                f"guess u_fn returned the wrong shape; expected {(self.m, tu.size)}, got {U.shape}"
+            )
+        return self._pack(X.reshape(self.n, *tx.shape), U.reshape(self.m, *tu.shape))
+
+    def __repr__(self) -> str:
+        return (
+            f"CollocationOCP(name={self.name!r}, n={self.n}, m={self.m}, np={self.np}, "
+            f"scheme={self.scheme.name!r}, degree={self.options.degree}, intervals={self.intervals}, "
+            f"horizon={self.horizon:g}, variables={self._nw})"
+        )
+
+
+def _check_signature(label: str, fn: object, n: int, m: int, *, rows_out: int) -> int | None:
+    """Check F/L: inputs (x, u, t[, p]); return np (None if there is no p input)."""
+    if not isinstance(fn, ca.Function):
+        raise ShapeError(f"{label} must be a casadi.Function; got {type(fn).__name__}")
+    if fn.n_in() not in (3, 4) or fn.n_out() < 1:
+        raise ShapeError(
+            f"{label} must have inputs (x, u, t) or (x, u, t, p) and at least one output; "
+            f"got {fn.n_in()} inputs and {fn.n_out()} outputs"
+        )
+    expected = [(n, 1), (m, 1), (1, 1)]
+    for i, (what, shape) in enumerate(zip(("x", "u", "t"), expected, strict=True)):
+        got = (fn.size1_in(i), fn.size2_in(i))
+        if got != shape:
+            raise ShapeError(f"{label} input {i} ({what}) has the wrong shape; expected {shape}, got {got}")
+    if (fn.size1_out(0), fn.size2_out(0)) != (rows_out, 1):
+        raise ShapeError(
+            f"{label} output 0 has the wrong shape; expected ({rows_out}, 1), "
+            f"got ({fn.size1_out(0)}, {fn.size2_out(0)})"
+        )
+    if fn.n_in() == 4:
+        if fn.size2_in(3) != 1 and fn.size1_in(3) != 0:
+            raise ShapeError(f"{label} input 3 (p) must be a column vector; got {fn.size_in(3)}")
+        return int(fn.size1_in(3))
+    return None
+
+
+def _check_terminal(fn: object, n: int) -> int | None:
+    if not isinstance(fn, ca.Function):
+        raise ShapeError(f"terminal_cost must be a casadi.Function; got {type(fn).__name__}")
+    if fn.n_in() not in (1, 2, 3) or fn.n_out() < 1:
+        raise ShapeError(
+            f"terminal_cost must have inputs (x), (x, t) or (x, t, p); got {fn.n_in()} inputs"
+        )
+    if (fn.size1_in(0), fn.size2_in(0)) != (n, 1):
+        raise ShapeError(
+            f"terminal_cost input 0 (x) has the wrong shape; expected ({n}, 1), got {fn.size_in(0)}"
+        )
+    if fn.n_in() >= 2 and (fn.size1_in(1), fn.size2_in(1)) != (1, 1):
+        raise ShapeError(f"terminal_cost input 1 (t) must be scalar; got {fn.size_in(1)}")
+    if (fn.size1_out(0), fn.size2_out(0)) != (1, 1):
+        raise ShapeError(f"terminal_cost output must be scalar; got {fn.size_out(0)}")
+    return int(fn.size1_in(2)) if fn.n_in() == 3 else None
+
+
+def _check_mesh(mesh: Sequence[float] | np.ndarray) -> np.ndarray:
+    try:
+        tau = np.asarray(mesh, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"mesh must be a numeric vector of breakpoints; got {mesh!r}") from exc
+    if tau.size < 2 or tau[0] != 0.0 or not np.all(np.isfinite(tau)) or np.any(np.diff(tau) <= 0):
+        raise ParameterError(
+            f"mesh must be finite, strictly increasing breakpoints starting at 0 with at least "
+            f"one interval; got {tau.tolist()[:6]}{'…' if tau.size > 6 else ''}"
+        )
+    return tau
+
+
+def _check_bounds(label: str, bounds: object, size: int) -> tuple[np.ndarray, np.ndarray]:
+    if bounds is None:
+        return np.full(size, -np.inf), np.full(size, np.inf)
+    try:
+        lo, hi = bounds  # type: ignore[misc]
+        lo = np.asarray(lo, dtype=float).reshape(-1)
+        hi = np.asarray(hi, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{label} must be a pair (lower, upper) of vectors of length {size}") from exc
+    for which, v in (("lower", lo), ("upper", hi)):
+        if v.shape != (size,):
+            raise ShapeError(f"{label} {which} bound has the wrong length; expected {size}, got {v.size}")
+        if np.any(np.isnan(v)):
+            raise ParameterError(f"{label} {which} bound contains NaN")
+    if np.any(lo > hi):
+        bad = np.flatnonzero(lo > hi).tolist()
+        raise ParameterError(f"{label}: lower bound exceeds upper bound at indices {bad}")
+    return lo, hi
+
+
+def _vector(name: str, value: object, size: int) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be a numeric vector of length {size}; got {value!r}") from exc
+    if a.shape != (size,):
+        raise ShapeError(f"{name} has the wrong length; expected {size}, got {a.size}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"{name} must be finite; got {a.tolist()}")
+    return a
