@@ -190,7 +190,7 @@ class HelicopterModel:
         where : str
             Name used in the message (e.g. ``"x0"`` or ``"state at t=3.2 s"``).
         """
-        th = np.asarray(Theta, dtype=float).reshape(-1)
+        th = v.vector("Theta", Theta, 3)
         limit = math.pi / 2 - self.singularity_margin
         if not np.isfinite(th).all() or abs(th[1]) >= limit:
             raise SingularAttitudeError(

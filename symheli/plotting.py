@@ -1,0 +1,113 @@
+"""Plots of simulation results: each function takes data and an ``ax`` and returns its artists.
+
+Computing and plotting are separate: these functions only draw arrays that a
+:class:`~symheli.simulation.SimulationResult` (or a report's data) holds.
+:func:`save_simulation_figures` writes the standard set of PNG figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are written to files
+import matplotlib.pyplot as plt
+import numpy as np
+
+__all__ = [
+    "plot_controls",
+    "plot_path_3d",
+    "plot_tracking_errors",
+    "plot_weights",
+    "save_figure",
+    "save_simulation_figures",
+]
+
+
+def _decimate(n: int, max_points: int = 4000) -> slice:
+    return slice(None, None, max(1, n // max_points))
+
+
+def plot_path_3d(ax, rho: np.ndarray, rho_d: np.ndarray) -> list:
+    """Flown path vs reference in 3-D (altitude up: −z of NED)."""
+    s = _decimate(len(rho))
+    a = ax.plot(rho_d[s, 0], rho_d[s, 1], -rho_d[s, 2], "k--", lw=1.0, label="reference")
+    b = ax.plot(rho[s, 0], rho[s, 1], -rho[s, 2], "C0", lw=1.5, label="flown")
+    ax.set_xlabel("x north [m]")
+    ax.set_ylabel("y east [m]")
+    ax.set_zlabel("altitude −z [m]")
+    ax.legend(loc="upper left")
+    return [*a, *b]
+
+
+def plot_tracking_errors(ax, t: np.ndarray, delta1: np.ndarray, e_psi: np.ndarray) -> list:
+    """Position error components and heading error (log scale of magnitudes)."""
+    s = _decimate(len(t))
+    arts = []
+    for i, lab in enumerate(("x", "y", "z")):
+        arts += ax.semilogy(t[s], np.abs(delta1[s, i]) + 1e-16, lw=1.0, label=f"|δ1,{lab}| [m]")
+    arts += ax.semilogy(t[s], np.abs(e_psi[s]) + 1e-16, "k", lw=1.0, label="|ψ_d − ψ| [rad]")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("tracking error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    return arts
+
+
+def plot_controls(axes, t: np.ndarray, u_d: np.ndarray, u_e: np.ndarray) -> list:
+    """Feedforward u_d and critic û_e per channel, on two axes."""
+    s = _decimate(len(t))
+    names = ("u (thrust) [N]", "w1 [N·m]", "w2 [N·m]", "w3 [N·m]")
+    arts = []
+    for i, lab in enumerate(names):
+        arts += axes[0].plot(t[s], u_d[s, i], lw=1.0, label=lab)
+        arts += axes[1].plot(t[s], u_e[s, i], lw=1.0, label=lab)
+    axes[0].set_ylabel("u_d")
+    axes[1].set_ylabel("û_e")
+    axes[1].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+    return arts
+
+
+def plot_weights(ax, t: np.ndarray, weights: np.ndarray) -> list:
+    """Critic weights Γ̂(t), one line per weight."""
+    s = _decimate(len(t))
+    arts = ax.plot(t[s], weights[s], lw=0.8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("Γ̂")
+    ax.grid(True, alpha=0.3)
+    return arts
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Save a figure to PNG atomically and close it."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def save_simulation_figures(result, out_dir: str | Path) -> list[Path]:
+    """Write path.png, errors.png, controls.png and weights.png for a SimulationResult."""
+    out = Path(out_dir)
+    files = []
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    plot_path_3d(ax, result.x[:, 0:3], result.rho_d)
+    ax.set_title(f"{result.scenario.name}: path")
+    files.append(save_figure(fig, out / "path.png"))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    plot_tracking_errors(ax, result.t, result.delta1, result.e_psi)
+    files.append(save_figure(fig, out / "errors.png"))
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    plot_controls(axes, result.t, result.u_d, result.u_e)
+    files.append(save_figure(fig, out / "controls.png"))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    plot_weights(ax, result.t, result.weights)
+    files.append(save_figure(fig, out / "weights.png"))
+    return files

@@ -1,0 +1,226 @@
+"""``simulate(scenario)``: fly the Fig. 2 closed loop with the time loop in CasADi.
+
+The closed loop (plant, kinematic controller, feedforward, SOLA critic with
+its tuning law (24), running cost of (11)) is one named CasADi Function; it is
+integrated with fixed-step RK4 (the Σ switch (25) is discontinuous, see
+docs/critic.md) by :class:`~symheli.integrators.FixedStepSimulator`, which
+runs ``mapaccum`` chunks as compiled C when a compiler is available. The
+diagnostics (e, V_d, u_d, û_e, Ĥ, Ŵ, …) are evaluated afterwards with
+``Function.map`` over the whole trajectory.
+
+A run that produces NaN/Inf or reaches the attitude singularity stops with
+``success = False`` and a message, keeping everything computed before.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .closed_loop import OUTPUT_NAMES, ClosedLoop
+from .integrators import Backend, FixedStepSimulator, rk4_step
+from .io import json_default, write_text
+from .scenario import Scenario, load_scenario
+
+__all__ = ["SimulationResult", "simulate"]
+
+_ARRAYS = (
+    "t",
+    "x",
+    "xc",
+    "weights",
+    "cost",
+    "rho_d",
+    "psi_d",
+    *OUTPUT_NAMES,
+)
+
+
+@dataclass
+class SimulationResult:
+    """Time series of one closed-loop run (every array has len(t) rows).
+
+    Attributes
+    ----------
+    scenario : Scenario
+    t : ndarray (N,)
+    x : ndarray (N, 12)
+        Plant state (ρ, Θ, v, ω).
+    xc : ndarray (N, 2)
+        Thrust dynamic extension (ζ, ζ̇).
+    weights : ndarray (N, L)
+        Critic weights Γ̂(t).
+    cost : ndarray (N,)
+        Accumulated cost ∫₀ᵗ Q(e) + u_eᵀ B_e u_e dτ of (11).
+    rho_d, psi_d : ndarray
+        Reference position (N, 3) and heading (N,).
+    e, V_d, u_d, u_e, U, H_hat, W_hat, sigma, r, delta1, e_psi : ndarray
+        Diagnostics of :data:`~symheli.closed_loop.OUTPUT_NAMES`.
+    success, status, message
+        Outcome; on failure the arrays stop before the failing step.
+    wall_time : float
+        Seconds spent integrating (not part of saved data comparisons).
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    x: np.ndarray
+    xc: np.ndarray
+    weights: np.ndarray
+    cost: np.ndarray
+    rho_d: np.ndarray
+    psi_d: np.ndarray
+    e: np.ndarray
+    V_d: np.ndarray
+    u_d: np.ndarray
+    u_e: np.ndarray
+    U: np.ndarray
+    H_hat: np.ndarray
+    W_hat: np.ndarray
+    sigma: np.ndarray
+    r: np.ndarray
+    delta1: np.ndarray
+    e_psi: np.ndarray
+    success: bool
+    status: str
+    message: str
+    wall_time: float = field(default=0.0, compare=False)
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """True ‖ρ_d − ρ‖ over time [m] (``delta1`` is the measured one)."""
+        return np.linalg.norm(self.rho_d - self.x[:, 0:3], axis=1)
+
+    @property
+    def heading_error(self) -> np.ndarray:
+        """True |wrap(ψ_d − ψ)| over time [rad] (``e_psi`` is the measured one)."""
+        return np.abs(np.angle(np.exp(1j * (self.psi_d - self.x[:, 5]))))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All time series by name."""
+        return {k: getattr(self, k) for k in _ARRAYS}
+
+    def save(self, path: str | Path) -> Path:
+        """Save to ``.npz`` (arrays + metadata) or ``.json``, atomically."""
+        path = Path(path)
+        meta = {
+            "scenario": self.scenario.to_dict(),
+            "success": self.success,
+            "status": self.status,
+            "message": self.message,
+        }
+        if path.suffix == ".json":
+            data = {**meta, **{k: v for k, v in self.arrays().items()}}
+            write_text(path, json.dumps(data, default=json_default) + "\n")
+        elif path.suffix == ".npz":
+            tmp = path.with_name(f".{path.name}.tmp.npz")
+            np.savez_compressed(tmp, meta=json.dumps(meta), **self.arrays())
+            tmp.replace(path)
+        else:
+            raise ValueError(f"path must end in .npz or .json; got {str(path)!r}")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimulationResult:
+        """Load a result saved by :meth:`save`."""
+        path = Path(path)
+        if path.suffix == ".json":
+            data = json.loads(path.read_text())
+            meta = {k: data.pop(k) for k in ("scenario", "success", "status", "message")}
+            arrays = {k: np.asarray(v) for k, v in data.items()}
+        else:
+            with np.load(path) as z:
+                meta = json.loads(str(z["meta"]))
+                arrays = {k: z[k] for k in _ARRAYS}
+        sc = Scenario.from_dict(meta["scenario"])
+        return cls(
+            scenario=sc, success=meta["success"], status=meta["status"], message=meta["message"], **arrays
+        )
+
+
+def simulate(
+    scenario: Scenario | str | Path | None = None,
+    *,
+    backend: Backend = "auto",
+    chunk: int = 5000,
+    closed_loop: ClosedLoop | None = None,
+    critic: bool | None = None,
+) -> SimulationResult:
+    """Fly a scenario's closed loop (Fig. 2).
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path, optional
+        A Scenario, the name of a shipped scenario or a TOML path; default the
+        embedded helix scenario.
+    backend : {"auto", "compiled", "vm"}
+        How the time loop runs (see :class:`~symheli.integrators.FixedStepSimulator`).
+    chunk : int
+        Steps per compiled loop call (NaN/singularity checks between chunks).
+    closed_loop : ClosedLoop, optional
+        Pre-built closed loop of the same scenario (saves building it again).
+    critic : bool, optional
+        Override ``scenario.critic.enabled`` (False: feedforward only, û_e ≡ 0).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if critic is not None and critic != scenario.critic.enabled:
+        import dataclasses
+
+        scenario = scenario.replace(critic=dataclasses.replace(scenario.critic, enabled=bool(critic)))
+        closed_loop = None
+    cl = closed_loop if closed_loop is not None else ClosedLoop(scenario)
+    n = scenario.n_steps
+    step = rk4_step(cl.functions["closed_loop_rhs"], scenario.dt, name="closed_loop_rk4")
+    sim = FixedStepSimulator(step, scenario.dt, chunk=chunk, backend=backend)
+    w = cl.held_inputs(n)
+    s0 = cl.initial_state()
+    limit = np.pi / 2 - scenario.singularity_margin
+
+    def stop(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, str, str]:
+        bad = np.abs(s[:, 4]) >= limit
+        msg = ""
+        if bad.any():
+            i = int(np.argmax(bad))
+            msg = (
+                f"pitch theta={s[i, 4]:.4g} rad reached the singularity margin "
+                f"(|theta| >= {limit:.4g}) at t={t[i]:.4g} s; run stopped"
+            )
+        return bad, "singular", msg
+
+    t0 = time.perf_counter()
+    res = sim.run(s0, 0.0, n, w, stop=stop)
+    wall = time.perf_counter() - t0
+    N = len(res.t)
+    # diagnostics: held input of the step that starts at each stored time
+    w_at = np.vstack([w, w[-1:]])[:N]
+    outs = cl.functions["closed_loop_outputs"].map(N)(res.x.T, res.t[None, :], w_at.T)
+    diag = {}
+    for k, val in zip(OUTPUT_NAMES, outs, strict=True):
+        a = np.array(val).T
+        diag[k] = a[:, 0] if a.shape[1] == 1 else a
+    ev = cl.reference.evaluate(res.t)
+    L = cl.L
+    return SimulationResult(
+        scenario=scenario,
+        t=res.t,
+        x=res.x[:, 0:12],
+        xc=res.x[:, 12:14],
+        weights=res.x[:, 14 : 14 + L],
+        cost=res.x[:, 14 + L],
+        rho_d=ev["rho_d"],
+        psi_d=ev["psi_d"],
+        success=res.success,
+        status=res.status,
+        message=res.message,
+        wall_time=wall,
+        **diag,
+    )
