@@ -1,0 +1,655 @@
+"""The single online approximator (SOLA) adaptive critic, eqs. (18)–(28).
+
+Nodland, Zargarzadeh & Jagannathan approximate the value function of the
+infinite-horizon cost (11) of a control-affine system ẋ = f(x) + g(x) u with a
+single linear-in-the-weights approximator and tune the weights online:
+
+- (18)/(21)  Ŵ(x) = Γ̂ᵀ Φ(x), with ∇Φ the exact L×n Jacobian of Φ (19);
+- (22)       û = −R⁻¹ gᵀ ∇Φᵀ Γ̂ / 2;
+- (23)       Ĥ = Q + Γ̂ᵀ ∇Φ f − Γ̂ᵀ ∇Φ C ∇Φᵀ Γ̂ / 4, with C = g R⁻¹ gᵀ;
+- (24)       Γ̂̇ = −α1 β̂ / (β̂ᵀβ̂ + 1)² · Ĥ + Σ(x, û) · α2/2 · ∇Φ g R⁻¹ gᵀ J1x,
+             with β̂ = ∇Φ f − ∇Φ C ∇Φᵀ Γ̂ / 2 = ∂Ĥ/∂Γ̂;
+- (25)       Σ = 0 if J1xᵀ (f − C ∇Φᵀ Γ̂ / 2) < 0, else 1;
+- (26)       the first term of (24) is the normalised gradient descent on
+             E_HJB = Ĥ² / 2.
+
+Every term is a CasADi SX expression, wrapped in a named ``casadi.Function``
+with inputs named ``x``, ``Gamma`` and ``p`` (the system's exogenous
+parameter, possibly empty). :meth:`Sola.expressions` returns the same terms
+as SX for arbitrary SX arguments, so that a larger closed loop (the
+helicopter, with x = e and p = (X, V_d)) can embed the critic.
+
+:meth:`Sola.learn` integrates the plant under û plus a probing signal
+together with the tuning law (24) with fixed-step RK4 (the time loop runs in
+CasADi or compiled C, see :mod:`symheli.integrators`); a fixed step is used
+because Σ (25) is discontinuous. See ``docs/critic.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from . import _validation as v
+from .basis import paper_basis
+from .errors import ParameterError, ShapeError
+from .integrators import FixedStepSimulator, rk4_step
+from .system import ControlAffine
+
+__all__ = [
+    "DEFAULT_ALPHA1",
+    "DEFAULT_ALPHA2",
+    "DEFAULT_DT",
+    "LearnResult",
+    "SinusoidalProbing",
+    "Sola",
+    "SolaGains",
+    "SolaTerms",
+]
+
+#: Default gain α1 of the normalised gradient term of (24).
+DEFAULT_ALPHA1: float = 100.0
+#: Default gain α2 of the stabilising term of (24).
+DEFAULT_ALPHA2: float = 1.0
+#: Default fixed RK4 step of :meth:`Sola.learn` (seconds).
+DEFAULT_DT: float = 0.005
+
+Backend = Literal["auto", "compiled", "vm"]
+ProbingArg = Callable[[ca.SX], ca.SX] | Literal["default"] | None | bool
+
+
+@dataclass(frozen=True)
+class SolaGains:
+    """Design constants of the tuning law (24) and of the Σ operator (25).
+
+    Parameters
+    ----------
+    alpha1 : float
+        α1 > 0, gain of the normalised gradient descent on E_HJB (26).
+    alpha2 : float
+        α2 > 0, gain of the stabilising term Σ·α2/2·∇Φ g R⁻¹ gᵀ J1x.
+    sigma_smoothing : float or None
+        ``None`` (default): Σ is the exact switch (25). A positive ε replaces
+        it by the logistic ``1/(1 + exp(−s/ε))`` of s = J1xᵀ(f − C∇ΦᵀΓ̂/2),
+        which is smooth and tends to (25) as ε → 0 (an option, not the paper).
+    """
+
+    alpha1: float = DEFAULT_ALPHA1
+    alpha2: float = DEFAULT_ALPHA2
+    sigma_smoothing: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "alpha1", v.positive("alpha1", self.alpha1))
+        object.__setattr__(self, "alpha2", v.positive("alpha2", self.alpha2))
+        if self.sigma_smoothing is not None:
+            object.__setattr__(self, "sigma_smoothing", v.positive("sigma_smoothing", self.sigma_smoothing))
+
+
+@dataclass(frozen=True)
+class SolaTerms:
+    """SX expressions of the SOLA terms for given SX arguments (x, Γ̂, p).
+
+    Attributes
+    ----------
+    phi : casadi.SX
+        Φ(x), (L, 1), eqs. (18)/(21).
+    grad_phi : casadi.SX
+        ∇Φ(x) = ∂Φ/∂x, (L, n), eq. (19).
+    W_hat : casadi.SX
+        Ŵ = Γ̂ᵀ Φ, scalar, eq. (21).
+    u_hat : casadi.SX
+        û = −R⁻¹ gᵀ ∇Φᵀ Γ̂ / 2, (m, 1), eq. (22).
+    H_hat : casadi.SX
+        Approximate Hamiltonian Ĥ, scalar, eq. (23).
+    beta_hat : casadi.SX
+        β̂ = ∇Φ f − ∇Φ C ∇Φᵀ Γ̂ / 2 = ∂Ĥ/∂Γ̂, (L, 1), below eq. (24).
+    J1x : casadi.SX
+        Gradient of the Lyapunov candidate J1, (n, 1) (Lemma 1).
+    Jdot1_hat : casadi.SX
+        s = J1xᵀ (f + g û), scalar, the switching function of (25).
+    sigma : casadi.SX
+        Σ(x, û), scalar, eq. (25) (or its smooth approximation).
+    Gamma_dot : casadi.SX
+        Tuning law Γ̂̇, (L, 1), eq. (24).
+    """
+
+    phi: ca.SX
+    grad_phi: ca.SX
+    W_hat: ca.SX
+    u_hat: ca.SX
+    H_hat: ca.SX
+    beta_hat: ca.SX
+    J1x: ca.SX
+    Jdot1_hat: ca.SX
+    sigma: ca.SX
+    Gamma_dot: ca.SX
+
+
+_TERM_NAMES: tuple[str, ...] = tuple(SolaTerms.__dataclass_fields__)
+
+
+@dataclass(frozen=True)
+class SinusoidalProbing:
+    """Decaying multi-sine probing signal for persistence of excitation.
+
+    Channel j of the m-vector is
+
+        v_j(t) = a · exp(−t/τ) · Σ_k sin(ω_k t + φ_jk) / √K,
+
+    with K frequencies ω_k and phases φ_jk = 2π·frac(0.618·(j+1)·(k+1)), so
+    that channels are not in phase. The signal is smooth in t, so RK4 keeps
+    its order. It is a callable ``t -> SX (m, 1)`` as :meth:`Sola.learn`
+    expects.
+
+    Parameters
+    ----------
+    m : int
+        Number of input channels.
+    amplitude : float
+        a > 0.
+    frequencies : tuple of float
+        Angular frequencies ω_k > 0 in rad/s.
+    decay_time : float or None
+        τ > 0 in seconds; ``None`` means no decay.
+    """
+
+    m: int = 1
+    amplitude: float = 3.0
+    frequencies: tuple[float, ...] = (0.5, 1.1, 2.3, 3.7, 6.1)
+    decay_time: float | None = 100.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.m, bool) or not isinstance(self.m, int) or self.m < 1:
+            raise ParameterError(f"m must be a positive integer; got {self.m!r}")
+        object.__setattr__(self, "amplitude", v.positive("amplitude", self.amplitude))
+        freqs = tuple(self.frequencies)
+        if not freqs:
+            raise ParameterError("frequencies must be a non-empty tuple of positive numbers; got ()")
+        object.__setattr__(
+            self, "frequencies", tuple(v.positive(f"frequencies[{k}]", w) for k, w in enumerate(freqs))
+        )
+        if self.decay_time is not None:
+            object.__setattr__(self, "decay_time", v.positive("decay_time", self.decay_time))
+
+    def __call__(self, t: ca.SX) -> ca.SX:
+        """Probing signal at (symbolic) time ``t``, shape (m, 1)."""
+        K = len(self.frequencies)
+        env = 1.0 if self.decay_time is None else ca.exp(-t / self.decay_time)
+        rows = []
+        for j in range(self.m):
+            s = 0
+            for k, w in enumerate(self.frequencies):
+                phase = 2 * math.pi * ((0.618033988749895 * (j + 1) * (k + 1)) % 1.0)
+                s = s + ca.sin(w * t + phase)
+            rows.append(self.amplitude * env * s / math.sqrt(K))
+        return ca.vertcat(*rows)
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class LearnResult:
+    """Outcome of :meth:`Sola.learn` (arrays are read-only).
+
+    Attributes
+    ----------
+    success : bool
+        True if all steps were taken without a non-finite value or divergence.
+    status : str
+        ``"ok"``, ``"nonfinite"`` or ``"diverged"``.
+    message : str
+        Human-readable description.
+    t : ndarray, shape (N+1,)
+        Times.
+    x : ndarray, shape (N+1, n)
+        Plant states.
+    weights : ndarray, shape (N+1, L)
+        Critic weights Γ̂(t).
+    u_hat : ndarray, shape (N+1, m)
+        Critic control û (22) along the run (without probing).
+    probing : ndarray, shape (N+1, m)
+        Probing signal; the applied input is ``u_hat + probing``.
+    H_hat : ndarray, shape (N+1,)
+        Approximate Hamiltonian (23) along the run.
+    sigma : ndarray, shape (N+1,)
+        Σ (25) along the run.
+    cost : ndarray, shape (N+1,)
+        Accumulated cost ∫₀ᵗ Q(x) + uᵀ R u dτ of the applied input u.
+    dt : float
+        Step size.
+    """
+
+    success: bool
+    status: str
+    message: str
+    t: np.ndarray
+    x: np.ndarray
+    weights: np.ndarray
+    u_hat: np.ndarray
+    probing: np.ndarray
+    H_hat: np.ndarray
+    sigma: np.ndarray
+    cost: np.ndarray
+    dt: float
+
+    @property
+    def final_weights(self) -> np.ndarray:
+        """Γ̂ at the last stored time."""
+        return self.weights[-1]
+
+
+class Sola:
+    """SOLA adaptive critic of a control-affine system, eqs. (18)–(26).
+
+    Parameters
+    ----------
+    system : ControlAffine
+        ẋ = f(x, p) + g(x, p) u with running cost Q(x, p) + uᵀ R u (11).
+    basis : casadi.SX or callable, optional
+        Basis Φ(x) (18): an SX column expression of ``system.x`` only, or a
+        callable ``x -> SX`` (called with ``system.x``). Every entry must
+        depend on x, Φ(0) = 0 must hold and the entries must be linearly
+        independent (checked numerically). Default :func:`~symheli.basis.paper_basis`.
+    alpha1, alpha2 : float
+        Gains of the tuning law (24), both > 0 (defaults
+        :data:`DEFAULT_ALPHA1`, :data:`DEFAULT_ALPHA2`).
+    J1 : casadi.SX, optional
+        Lyapunov candidate J1(x) of Lemma 1, a scalar SX expression of
+        ``system.x`` with ∇J1(0) = 0. Default ½ xᵀx (so J1x = x), DESIGN item 7.
+    sigma_smoothing : float, optional
+        Width ε of a logistic approximation of Σ; default ``None`` (exact (25)).
+    name : str, optional
+        Prefix of the Function names (C symbols); default ``"<system.name>_sola"``.
+
+    Attributes
+    ----------
+    phi, grad_phi, W_hat, H_hat, beta_hat, u_hat, sigma, Gamma_dot : casadi.Function
+        Named Functions of the terms (see :class:`SolaTerms`); ``phi`` and
+        ``grad_phi`` take ``x``; ``W_hat`` takes ``(x, Gamma)``; the others
+        take ``(x, Gamma, p)``. Each has one output named like the attribute.
+    closed_loop : casadi.Function
+        ``(x, Gamma, p, v) -> (xdot, Gamma_dot, r)``: the plant under
+        u = û + v, the tuning law, and the running cost r = Q + uᵀRu.
+    terms : casadi.Function
+        ``(x, Gamma, p) ->`` all fields of :class:`SolaTerms`.
+    gains : SolaGains
+    L, n, m, np : int
+        Number of basis functions, states, inputs, parameters.
+
+    Raises
+    ------
+    TypeError
+        If ``system`` is not a :class:`~symheli.system.ControlAffine`.
+    ShapeError
+        If the basis or J1 has the wrong shape or depends on foreign symbols.
+    ParameterError
+        If a gain is not positive, Φ(0) ≠ 0, ∇J1(0) ≠ 0 or the basis is
+        linearly dependent.
+    """
+
+    def __init__(
+        self,
+        system: ControlAffine,
+        basis: ca.SX | Callable[[ca.SX], ca.SX] | None = None,
+        alpha1: float = DEFAULT_ALPHA1,
+        alpha2: float = DEFAULT_ALPHA2,
+        J1: ca.SX | None = None,
+        *,
+        sigma_smoothing: float | None = None,
+        name: str | None = None,
+    ) -> None:
+        if not isinstance(system, ControlAffine):
+            raise TypeError(f"system must be a ControlAffine; got {type(system).__name__}")
+        self.system = system
+        self.gains = SolaGains(alpha1=alpha1, alpha2=alpha2, sigma_smoothing=sigma_smoothing)
+        self.name = name if name is not None else f"{system.name}_sola"
+        x, p = system.x, system.p
+        self.n, self.m, self.np = system.n, system.m, system.np
+
+        phi = _check_basis(basis, x)
+        self.L = phi.numel()
+        J1x = _check_J1(J1, x)
+
+        Gamma = ca.SX.sym("Gamma", self.L)
+        self._Gamma = Gamma
+        t = _terms(system, phi, J1x, Gamma, self.gains)
+        self._terms_sx = t
+        nm = self.name
+        self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
+        self.grad_phi = ca.Function(f"{nm}_grad_phi", [x], [t.grad_phi], ["x"], ["grad_phi"])
+        self.W_hat = ca.Function(f"{nm}_W_hat", [x, Gamma], [t.W_hat], ["x", "Gamma"], ["W_hat"])
+        ins, in_names = [x, Gamma, p], ["x", "Gamma", "p"]
+        for label in ("H_hat", "beta_hat", "u_hat", "sigma", "Gamma_dot", "J1x", "Jdot1_hat"):
+            setattr(self, label, ca.Function(f"{nm}_{label}", ins, [getattr(t, label)], in_names, [label]))
+        self.terms = ca.Function(
+            f"{nm}_terms", ins, [getattr(t, k) for k in _TERM_NAMES], in_names, list(_TERM_NAMES)
+        )
+        vp = ca.SX.sym("v", self.m)
+        u = t.u_hat + vp
+        xdot = system.f + system.g @ u
+        r = system.Q + u.T @ ca.DM(system.R) @ u
+        self.closed_loop = ca.Function(
+            f"{nm}_closed_loop",
+            [x, Gamma, p, vp],
+            [xdot, t.Gamma_dot, r],
+            ["x", "Gamma", "p", "v"],
+            ["xdot", "Gamma_dot", "r"],
+        )
+        self._sim_cache: dict[tuple, tuple[object, FixedStepSimulator, Callable[[int], ca.Function]]] = {}
+
+    # ------------------------------------------------------------------ symbolic
+    def expressions(self, x: ca.SX, Gamma: ca.SX, p: ca.SX | None = None) -> SolaTerms:
+        """All SOLA terms as SX expressions of the given SX arguments.
+
+        Parameters
+        ----------
+        x : casadi.SX
+            State (the helicopter loop passes the error e), shape (n, 1).
+        Gamma : casadi.SX
+            Critic weights Γ̂, shape (L, 1).
+        p : casadi.SX, optional
+            Exogenous parameter, shape (np, 1); may be omitted if np == 0.
+
+        Returns
+        -------
+        SolaTerms
+            Φ, ∇Φ, Ŵ, û, Ĥ, β̂, J1x, J̇1 estimate, Σ and Γ̂̇ (eqs. 18–25).
+        """
+        if p is None:
+            if self.np:
+                raise ShapeError(f"p is required: the system has np={self.np} exogenous parameters")
+            p = ca.SX(0, 1)
+        for label, val, size in (("x", x, self.n), ("Gamma", Gamma, self.L), ("p", p, self.np)):
+            shape = getattr(val, "shape", None)
+            if shape != (size, 1) and not (size == 0 and shape is not None and 0 in shape):
+                raise ShapeError(f"{label} has the wrong shape; expected ({size}, 1), got {shape}")
+        out = self.terms(x, Gamma, p)
+        return SolaTerms(*out)
+
+    # ------------------------------------------------------------------ learning
+    def learn(
+        self,
+        x0: np.ndarray,
+        duration: float,
+        dt: float = DEFAULT_DT,
+        probing: ProbingArg = "default",
+        weights0: np.ndarray | None = None,
+        backend: Backend = "auto",
+        *,
+        p: np.ndarray | None = None,
+        chunk: int = 2000,
+        divergence_bound: float = 1e6,
+    ) -> LearnResult:
+        """Learn the critic online: integrate the plant and the tuning law (24).
+
+        The augmented state z = (x, Γ̂, J) obeys
+
+            ẋ = f + g (û + v(t)),   Γ̂̇ = (24),   J̇ = Q + uᵀ R u,  u = û + v(t),
+
+        integrated with fixed-step RK4 (Σ (25) is discontinuous, so adaptive
+        steps collapse at the switching surface) in a CasADi ``mapaccum`` loop
+        (compiled C when available). û, Ĥ and Σ along the run are evaluated
+        with ``Function.map``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Initial plant state.
+        duration : float
+            Simulated time > 0; must be an integer multiple of ``dt``.
+        dt : float
+            RK4 step > 0 (default :data:`DEFAULT_DT` = 5 ms).
+        probing : "default", callable, None or False
+            Probing signal v(t) added to û for persistence of excitation.
+            ``"default"``: :class:`SinusoidalProbing` ``(m=system.m)``
+            (amplitude 3, five sines, decaying with τ = 100 s). A callable
+            ``t -> SX`` of shape (m, 1) depending only on t. ``None``/``False``:
+            no probing.
+        weights0 : array_like, shape (L,), optional
+            Initial weights Γ̂(0); default zeros.
+        backend : {"auto", "compiled", "vm"}
+            Time-loop backend (see :class:`~symheli.integrators.FixedStepSimulator`).
+        p : array_like, shape (np,), optional
+            Constant exogenous parameter; required iff the system has one.
+        chunk : int
+            Steps per compiled loop call (states are checked between chunks).
+        divergence_bound : float
+            The run stops with status ``"diverged"`` when |x| or |Γ̂| exceeds it.
+
+        Returns
+        -------
+        LearnResult
+        """
+        n, L, m = self.n, self.L, self.m
+        x0 = v.vector("x0", x0, n)
+        duration = v.positive("duration", duration)
+        dt = v.positive("dt", dt)
+        if dt > duration:
+            raise ParameterError(f"dt must not exceed duration; got dt={dt!r} > duration={duration!r}")
+        n_steps = round(duration / dt)
+        if abs(n_steps * dt - duration) > 1e-9 * duration:
+            raise ParameterError(
+                f"duration must be an integer multiple of dt; got duration={duration!r}, dt={dt!r} "
+                f"(ratio {duration / dt:.6g})"
+            )
+        G0 = np.zeros(L) if weights0 is None else v.vector("weights0", weights0, L)
+        if self.np:
+            if p is None:
+                raise ParameterError(
+                    f"p is required: the system has np={self.np} exogenous parameters; learn() "
+                    "needs them as a constant vector"
+                )
+            pv = v.vector("p", p, self.np)
+        else:
+            if p is not None and np.asarray(p).size:
+                raise ShapeError(f"p has the wrong length; expected 0, got {np.asarray(p).size}")
+            pv = np.zeros(0)
+        if backend not in ("auto", "compiled", "vm"):
+            raise ParameterError(f"backend must be one of 'auto', 'compiled', 'vm'; got {backend!r}")
+        if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+            raise ParameterError(f"chunk must be a positive integer; got {chunk!r}")
+        bound = v.positive("divergence_bound", divergence_bound)
+
+        probe_key, probe_fun = self._probing_function(probing)
+        sim, diag = self._simulator(dt, probe_key, probe_fun, backend, chunk)
+
+        def stop(_t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, str, str]:
+            big = np.abs(z[:, : n + L]) > bound
+            mask = big.any(axis=1)
+            msg = ""
+            if mask.any():
+                i = int(np.argmax(mask))
+                msg = f"diverged: |x| or |Gamma| exceeded divergence_bound={bound:g} at t={_t[i]:.6g}"
+            return mask, "diverged", msg
+
+        z0 = np.concatenate([x0, G0, [0.0]])
+        w = np.broadcast_to(pv, (n_steps, self.np)) if self.np else None
+        res = sim.run(z0, 0.0, n_steps, w=w, stop=stop)
+        xs, Gs, J = res.x[:, :n], res.x[:, n : n + L], res.x[:, n + L]
+        N = res.t.size
+        u_hat, H_hat, sig, vv = diag(N)(xs.T, Gs.T, pv[:, None], res.t[None, :])
+        return LearnResult(
+            success=res.success,
+            status=res.status,
+            message=res.message,
+            t=_readonly(res.t),
+            x=_readonly(xs),
+            weights=_readonly(Gs),
+            u_hat=_readonly(np.array(u_hat).T.reshape(N, m)),
+            probing=_readonly(np.array(vv).T.reshape(N, m)),
+            H_hat=_readonly(np.array(H_hat).reshape(N)),
+            sigma=_readonly(np.array(sig).reshape(N)),
+            cost=_readonly(J),
+            dt=dt,
+        )
+
+    def _probing_function(self, probing: ProbingArg) -> tuple[object, ca.Function]:
+        t = ca.SX.sym("t")
+        if probing is None or probing is False:
+            return ("none",), ca.Function("probing", [t], [ca.SX.zeros(self.m)], ["t"], ["v"])
+        if isinstance(probing, str) and probing == "default":
+            probing = SinusoidalProbing(m=self.m)
+        if probing is True or not callable(probing):
+            raise ParameterError(
+                f"probing must be 'default', a callable t -> SX of shape ({self.m}, 1), None or False; "
+                f"got {probing!r}"
+            )
+        expr = ca.SX(probing(t))
+        if expr.shape != (self.m, 1):
+            raise ShapeError(f"probing(t) has the wrong shape; expected ({self.m}, 1), got {expr.shape}")
+        foreign = [s.name() for s in ca.symvar(expr) if not ca.is_equal(s, t)]
+        if foreign:
+            raise ShapeError(f"probing(t) may depend only on t; it depends on {foreign}")
+        key = probing if isinstance(probing, SinusoidalProbing) else ("callable", id(probing), probing)
+        return key, ca.Function("probing", [t], [expr], ["t"], ["v"])
+
+    def _simulator(
+        self, dt: float, probe_key: object, probe_fun: ca.Function, backend: Backend, chunk: int
+    ) -> tuple[FixedStepSimulator, Callable[[int], ca.Function]]:
+        key = (dt, probe_key, backend, chunk)
+        if key not in self._sim_cache:
+            n, L = self.n, self.L
+            z = ca.SX.sym("z", n + L + 1)
+            t = ca.SX.sym("t")
+            p = ca.SX.sym("p", self.np)
+            xdot, Gdot, r = self.closed_loop(z[:n], z[n : n + L], p, probe_fun(t))
+            rhs = ca.Function(
+                f"{self.name}_learn_rhs", [z, t, p], [ca.vertcat(xdot, Gdot, r)], ["x", "t", "w"], ["xdot"]
+            )
+            step = rk4_step(rhs, dt, name=f"{self.name}_learn_step")
+            sim = FixedStepSimulator(step, dt, chunk=chunk, backend=backend)
+            xs = ca.SX.sym("x", n)
+            G = ca.SX.sym("Gamma", L)
+            terms = self.expressions(xs, G, p)
+            diag = ca.Function(
+                f"{self.name}_learn_diagnostics",
+                [xs, G, p, t],
+                [terms.u_hat, terms.H_hat, terms.sigma, probe_fun(t)],
+                ["x", "Gamma", "p", "t"],
+                ["u_hat", "H_hat", "sigma", "v"],
+            )
+            mapped: dict[int, ca.Function] = {}
+
+            def diag_map(N: int, diag: ca.Function = diag, mapped: dict = mapped) -> ca.Function:
+                if N not in mapped:
+                    mapped.clear()  # keep one mapped size (runs usually repeat the same length)
+                    mapped[N] = diag.map(N)
+                return mapped[N]
+
+            # the key holds a reference to a user callable so its id stays unique
+            self._sim_cache[key] = (probe_key, sim, diag_map)
+        _, sim, diag_map = self._sim_cache[key]
+        return sim, diag_map
+
+    def __repr__(self) -> str:
+        g = self.gains
+        return (
+            f"Sola(system={self.system.name!r}, L={self.L}, alpha1={g.alpha1:g}, alpha2={g.alpha2:g}, "
+            f"sigma_smoothing={g.sigma_smoothing!r})"
+        )
+
+
+# ---------------------------------------------------------------------- private
+def _foreign_symbols(expr: ca.SX, x: ca.SX) -> list[str]:
+    xs = [x[i] for i in range(x.numel())]
+    return [s.name() for s in ca.symvar(expr) if not any(ca.is_equal(s, xi) for xi in xs)]
+
+
+def _check_basis(basis: ca.SX | Callable[[ca.SX], ca.SX] | None, x: ca.SX) -> ca.SX:
+    if basis is None:
+        basis = paper_basis
+    if callable(basis) and not isinstance(basis, ca.SX):
+        basis = basis(x)
+    if isinstance(basis, (ca.MX, ca.DM)) or not isinstance(basis, (ca.SX, np.ndarray, list, float, int)):
+        raise ShapeError(f"basis must be an SX column expression of system.x; got {type(basis).__name__}")
+    phi = ca.SX(basis)
+    if not phi.is_column() or phi.numel() == 0:
+        raise ShapeError(f"basis must be a non-empty SX column vector (L, 1); got shape {phi.shape}")
+    foreign = _foreign_symbols(phi, x)
+    if foreign:
+        raise ShapeError(f"basis depends on symbols {foreign} that are not in system.x")
+    const = [k for k in range(phi.numel()) if not ca.depends_on(phi[k], x)]
+    if const:
+        raise ShapeError(
+            f"basis entries {const} do not depend on system.x (a basis must be an expression of the "
+            "system's state symbol)"
+        )
+    fun = ca.Function("phi", [x], [phi])
+    phi0 = np.array(fun(np.zeros(x.numel()))).reshape(-1)
+    bad = np.flatnonzero(~(np.abs(phi0) <= 1e-12))
+    if bad.size:
+        raise ParameterError(
+            f"basis must satisfy Phi(0) = 0 (eq. 18); entries {bad.tolist()} are "
+            f"{phi0[bad].tolist()} at x = 0"
+        )
+    L = phi.numel()
+    rng = np.random.default_rng(12345)
+    pts = rng.uniform(-2.0, 2.0, size=(x.numel(), max(4 * L, 64)))
+    M = np.array(fun.map(pts.shape[1])(pts)).T
+    if np.all(np.isfinite(M)):
+        s = np.linalg.svd(M, compute_uv=False)
+        rank = int(np.sum(s > 1e-10 * s[0]))
+        if rank < L:
+            raise ParameterError(
+                f"basis entries must be linearly independent (eq. 18); numerical rank {rank} < L = {L} "
+                "on random sample points in [-2, 2]^n"
+            )
+    return phi
+
+
+def _check_J1(J1: ca.SX | None, x: ca.SX) -> ca.SX:
+    if J1 is None:
+        return ca.SX(x)
+    J1 = ca.SX(J1)
+    if J1.shape != (1, 1):
+        raise ShapeError(f"J1 must be a scalar SX expression of system.x; expected (1, 1), got {J1.shape}")
+    foreign = _foreign_symbols(J1, x)
+    if foreign:
+        raise ShapeError(f"J1 depends on symbols {foreign} that are not in system.x")
+    J1x = ca.gradient(J1, x)
+    g0 = np.array(ca.Function("J1x", [x], [J1x])(np.zeros(x.numel()))).reshape(-1)
+    if not np.all(np.abs(g0) <= 1e-12):
+        raise ParameterError(
+            f"J1 must have a minimum at x = 0 (Lemma 1), so grad J1(0) = 0; got {g0.tolist()}"
+        )
+    return J1x
+
+
+def _terms(system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: SolaGains) -> SolaTerms:
+    """Build eqs. (18)–(25) on the system's own symbols."""
+    x, f, g = system.x, system.f, system.g
+    Rinv = ca.DM(system.R_inv)
+    dphi = ca.jacobian(phi, x)  # ∇Φ, L×n (19)
+    C = g @ Rinv @ g.T  # C = g R⁻¹ gᵀ (20)
+    Wx = dphi.T @ Gamma  # ∇Φᵀ Γ̂, the critic's value gradient (19)
+    u_hat = -0.5 * Rinv @ g.T @ Wx  # (22)
+    H_hat = system.Q + Gamma.T @ dphi @ f - 0.25 * Wx.T @ C @ Wx  # (23)
+    beta = dphi @ f - 0.5 * dphi @ C @ Wx  # β̂ = ∂Ĥ/∂Γ̂
+    s = J1x.T @ (f - 0.5 * C @ Wx)  # J1xᵀ ė under û (25)
+    if gains.sigma_smoothing is None:
+        sigma = ca.if_else(s < 0, 0, 1)
+    else:
+        sigma = 0.5 * (1 + ca.tanh(s / (2 * gains.sigma_smoothing)))  # logistic 1/(1+e^{-s/ε})
+    rho = beta.T @ beta + 1
+    Gamma_dot = -gains.alpha1 * beta / rho**2 * H_hat + sigma * gains.alpha2 / 2 * dphi @ C @ J1x  # (24)
+    return SolaTerms(
+        phi=phi,
+        grad_phi=dphi,
+        W_hat=Gamma.T @ phi,
+        u_hat=u_hat,
+        H_hat=H_hat,
+        beta_hat=beta,
+        J1x=J1x,
+        Jdot1_hat=s,
+        sigma=sigma,
+        Gamma_dot=Gamma_dot,
+    )
