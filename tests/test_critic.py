@@ -423,3 +423,13 @@ def test_learn_refuses_bad_input() -> None:
         sola.learn([1.0, 2.0], 1.0, probing="loud")  # type: ignore[arg-type]
     with pytest.raises(ParameterError, match="amplitude must be positive"):
         SinusoidalProbing(amplitude=0.0)
+
+
+def test_benchmark_quick_smoke(capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks.bench_critic import bench_critic, main
+
+    assert main(["--quick"]) == 0
+    assert "steps/s" in capsys.readouterr().out
+    r = bench_critic(duration=0.5, repeats=1)
+    assert r["steps"] == 100 and "vm" in r["backends"]
+    assert r["backends"]["vm"]["steps_per_s"] > 0
