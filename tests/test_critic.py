@@ -433,3 +433,22 @@ def test_benchmark_quick_smoke(capsys: pytest.CaptureFixture[str]) -> None:
     r = bench_critic(duration=0.5, repeats=1)
     assert r["steps"] == 100 and "vm" in r["backends"]
     assert r["backends"]["vm"]["steps_per_s"] > 0
+
+
+def test_lemma1_candidate_matters_on_a_non_normal_problem() -> None:
+    """Seed 6: A − BK is Hurwitz but not J1-decreasing for J1 = |x|²/2, so Σ = 1 at the true
+    weights somewhere and Γ* is not an equilibrium of (24); with J1 = xᵀPx (Lemma 1 holds,
+    J̇1 = −xᵀ(Q + PBR⁻¹BᵀP)x < 0) learning converges to the Riccati weights."""
+    system, A, B, P = lq_problem(6)
+    Acl = A - B @ B.T @ P
+    lam, vec = np.linalg.eigh(Acl + Acl.T)
+    assert lam.max() > 0  # x = vec[:, -1] has xᵀ A_cl x > 0
+    truth = quadratic_truth(P)
+    default = Sola(system, quadratic_basis)
+    assert float(default.sigma(vec[:, -1], truth, [])) == 1.0
+    x = system.x
+    lyap = Sola(system, quadratic_basis, J1=x.T @ ca.DM(P) @ x)
+    assert float(lyap.sigma(vec[:, -1], truth, [])) == 0.0
+    res = lyap.learn(0.5 * np.ones(3), 400.0)
+    assert res.success, res.message
+    assert np.abs(res.final_weights - truth).max() / np.abs(truth).max() < 1e-2
