@@ -273,7 +273,7 @@ def test_learn_converges_on_closed_form_problem() -> None:
     np.testing.assert_allclose(res.final_weights, VL_TRUE_QUADRATIC, atol=1e-2)
     pts = _random_points(2, 100, seed=9, scale=1.0)
     u = np.array(sola.u_hat.map(100)(pts, res.final_weights, np.zeros((0, 1)))).reshape(-1)
-    np.testing.assert_allclose(u, vl_u_star(pts.T), atol=3e-2)
+    np.testing.assert_allclose(u, vl_u_star(pts.T), atol=1e-6)
 
 
 def test_learn_matches_riccati_on_linear_quadratic_problem() -> None:
