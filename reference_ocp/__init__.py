@@ -1,1 +1,46 @@
-"""reference_ocp — direct-collocation ground truth for the infinite-horizon cost (11)."""
+"""reference_ocp — direct-collocation ground truth for the infinite-horizon cost (11).
+
+Public API
+----------
+- :func:`solve_infinite_horizon`, :class:`InfiniteHorizonOCP`: V*(x0), u*(x0)
+  of a :class:`symheli.ControlAffine` with estimated horizon and mesh errors.
+- :class:`CollocationOCP`: the generic transcription of ẋ = F(x, u, t[, p])
+  with running cost L(x, u, t[, p]) and an optional terminal cost (x0, t0 and
+  p are NLP parameters; repeated solves reuse one IPOPT solver and warm-start).
+- :class:`CollocationOptions`: frozen, validated transcription/IPOPT settings.
+- :func:`check_stabilizable`, :func:`require_stabilizable`: the PBH
+  well-posedness test naming the non-stabilisable directions.
+"""
+
+from .collocation import CollocationOCP, Guess
+from .infinite_horizon import (
+    DEFAULT_INFINITE_HORIZON_OPTIONS,
+    HORIZON_DECAY_FACTOR,
+    InfiniteHorizonOCP,
+    solve_infinite_horizon,
+)
+from .options import SCHEMES, CollocationOptions, graded_mesh
+from .result import CollocationResult, ErrorEstimate, InfiniteHorizonResult, PolynomialTrajectory
+from .scheme import CollocationScheme, lagrange_basis
+from .wellposed import StabilizabilityResult, check_stabilizable, require_stabilizable
+
+__all__ = [
+    "DEFAULT_INFINITE_HORIZON_OPTIONS",
+    "HORIZON_DECAY_FACTOR",
+    "SCHEMES",
+    "CollocationOCP",
+    "CollocationOptions",
+    "CollocationResult",
+    "CollocationScheme",
+    "ErrorEstimate",
+    "Guess",
+    "InfiniteHorizonOCP",
+    "InfiniteHorizonResult",
+    "PolynomialTrajectory",
+    "StabilizabilityResult",
+    "check_stabilizable",
+    "graded_mesh",
+    "lagrange_basis",
+    "require_stabilizable",
+    "solve_infinite_horizon",
+]

@@ -445,6 +445,8 @@ class CollocationOCP:
                 ) from exc
         X = np.asarray(fx(tx.ravel()), dtype=float)
         U = np.asarray(fu(tu.ravel()), dtype=float)
+        X = X.reshape(1, -1) if self.n == 1 and X.ndim == 1 else X  # scalar systems may return (K,)
+        U = U.reshape(1, -1) if self.m == 1 and U.ndim == 1 else U
         if X.shape != (self.n, tx.size):
             raise ShapeError(
                 f"guess x_fn returned the wrong shape; expected {(self.n, tx.size)}, got {X.shape}"
