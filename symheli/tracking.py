@@ -260,9 +260,15 @@ class TrackingController:
 
     # ----------------------------------------------------------------- numeric
     def initial_extension(self, t0: float) -> np.ndarray:
-        """Thrust extension (ζ, ζ̇) at t0 matching the reference's thrust, ζ = m‖ḡe3 − ρ̈_d(t0)‖."""
-        att = self.reference.flat_attitude(np.array([t0]), self.model.params.gravity)
-        return np.array([self.model.params.mass * float(att["thrust_per_mass"][0]), 0.0])
+        """Thrust extension (ζ, ζ̇) at t0 matching the reference's thrust and its rate.
+
+        ζ = m‖a‖ and ζ̇ = m d‖a‖/dt = −m aᵀρ⃛_d/‖a‖ with a = ḡe3 − ρ̈_d(t0).
+        """
+        p = self.model.params
+        ev = self.reference.evaluate(np.array([t0]))
+        a = p.gravity * np.array([0.0, 0.0, 1.0]) - ev["rho_d_ddot"][0]
+        nrm = float(np.linalg.norm(a))
+        return np.array([p.mass * nrm, -p.mass * float(a @ ev["rho_d_dddot"][0]) / nrm])
 
     def state_on_reference(self, t0: float) -> np.ndarray:
         """Plant state (12) on the reference at t0: position, flat attitude, velocities.
