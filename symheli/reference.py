@@ -233,15 +233,23 @@ class Reference:
                 f"reference {self.name!r}: non-finite required attitude at t={times[i]:.4g} s"
             )
         bad_thrust = (att["bz"] <= math.cos(limit)) | (att["thrust_per_mass"] <= 1e-9)
-        for label, ang in (("roll phi", att["phi"]), ("pitch theta", att["theta"])):
-            bad = (np.abs(ang) >= limit) | bad_thrust
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise SingularAttitudeError(
-                    f"reference {self.name!r} requires {label} = {ang[i]:.4g} rad "
-                    f"(|angle| >= pi/2 - {margin:g} = {limit:.4g}) at t = {times[i]:.4g} s; "
-                    "slow it down or reduce its accelerations"
+        bad_any = (np.abs(att["phi"]) >= limit) | (np.abs(att["theta"]) >= limit) | bad_thrust
+        if bad_any.any():
+            i = int(np.argmax(bad_any))  # the first time, whichever angle
+            phi, theta = float(att["phi"][i]), float(att["theta"][i])
+            if max(abs(phi), abs(theta)) >= limit:
+                label, ang = ("pitch theta", theta) if abs(theta) >= abs(phi) else ("roll phi", phi)
+                what = f"{label} = {ang:.4g} rad (|angle| >= pi/2 - {margin:g} = {limit:.4g})"
+            else:
+                tilt = math.acos(float(np.clip(att["bz"][i], -1.0, 1.0)))
+                what = (
+                    f"a thrust tilt of {tilt:.4g} rad from vertical (roll phi = {phi:.4g}, "
+                    f"pitch theta = {theta:.4g} rad; limit pi/2 - {margin:g} = {limit:.4g})"
                 )
+            raise SingularAttitudeError(
+                f"reference {self.name!r} requires {what} at t = {times[i]:.4g} s; "
+                "slow it down or reduce its accelerations"
+            )
 
 
 def _vec3(name: str, value: Sequence[float]) -> tuple[float, float, float]:
