@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validation as v
-from .errors import ParameterError, SingularAttitudeError
+from .errors import ParameterError, ShapeError, SingularAttitudeError
 from .params import HeliParams
 from .rotations import euler_rate_matrix, rotation_matrix
 
@@ -190,7 +190,9 @@ class HelicopterModel:
         where : str
             Name used in the message (e.g. ``"x0"`` or ``"state at t=3.2 s"``).
         """
-        th = v.vector("Theta", Theta, 3)
+        th = np.asarray(Theta, dtype=float).reshape(-1)
+        if th.shape != (3,):
+            raise ShapeError(f"Theta must have 3 entries (phi, theta, psi); got {th.shape[0]}")
         limit = math.pi / 2 - self.singularity_margin
         if not np.isfinite(th).all() or abs(th[1]) >= limit:
             raise SingularAttitudeError(
