@@ -1,0 +1,384 @@
+"""The helicopter reference problem: cost (11) over the whole closed loop, u_e free.
+
+DESIGN item 8: the isolated error system (10), ė = f_e(e) + g u_e, is not
+stabilisable (at hover A = 0 and rank [B, AB, …] = 4 < 6: the lateral body
+velocity errors e_vx, e_vy cannot be moved by u_e), so the infinite-horizon
+cost with Q(e) > 0 diverges on it. The paper's loop works because the
+backstepping feedforward steers the attitude. The reference problem is
+therefore posed on the closed loop of plant + kinematic controller +
+feedforward u_d (state xa = (x, ζ, ζ̇) ∈ R¹⁴), with u_e the free input::
+
+    W*(xa0, t0) = min ∫_{t0}^{t0+T} Q(e(xa, t)) + u_eᵀ B_e u_e dt,
+    ẋa = F(xa, u_e, t)      (``ClosedLoop.functions['tracking_rhs']``)
+
+The closed loop with u_e ≡ 0 is exponentially stable, so the tail beyond a
+long horizon T is negligible; its size is *measured* by doubling T, and the
+discretisation error by bisecting every mesh interval
+(:meth:`HelicopterOCP.solve` with ``estimate_error=True``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from symheli.closed_loop import ClosedLoop, helicopter_error_system
+from symheli.errors import ParameterError, ShapeError
+from symheli.integrators import FixedStepSimulator, rk4_step
+from symheli.scenario import Scenario, load_scenario
+
+from .collocation import CollocationOCP
+from .options import CollocationOptions
+from .result import CollocationResult
+from .wellposed import StabilizabilityResult, check_stabilizable
+
+__all__ = [
+    "DEFAULT_HELICOPTER_OPTIONS",
+    "ERROR_NAMES",
+    "HelicopterOCP",
+    "RolloutResult",
+    "isolated_error_system_check",
+]
+
+ERROR_NAMES = ("e_vx", "e_vy", "e_vz", "e_wx", "e_wy", "e_wz")
+"""Names of the components of e = V − V_d (9)."""
+
+XA_NAMES = (
+    "x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "wx", "wy", "wz", "zeta", "zeta_dot",
+)  # fmt: skip
+
+DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
+    scheme="radau", degree=3, intervals=100, horizon=20.0, grading=10.0, tol=1e-10
+)
+"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10.
+
+Measured on the default helix from its initial state: horizon error (T → 2T)
+≈ 3e-11 and mesh error (bisection) ≈ 4e-8 on a value of 0.24 (see docs/reference_ocp.md)."""
+
+
+def isolated_error_system_check(
+    closed_loop: ClosedLoop, X: np.ndarray | None = None, V_d: np.ndarray | None = None
+) -> StabilizabilityResult:
+    """PBH test of the isolated error system (10) linearised at e = 0, u_e = 0.
+
+    At hover (the default X = 0, V_d = 0) this finds the two directions the
+    paper's (10) cannot stabilise, e_vx and e_vy, which is why the reference
+    problem is posed on the closed loop instead (DESIGN item 8).
+    """
+    sys_e = helicopter_error_system(
+        closed_loop.model, closed_loop.scenario.critic.Q, closed_loop.scenario.critic.B_e
+    )
+    X = np.zeros(6) if X is None else np.asarray(X, dtype=float).reshape(6)
+    V_d = np.zeros(6) if V_d is None else np.asarray(V_d, dtype=float).reshape(6)
+    A, B, _ = sys_e.linearize(p=np.concatenate([X, V_d]))
+    return check_stabilizable(A, B, names=ERROR_NAMES)
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Cost of a given feedback u_e = π(xa, t) over the OCP's horizon (fixed-step RK4).
+
+    Attributes
+    ----------
+    value : float
+        ∫_{t0}^{t0+T} Q(e) + u_eᵀ B_e u_e dt along the closed loop.
+    u0 : ndarray (4,)
+        π(xa0, t0).
+    t, xa, u_e, e : ndarray
+        The trajectory on the RK4 grid.
+    success, status, message
+        Outcome of the integration.
+    """
+
+    value: float
+    u0: np.ndarray
+    t: np.ndarray
+    xa: np.ndarray
+    u_e: np.ndarray
+    e: np.ndarray
+    success: bool
+    status: str
+    message: str
+
+
+class HelicopterOCP:
+    """Reference optimal-control problem (11) of a scenario's closed loop.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or None
+        Scenario (or shipped name / TOML path); default the helix scenario.
+    options : CollocationOptions, optional
+        Transcription; default :data:`DEFAULT_HELICOPTER_OPTIONS`.
+    closed_loop : ClosedLoop, optional
+        Pre-built closed loop of the same scenario.
+    rollout_dt : float
+        Step of the fixed-step RK4 rollouts of given policies (baselines).
+
+    Notes
+    -----
+    The NLP is built once (``build_time``); every :meth:`solve` reuses the
+    IPOPT solver with xa0 and t0 as parameters and warm-starts from the
+    previous solution by default.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str | None = None,
+        options: CollocationOptions | None = None,
+        *,
+        closed_loop: ClosedLoop | None = None,
+        rollout_dt: float = 1e-3,
+    ) -> None:
+        if closed_loop is not None:
+            self.closed_loop = closed_loop
+            self.scenario = closed_loop.scenario
+        else:
+            self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+            self.closed_loop = ClosedLoop(self.scenario)
+        self.options = DEFAULT_HELICOPTER_OPTIONS if options is None else options
+        if not isinstance(self.options, CollocationOptions):
+            raise ParameterError(f"options must be a CollocationOptions; got {type(self.options).__name__}")
+        if self.options.horizon is None:
+            raise ParameterError("options.horizon must be set for the helicopter problem (e.g. 20.0 s)")
+        if not (isinstance(rollout_dt, float) and 0 < rollout_dt <= 0.05):
+            raise ParameterError(f"rollout_dt must be a float in (0, 0.05]; got {rollout_dt!r}")
+        self.rollout_dt = rollout_dt
+        fns = self.closed_loop.functions
+        self.F, self.L = fns["tracking_rhs"], fns["tracking_cost"]
+        t_start = time.perf_counter()
+        self.ocp = CollocationOCP(self.F, self.L, 14, 4, self.options, name="heli_ocp")
+        self.build_time = time.perf_counter() - t_start
+        self._rollouts: dict[str, FixedStepSimulator] = {}
+
+    @property
+    def horizon(self) -> float:
+        """Horizon T [s]."""
+        return float(self.options.horizon)
+
+    # ------------------------------------------------------------------ solves
+    def check_state(self, xa0: np.ndarray) -> np.ndarray:
+        """Validate a closed-loop state xa = (x, ζ, ζ̇) (14 finite numbers, ζ > 0, |θ| below the margin)."""
+        xa0 = np.asarray(xa0, dtype=float).reshape(-1)
+        if xa0.shape != (14,):
+            raise ShapeError(f"xa0 must have 14 entries (x (12), zeta, zeta_dot); got {xa0.shape[0]}")
+        if not np.isfinite(xa0).all():
+            raise ParameterError(f"xa0 must be finite; got {xa0.tolist()}")
+        if xa0[12] <= 0:
+            raise ParameterError(f"xa0: thrust state zeta must be > 0; got {xa0[12]!r}")
+        self.closed_loop.model.check_attitude(xa0[3:6], where="xa0")
+        return xa0
+
+    def solve(
+        self,
+        xa0: np.ndarray,
+        t0: float = 0.0,
+        *,
+        warm_start: bool | None = None,
+        guess: CollocationResult | None = None,
+        estimate_error: bool = False,
+    ) -> CollocationResult:
+        """Solve W*(xa0, t0); optionally estimate the horizon and mesh errors.
+
+        Returns
+        -------
+        CollocationResult
+            With, in addition, ``e0`` (the error e at t0), ``horizon_error`` and
+            ``mesh_error`` (:class:`~reference_ocp.result.ErrorEstimate` or None)
+            and ``value_error`` (their sum, NaN if not estimated).
+        """
+        xa0 = self.check_state(xa0)
+        res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
+        res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
+        he = me = None
+        if estimate_error and res.success:
+            he, me = self.ocp.estimate_error(res)
+        res["horizon_error"], res["mesh_error"] = he, me
+        res["value_error"] = (
+            he.value + me.value if (he is not None and me is not None) else float("nan")
+        )
+        res["u0_error"] = he.u0 + me.u0 if (he is not None and me is not None) else float("nan")
+        return res
+
+    def tracking_error(self, result: CollocationResult, t: np.ndarray) -> np.ndarray:
+        """e(t) = V − V_d along a solution, at absolute times ``t`` (shape (len(t), 6))."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        xa = np.atleast_2d(result.state(t))
+        xa = xa if xa.shape[0] == 14 else xa.T
+        e = self.closed_loop.functions["tracking_error"].map(len(t))(xa, t[None, :])
+        return np.array(e).T
+
+    # ---------------------------------------------------------------- baselines
+    def rollout(
+        self,
+        xa0: np.ndarray,
+        t0: float = 0.0,
+        *,
+        policy: str = "zero",
+        gain: np.ndarray | None = None,
+        weights: np.ndarray | None = None,
+        horizon: float | None = None,
+    ) -> RolloutResult:
+        """Cost of a fixed feedback over the horizon, by fixed-step RK4 (loop in CasADi).
+
+        Parameters
+        ----------
+        policy : {"zero", "linear", "sola"}
+            ``"zero"``: u_e ≡ 0 (feedforward only); ``"linear"``: u_e =
+            −K (xa − xa_ref(t)) with ``gain`` K (4×14) in heading-frame
+            coordinates (see :meth:`lqr_gain`); ``"sola"``: the critic's û_e
+            with frozen ``weights`` Γ̂ (no learning, no probing).
+        horizon : float, optional
+            Default: the OCP's horizon.
+        """
+        xa0 = self.check_state(xa0)
+        T = self.horizon if horizon is None else float(horizon)
+        dt = self.rollout_dt
+        n = round(T / dt)
+        L = self.closed_loop.L
+        if policy == "zero":
+            par = np.zeros(0)
+        elif policy == "linear":
+            K = np.asarray(gain, dtype=float)
+            if K.shape != (4, 14):
+                raise ShapeError(f"gain must be 4x14; got {K.shape}")
+            par = K.reshape(-1, order="F")
+        elif policy == "sola":
+            par = np.asarray(weights, dtype=float).reshape(-1)
+            if par.shape != (L,):
+                raise ShapeError(f"weights must have {L} entries; got {par.shape}")
+        else:
+            raise ParameterError(f"policy must be 'zero', 'linear' or 'sola'; got {policy!r}")
+        sim, pol = self._rollout_simulator(policy, par.size)
+        z0 = np.concatenate([xa0, [0.0]])
+        w = np.broadcast_to(par, (n, par.size))
+        res = sim.run(z0, float(t0), n, w)
+        N = len(res.t)
+        xa = res.x[:, :14]
+        u = np.array(pol.map(N)(xa.T, res.t[None, :], np.broadcast_to(par, (N, par.size)).T)).T
+        e = np.array(self.closed_loop.functions["tracking_error"].map(N)(xa.T, res.t[None, :])).T
+        return RolloutResult(
+            value=float(res.x[-1, 14]),
+            u0=u[0].copy(),
+            t=res.t,
+            xa=xa,
+            u_e=u,
+            e=e,
+            success=res.success,
+            status=res.status,
+            message=res.message,
+        )
+
+    def _policy(self, policy: str, npar: int) -> ca.Function:
+        xa = ca.SX.sym("xa", 14)
+        t = ca.SX.sym("t")
+        par = ca.SX.sym("par", npar)
+        if policy == "zero":
+            u = ca.SX.zeros(4)
+        elif policy == "linear":
+            K = ca.reshape(par, 4, 14)
+            u = -K @ self._heading_frame_error(xa, t)
+        else:
+            cl = self.closed_loop
+            ctl = cl.controller.expressions(xa[0:12], xa[12:14], t)
+            e = xa[6:12] - ctl["V_d"]
+            terms = cl.critic.expressions(e, par, ca.vertcat(xa[0:6], ctl["V_d"]))
+            u = terms.u_hat
+        return ca.Function(f"policy_{policy}", [xa, t, par], [u], ["xa", "t", "par"], ["u_e"])
+
+    def _rollout_simulator(self, policy: str, npar: int) -> tuple[FixedStepSimulator, ca.Function]:
+        key = f"{policy}:{npar}"
+        if key not in self._rollouts:
+            pol = self._policy(policy, npar)
+            z = ca.SX.sym("z", 15)
+            t = ca.SX.sym("t")
+            par = ca.SX.sym("par", npar)
+            u = pol(z[:14], t, par)
+            rhs = ca.Function(
+                f"rollout_{policy}", [z, t, par], [ca.vertcat(self.F(z[:14], u, t), self.L(z[:14], u, t))]
+            )
+            step = rk4_step(rhs, self.rollout_dt, name=f"rollout_{policy}_rk4")
+            self._rollouts[key] = (FixedStepSimulator(step, self.rollout_dt, chunk=5000), pol)
+        return self._rollouts[key]
+
+    # --------------------------------------------------------------------- LQR
+    def reference_state(self, t: float) -> np.ndarray:
+        """Closed-loop state on the reference at time t (zero tracking error)."""
+        c = self.closed_loop.controller
+        return np.concatenate([c.state_on_reference(t), c.initial_extension(t)])
+
+    def _heading_frame_error(self, xa: ca.SX, t: ca.SX) -> ca.SX:
+        """xa − xa_ref(t) with the position error rotated into the reference heading frame."""
+        ref = self.closed_loop.reference.function(t)
+        psi = ref[5]
+        c, s = ca.cos(psi), ca.sin(psi)
+        Rz_T = ca.vertcat(ca.horzcat(c, s, 0), ca.horzcat(-s, c, 0), ca.horzcat(0, 0, 1))
+        xr = self._reference_state_expr(t)
+        d = xa - xr
+        dpsi = ca.atan2(ca.sin(d[5]), ca.cos(d[5]))
+        return ca.vertcat(Rz_T @ d[0:3], d[3:5], dpsi, d[6:14])
+
+    def _reference_state_expr(self, t: ca.SX) -> ca.SX:
+        """Symbolic xa_ref(t): position, flat attitude, body velocities, ω_d, ζ = m‖ḡe3 − ρ̈_d‖, ζ̇."""
+        cl = self.closed_loop
+        m, g0 = cl.model.params.mass, cl.model.params.gravity
+        ref = cl.reference.function(t)
+        rd, rd1, rd2, rd3 = ref[0], ref[1], ref[2], ref[3]
+        psi = ref[5]
+        a = g0 * ca.DM([0, 0, 1]) - rd2
+        nrm = ca.norm_2(a)
+        b3 = a / nrm
+        c, s = ca.cos(psi), ca.sin(psi)
+        bx = c * b3[0] + s * b3[1]
+        by = -s * b3[0] + c * b3[1]
+        phi = -ca.asin(by)
+        th = ca.atan2(bx, b3[2])
+        Theta = ca.vertcat(phi, th, psi)
+        from symheli.rotations import euler_rate_matrix, rotation_matrix
+
+        R = rotation_matrix(Theta)
+        vel = R.T @ rd1
+        Theta_dot = ca.jacobian(Theta, t)
+        om = ca.solve(euler_rate_matrix(Theta), Theta_dot)
+        zeta = m * nrm
+        zeta_dot = ca.jacobian(zeta, t)
+        _ = rd3
+        return ca.vertcat(rd, Theta, vel, om, zeta, zeta_dot)
+
+    def lqr_gain(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """LQR gain of the closed loop linearised on the reference at time t.
+
+        Linearisation of ẋa = F(xa, u_e, t) in heading-frame error coordinates
+        δ = xa − xa_ref(t) at δ = 0, u_e = 0 (A = ∂F/∂xa, B = ∂F/∂u_e, by CasADi),
+        with the quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa)
+        and B_e, solved with scipy's CARE. Returns (K, P).
+        """
+        xa = ca.SX.sym("xa", 14)
+        u = ca.SX.sym("u", 4)
+        ts = ca.SX.sym("t")
+        d = self._heading_frame_error(xa, ts)
+        Jd = ca.jacobian(d, xa)  # δ = D(xa − xr): A_δ = D A D⁻¹
+        f = ca.Function(
+            "lin",
+            [xa, u, ts],
+            [
+                ca.jacobian(self.F(xa, u, ts), xa),
+                ca.jacobian(self.F(xa, u, ts), u),
+                ca.jacobian(self.closed_loop.functions["tracking_error"](xa, ts), xa),
+                Jd,
+            ],
+        )
+        xr = np.array(ca.Function("xr", [ts], [self._reference_state_expr(ts)])(t)).reshape(-1)
+        A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
+        Dinv = np.linalg.inv(D)
+        A_d = D @ A @ Dinv
+        B_d = D @ B
+        Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
+        R = np.diag(self.scenario.critic.B_e)
+        P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
+        K = np.linalg.solve(R, B_d.T @ P)
+        return K, P
