@@ -19,13 +19,14 @@ from .infinite_horizon import (
     InfiniteHorizonOCP,
     solve_infinite_horizon,
 )
-from .options import SCHEMES, CollocationOptions, graded_mesh
+from .options import EXPAND_MODES, SCHEMES, CollocationOptions, graded_mesh
 from .result import CollocationResult, ErrorEstimate, InfiniteHorizonResult, PolynomialTrajectory
 from .scheme import CollocationScheme, lagrange_basis
 from .wellposed import StabilizabilityResult, check_stabilizable, require_stabilizable
 
 __all__ = [
     "DEFAULT_INFINITE_HORIZON_OPTIONS",
+    "EXPAND_MODES",
     "HORIZON_DECAY_FACTOR",
     "SCHEMES",
     "CollocationOCP",

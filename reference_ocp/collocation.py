@@ -179,7 +179,8 @@ class CollocationOCP:
         tau = ca.DM(self.mesh[:-1]).T
         h = ca.DM(np.diff(self.mesh)).T
         xa = ca.horzcat(x0, Xm[:, : N - 1])
-        defect, cont, cost = self.interval.map(N)(xa, Xi, Xm, U, t0 + tau, h, p)
+        interval = self.interval.expand() if self.options.expand == "interval" else self.interval
+        defect, cont, cost = interval.map(N)(xa, Xi, Xm, U, t0 + tau, h, p)
         J = ca.sum2(cost)
         if self.terminal_cost is not None:
             targs = [Xm[:, N - 1], t0 + self.horizon, p][: self.terminal_cost.n_in()]
@@ -210,7 +211,7 @@ class CollocationOCP:
                 }
             )
         opts: dict[str, Any] = {
-            "expand": self.options.expand,
+            "expand": self.options.expand == "nlp",
             "print_time": False,
             "error_on_fail": False,
             "ipopt": ipopt,

@@ -19,10 +19,13 @@ import numpy as np
 
 from symheli.errors import ParameterError
 
-__all__ = ["SCHEMES", "CollocationOptions"]
+__all__ = ["EXPAND_MODES", "SCHEMES", "CollocationOptions", "graded_mesh"]
 
 #: Collocation schemes understood by :class:`~reference_ocp.collocation.CollocationOCP`.
 SCHEMES: tuple[str, ...] = ("radau", "legendre")
+
+#: How much of the NLP is expanded from MX to SX (see :class:`CollocationOptions`).
+EXPAND_MODES: tuple[str, ...] = ("nlp", "interval", "none")
 
 _MAX_DEGREE = 9
 # IPOPT options that have a dedicated field; passing them through ``ipopt`` would
@@ -66,9 +69,15 @@ class CollocationOptions:
     warm_start : bool
         Start each solve after the first from the previous solution of the
         same problem (primal and dual), unless the call says otherwise.
-    expand : bool
-        Expand the mapped MX graph to SX before handing it to IPOPT (faster
-        evaluation; the default).
+    expand : {'nlp', 'interval', 'none'}
+        ``'nlp'`` (default): expand the whole mapped NLP to SX before IPOPT
+        derives the Jacobian and Hessian — fastest per iteration, but the
+        build time grows like N·n² and more (measured: 8 states, 160
+        intervals, degree 5: 3.2 s build, 0.14 s solve). ``'interval'``:
+        expand only the interval Function and keep the ``map`` in MX — builds
+        ~10× faster, each iteration ~2–3× slower (same problem: 0.26 s build,
+        0.36 s solve). ``'none'``: pure MX (for F, L that cannot be expanded,
+        e.g. external or compiled Functions).
     ipopt : mapping
         Further IPOPT options passed verbatim, e.g. ``{"linear_solver": "ma57"}``.
         Options with a dedicated field (``tol``, ``max_iter``,
@@ -92,7 +101,7 @@ class CollocationOptions:
     max_iter: int = 3000
     print_level: int = 0
     warm_start: bool = True
-    expand: bool = True
+    expand: str = "nlp"
     ipopt: Any = field(default=())
 
     def __post_init__(self) -> None:
@@ -111,7 +120,9 @@ class CollocationOptions:
         object.__setattr__(self, "tol", _real("tol", self.tol, positive=True))
         object.__setattr__(self, "max_iter", _integer("max_iter", self.max_iter, 0, None))
         object.__setattr__(self, "print_level", _integer("print_level", self.print_level, 0, 12))
-        for name in ("warm_start", "expand"):
+        if self.expand not in EXPAND_MODES:
+            raise ParameterError(f"expand must be one of {list(EXPAND_MODES)}; got {self.expand!r}")
+        for name in ("warm_start",):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be a bool; got {getattr(self, name)!r}")
         object.__setattr__(self, "ipopt", _ipopt_pairs(self.ipopt))

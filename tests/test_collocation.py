@@ -71,6 +71,7 @@ def test_options_defaults_and_ipopt_merge():
         ("max_iter", -1),
         ("print_level", 13),
         ("warm_start", 1),
+        ("expand", True),
         ("ipopt", {"tol": 1e-3}),
         ("ipopt", {3: 1}),
     ],
@@ -174,7 +175,8 @@ def test_time_and_parameters_enter_as_nlp_parameters():
     x, u, t, p = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("t"), ca.SX.sym("p")
     F = ca.Function("F", [x, u, t, p], [p * x + u])
     L = ca.Function("L", [x, u, t, p], [ca.exp(-delta * t) * (x**2 + u**2)])
-    Phi = ca.Function("Phi", [x, t, p], [ca.exp(-delta * t) * x**2 * (p - delta / 2 + ca.sqrt((p - delta / 2) ** 2 + 1))])
+    Pd = p - delta / 2 + ca.sqrt((p - delta / 2) ** 2 + 1)  # discounted Riccati root
+    Phi = ca.Function("Phi", [x, t, p], [ca.exp(-delta * t) * Pd * x**2])
     ocp = CollocationOCP(F, L, 1, 1, CollocationOptions(intervals=40, horizon=8.0, grading=10.0), Phi)
     for a in (0.5, -0.2):
         r0 = ocp.solve([1.0], 0.0, p=[a])
