@@ -280,3 +280,12 @@ def test_extended_and_refined_meshes():
     he, me = ocp.estimate_error(res)
     assert he.success and me.success
     assert me.value == pytest.approx(abs(ref.solve([1.0]).value - res.value), abs=1e-13)
+
+
+def test_benchmark_quick_mode_runs(capsys):
+    from benchmarks.bench_ocp_scaling import main, run
+
+    assert main(["--quick"]) == 0
+    assert "build" in capsys.readouterr().out
+    out = run(intervals=(8, 16), degrees=(2,), expand=("interval",), repeats=1, k=2)
+    assert all(r["success"] for r in out["rows"]) and "interval/degree2" in out["fits"]
