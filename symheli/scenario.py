@@ -36,6 +36,7 @@ __all__ = [
     "CriticSettings",
     "DisturbanceSettings",
     "ReferenceSpec",
+    "ReportSettings",
     "Scenario",
     "available_scenarios",
     "load_scenario",
@@ -72,6 +73,9 @@ class ReferenceSpec:
                 f"reference.kind must be one of {sorted(_REFERENCE_KINDS)}; got {self.kind!r}"
             )
         object.__setattr__(self, "options", dict(self.options))
+        private = [k for k in self.options if str(k).startswith("_")]
+        if private:
+            raise ScenarioError(f"reference ({self.kind}): unknown key {private[0]!r}")
         self.build()  # validate the options now
 
     def build(self) -> Reference:
@@ -191,6 +195,51 @@ class DisturbanceSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReportSettings:
+    """Settings of the optimality-gap report (``symheli report``) and its reference OCPs.
+
+    Parameters
+    ----------
+    samples : int
+        Number K ≥ 1 of sample times t_k = k·duration/K, k = 0 … K−1.
+    horizon : float
+        Horizon T [s] of the reference problem (a long horizon stands in for ∞;
+        its error is measured by doubling it).
+    intervals : int
+        Mesh intervals of the collocation (graded toward t0).
+    degree : int
+        Radau IIA collocation degree.
+    grading : float
+        Ratio last/first interval length, ≥ 1.
+    error_samples : str
+        Where the reference's horizon and mesh errors are estimated:
+        ``"first"`` (sample 0, the largest errors), ``"all"`` or ``"none"``.
+    """
+
+    samples: int = 8
+    horizon: float = 20.0
+    intervals: int = 100
+    degree: int = 3
+    grading: float = 10.0
+    error_samples: str = "first"
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "intervals", "degree"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
+                raise ParameterError(f"{name} must be a positive integer; got {val!r}")
+        if self.degree > 9:
+            raise ParameterError(f"degree must be <= 9; got {self.degree!r}")
+        object.__setattr__(self, "horizon", v.positive("horizon", self.horizon))
+        g = v.positive("grading", self.grading)
+        if g < 1:
+            raise ParameterError(f"grading must be >= 1; got {self.grading!r}")
+        object.__setattr__(self, "grading", g)
+        if self.error_samples not in ("first", "all", "none"):
+            raise ParameterError(f"error_samples must be 'first', 'all' or 'none'; got {self.error_samples!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     """One closed-loop run of the helicopter (Fig. 2).
 
@@ -214,6 +263,8 @@ class Scenario:
         SOLA critic settings.
     disturbance : DisturbanceSettings
         Disturbance and noise bounds.
+    report : ReportSettings
+        Sampling and reference-OCP settings of the optimality-gap report.
     initial_offset : tuple of 12 float
         x(0) − x_ref(0): offset of (ρ, Θ, v, ω) from the state on the reference.
     singularity_margin : float
@@ -229,6 +280,7 @@ class Scenario:
     gains: TrackingGains = field(default_factory=TrackingGains)
     critic: CriticSettings = field(default_factory=CriticSettings)
     disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
+    report: ReportSettings = field(default_factory=ReportSettings)
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
 
@@ -248,6 +300,7 @@ class Scenario:
             ("gains", TrackingGains),
             ("critic", CriticSettings),
             ("disturbance", DisturbanceSettings),
+            ("report", ReportSettings),
         ):
             if not isinstance(getattr(self, name), typ):
                 raise ScenarioError(
@@ -289,6 +342,7 @@ class Scenario:
             "disturbance": {
                 f.name: getattr(self.disturbance, f.name) for f in dataclasses.fields(self.disturbance)
             },
+            "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
         }
 
     @classmethod
@@ -307,6 +361,7 @@ class Scenario:
             "gains": TrackingGains,
             "critic": CriticSettings,
             "disturbance": DisturbanceSettings,
+            "report": ReportSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}
