@@ -237,9 +237,11 @@ class Reference:
         if bad_any.any():
             i = int(np.argmax(bad_any))  # the first time, whichever angle
             phi, theta = float(att["phi"][i]), float(att["theta"][i])
-            if max(abs(phi), abs(theta)) >= limit:
+            if max(abs(phi), abs(theta)) >= limit and att["thrust_per_mass"][i] > 1e-9:
                 label, ang = ("pitch theta", theta) if abs(theta) >= abs(phi) else ("roll phi", phi)
                 what = f"{label} = {ang:.4g} rad (|angle| >= pi/2 - {margin:g} = {limit:.4g})"
+            elif att["thrust_per_mass"][i] <= 1e-9:
+                what = "zero thrust (free fall, the attitude is undetermined)"
             else:
                 tilt = math.acos(float(np.clip(att["bz"][i], -1.0, 1.0)))
                 what = (
