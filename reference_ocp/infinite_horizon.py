@@ -289,7 +289,7 @@ def solve_infinite_horizon(
     >>> import casadi as ca, numpy as np, symheli
     >>> from reference_ocp import solve_infinite_horizon
     >>> x = ca.SX.sym("x", 1)
-    >>> sys = symheli.ControlAffine(x, -x + x**3 * 0, ca.SX(1), x**2, [[1.0]])
+    >>> sys = symheli.ControlAffine(x, -x, ca.SX(1), x**2, [[1.0]])
     >>> res = solve_infinite_horizon(sys, [1.0], estimate_error=False)
     >>> bool(res.success), round(res.value, 10)  # V = (√2 − 1) x0²
     (True, 0.4142135624)
