@@ -88,6 +88,109 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0 if res.success else 1
 
 
+def _progress(k: int, total: int, message: str) -> None:
+    width = 30
+    filled = round(width * k / total)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {k}/{total} {message:<40}")
+    if k == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    import time
+
+    from .report import write_report
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("reports") / sc.name
+    t0 = time.perf_counter()
+    path = write_report(
+        sc, out, samples=args.samples, seed=args.seed, progress=None if args.quiet else _progress
+    )
+    print(f"{sc.name}: report written to {path}/report.md in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _cmd_ocp(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from reference_ocp.helicopter import HelicopterOCP
+
+    from .io import atomic_directory, write_json
+    from .plotting import plt, save_figure
+    from .scenario import load_scenario
+    from .simulation import simulate
+
+    sc = load_scenario(args.scenario)
+    if args.time > sc.duration:
+        raise ValueError_(
+            f"--time must be within the scenario's duration [0, {sc.duration:g}] s; got {args.time:g}"
+        )
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_ocp"
+    from .io import check_writable
+
+    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
+    ocp = HelicopterOCP(sc)
+    if args.time > 0:
+        sim = simulate(sc.replace(duration=max(args.time, sc.dt)))
+        xa0 = np.concatenate([sim.x[-1], sim.xc[-1]])
+        t0 = float(sim.t[-1])
+    else:
+        xa0, t0 = ocp.closed_loop.initial_state()[:14], 0.0
+    res = ocp.solve(xa0, t0, estimate_error=True)
+    tt = np.linspace(t0, t0 + ocp.horizon, 1001)
+    with atomic_directory(out) as tmp:
+        data = {
+            "scenario": sc.to_dict(),
+            "t0": t0,
+            "xa0": xa0,
+            "success": bool(res.success),
+            "status": str(res.status),
+            "message": str(res.message),
+            "iterations": int(res.iterations),
+            "value": float(res.value),
+            "u0": np.asarray(res.u0),
+            "e0": res.e0,
+            "horizon_error": res.horizon_error.as_dict() if res.horizon_error else None,
+            "mesh_error": res.mesh_error.as_dict() if res.mesh_error else None,
+            "solve_time": float(res.solve_time),
+            "build_time": float(res.build_time),
+        }
+        write_json(tmp / "ocp.json", data)
+        if res.success:
+            e = ocp.tracking_error(res, tt)
+            u = np.atleast_2d(res.control(tt)).T
+            xa = np.atleast_2d(res.state(tt)).T
+            np.savez_compressed(tmp / "trajectory.npz", t=tt, xa=xa, u_e=u, e=e, meta=json.dumps({"t0": t0}))
+            fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+            axes[0].plot(tt, e)
+            axes[0].set_ylabel("e = V − V_d")
+            axes[0].legend(["e_vx", "e_vy", "e_vz", "e_wx", "e_wy", "e_wz"], fontsize=7)
+            axes[1].plot(tt, u)
+            axes[1].set_ylabel("u_e*(t)")
+            axes[1].legend(["thrust", "w1", "w2", "w3"], fontsize=7)
+            axes[1].set_xlabel("t [s]")
+            for ax in axes:
+                ax.grid(True, alpha=0.3)
+            save_figure(fig, tmp / "ocp.png")
+    err = data["horizon_error"], data["mesh_error"]
+    print(
+        f"{sc.name} OCP from t={t0:g} s: {res.status}, W* = {res.value:.10g}, u_e*(t0) = "
+        f"{np.array2string(np.asarray(res.u0), precision=6)}, {res.iterations} iterations; "
+        f"error estimates: horizon {err[0]['value'] if err[0] else float('nan'):.2g}, "
+        f"mesh {err[1]['value'] if err[1] else float('nan'):.2g}; wrote {out}/"
+    )
+    return 0 if res.success else 1
+
+
+class ValueError_(ValueError):
+    """A bad command-line value."""
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="symheli",
@@ -107,6 +210,20 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--no-plots", action="store_true", help="skip the figures")
     s.add_argument("--no-critic", action="store_true", help="feedforward only (û_e ≡ 0)")
     s.set_defaults(func=_cmd_simulate)
+
+    s = sub.add_parser("report", help="the optimality-gap report (main job)")
+    s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    s.add_argument("--out", default=None, help="output directory (default: reports/<scenario>)")
+    s.add_argument("--samples", type=_positive_int, default=None, help="number K of sample times")
+    s.add_argument("--seed", type=_nonneg_int, default=None, help="seed of noise and disturbances")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_report)
+
+    s = sub.add_parser("ocp", help="solve the helicopter reference OCP (11) from a scenario state")
+    s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    s.add_argument("--time", type=_nonneg_float, default=0.0, help="solve from the state at this time [s]")
+    s.add_argument("--out", default=None, help="output directory (default: runs/<scenario>_ocp)")
+    s.set_defaults(func=_cmd_ocp)
 
     for name, register in _EXTRA_COMMANDS.items():
         register(sub, name)
@@ -131,6 +248,7 @@ def _known_errors() -> tuple[type[BaseException], ...]:
         CompilerUnavailableError,
         FileNotFoundError,
         PermissionError,
+        ValueError_,
     )
 
 

@@ -1,0 +1,377 @@
+"""The optimality-gap report: ``symheli report`` (the main job).
+
+:func:`write_report` runs :func:`reference_ocp.gap.compute_gap` and writes,
+atomically (the folder appears only when complete), to ``reports/<scenario>/``:
+
+* ``report.md`` — scenario, settings, tables, figures, the reference's own
+  error bars and a plain statement of what the numbers mean;
+* ``data.json`` — every number of the tables (schema version inside, no timings);
+* ``timings.json`` — wall times (kept apart so that data.json is reproducible);
+* PNG figures: path, tracking errors, weights Γ̂(t), û_e vs u_e* per channel,
+  ε_u(t_k), W* vs Ŵ, cost comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import __version__
+from .io import atomic_directory, check_writable, json_default, write_json, write_text
+from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
+from .scenario import Scenario, load_scenario
+
+__all__ = ["DATA_SCHEMA", "validate_data", "write_report"]
+
+DATA_SCHEMA = {
+    "schema_version": str,
+    "scenario": dict,
+    "flight": dict,
+    "reference_ocp": dict,
+    "samples": list,
+    "statistics": dict,
+}
+"""Top-level keys of data.json and their types (see :func:`validate_data`)."""
+
+_SAMPLE_KEYS = {"k": int, "t": float, "success": bool, "status": str, "u_hat": list, "W_hat": float}
+_SAMPLE_OK_KEYS = {
+    "W_star": float,
+    "u_star": list,
+    "eps_u": float,
+    "eps_u_channels": list,
+    "value_gap": float,
+}
+
+
+def validate_data(data: dict) -> None:
+    """Check a data.json document against the schema; raise ValueError naming the first problem."""
+    for key, typ in DATA_SCHEMA.items():
+        if key not in data:
+            raise ValueError(f"data.json: missing key {key!r}")
+        if not isinstance(data[key], typ):
+            raise ValueError(f"data.json: {key!r} must be {typ.__name__}; got {type(data[key]).__name__}")
+    for s in data["samples"]:
+        keys = dict(_SAMPLE_KEYS, **(_SAMPLE_OK_KEYS if s.get("success") else {}))
+        for key, typ in keys.items():
+            if key not in s:
+                raise ValueError(f"data.json: sample {s.get('k')} lacks {key!r}")
+            ok = isinstance(s[key], typ) or (typ is float and isinstance(s[key], int))
+            if not ok:
+                raise ValueError(f"data.json: sample {s.get('k')} {key!r} must be {typ.__name__}")
+        if s.get("success") and len(s["u_star"]) != 4:
+            raise ValueError(f"data.json: sample {s['k']} u_star must have 4 entries")
+    st = data["statistics"]
+    for key in ("eps_u", "value_gap", "eps_u_channels", "samples_failed", "samples_total"):
+        if key not in st:
+            raise ValueError(f"data.json: statistics lacks {key!r}")
+
+
+def _fmt(x: object, digits: int = 4) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        if not np.isfinite(x):
+            return "—"
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _figures(gap, out: Path) -> dict[str, str]:
+    sim = gap.simulation
+    rows = gap.data["samples"]
+    good = [r for r in rows if r["success"]]
+    figs: dict[str, str] = {}
+
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    plot_path_3d(ax, sim.x[:, 0:3], sim.rho_d)
+    figs["path"] = save_figure(fig, out / "path.png").name
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    err = sim.rho_d - sim.x[:, 0:3]
+    plot_tracking_errors(ax, sim.t, err, np.angle(np.exp(1j * (sim.psi_d - sim.x[:, 5]))))
+    ax.set_title("true tracking errors (online learning run)")
+    figs["errors"] = save_figure(fig, out / "errors.png").name
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    plot_weights(ax, sim.t, sim.weights)
+    ax.set_title(f"critic weights Γ̂(t), L = {sim.weights.shape[1]}")
+    figs["weights"] = save_figure(fig, out / "weights.png").name
+
+    names = ("thrust u [N]", "w1 [N·m]", "w2 [N·m]", "w3 [N·m]")
+    fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot([r["t"] for r in rows], [r["u_hat"][j] for r in rows], "o", label="û_e (SOLA)")
+        ax.plot([r["t"] for r in good], [r["u_star"][j] for r in good], "kx", ms=8, label="u_e* (reference)")
+        ax.plot([r["t"] for r in good], [r["u_lqr"][j] for r in good], "s", mfc="none", label="u_e LQR")
+        first = next((tr for tr in gap.ocp_trajectories if tr is not None), None)
+        if first is not None:
+            ax.plot(
+                first["t"], first["u_e"][:, j], "k-", lw=0.8, alpha=0.6, label="u_e*(t) from first sample"
+            )
+        ax.set_ylabel(names[j])
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("t [s]")
+    figs["controls"] = save_figure(fig, out / "controls.png").name
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogy([r["t"] for r in good], [r["eps_u"] for r in good], "o-", label="ε_u SOLA = ‖u_e* − û_e‖")
+    ax.semilogy([r["t"] for r in good], [r["eps_u_lqr"] for r in good], "s--", label="‖u_e* − u_LQR‖")
+    ax.semilogy(
+        [r["t"] for r in good], [r["eps_u_feedforward"] + 1e-16 for r in good], "^:", label="‖u_e*‖ (û_e ≡ 0)"
+    )
+    errs = gap.data["reference_ocp"]["error_estimates"]
+    for e in errs:
+        if e["horizon_u0"] is not None and e["mesh_u0"] is not None:
+            t = rows[e["k"]]["t"]
+            ax.semilogy(
+                [t], [e["horizon_u0"] + e["mesh_u0"] + 1e-16], "r*", ms=10, label="reference error in u_e*"
+            )
+    ax.set_xlabel("t_k [s]")
+    ax.set_ylabel("control gap")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    figs["eps_u"] = save_figure(fig, out / "eps_u.png").name
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot([r["t"] for r in good], [r["W_star"] for r in good], "kx-", label="W* (reference)")
+    ax.plot([r["t"] for r in rows], [r["W_hat"] for r in rows], "o-", label="Ŵ = Γ̂ᵀΦ(e)")
+    ax.set_xlabel("t_k [s]")
+    ax.set_ylabel("value")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    figs["value"] = save_figure(fig, out / "value.png").name
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    tk = np.array([r["t"] for r in good])
+    w = 0.8 * (np.min(np.diff(tk)) if len(tk) > 1 else 1.0) / 4
+    for j, (key, lab) in enumerate(
+        (("W_star", "J* (optimal)"), ("J_lqr", "LQR"), ("J_feedforward", "feedforward only"),
+         ("J_sola_frozen", "SOLA, Γ̂(t_k) frozen"))
+    ):  # fmt: skip
+        ax.bar(tk + (j - 1.5) * w, [r[key] for r in good], width=w, label=lab)
+    ax.set_yscale("log")
+    ax.set_xlabel("t_k [s]")
+    ax.set_ylabel(f"cost over {gap.data['reference_ocp']['horizon']:g} s")
+    ax.legend(fontsize=8)
+    figs["costs"] = save_figure(fig, out / "costs.png").name
+    return figs
+
+
+def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
+    sc = data["scenario"]
+    st = data["statistics"]
+    fl = data["flight"]
+    ro = data["reference_ocp"]
+    rows = data["samples"]
+    good = [r for r in rows if r["success"]]
+    lines = [
+        f"# Optimality-gap report: `{sc['name']}`",
+        "",
+        f"symheli {__version__}, CasADi {ca.__version__}. Regenerate with "
+        f"`symheli report --scenario {sc['name']} --seed {sc['seed']}`; `data.json` holds every number below.",
+        "",
+        "## Scenario",
+        "",
+        f"- reference: `{json.dumps(sc['reference'])}`",
+        f"- flight: {sc['duration']:g} s at a fixed RK4 step of {sc['dt']:g} s, seed {sc['seed']}",
+        f"- critic: SOLA, basis `{sc['critic']['basis']}`, α1 = {sc['critic']['alpha1']:g}, "
+        f"α2 = {sc['critic']['alpha2']:g}, Q = diag{tuple(sc['critic']['Q'])}, B_e = diag{tuple(sc['critic']['B_e'])}, "
+        f"probing amplitude {tuple(sc['critic']['probing_amplitude'])} decaying with τ = {sc['critic']['probing_decay']:g} s",
+        f"- disturbance bounds: force {sc['disturbance']['force_bound']:g} N, torque "
+        f"{sc['disturbance']['torque_bound']:g} N·m; sensor noise bounds: position "
+        f"{sc['disturbance']['noise_position']:g} m, attitude {sc['disturbance']['noise_attitude']:g} rad, "
+        f"velocity {sc['disturbance']['noise_velocity']:g} m/s, rate {sc['disturbance']['noise_rate']:g} rad/s",
+        "",
+        "## Flight (online learning)",
+        "",
+        f"Status `{fl['status']}`: {fl['message']}. Final position error {_fmt(fl['final_position_error'])} m, "
+        f"heading error {_fmt(fl['final_heading_error'])} rad; sup of the position error over the last half "
+        f"{_fmt(fl['sup_position_error_last_half'])} m. ‖Γ̂‖ final {_fmt(fl['final_weights_norm'])}, "
+        f"max {_fmt(fl['max_weights_norm'])}.",
+        "",
+        f"![path]({figs['path']}) ![errors]({figs['errors']})",
+        "",
+        f"![weights]({figs['weights']})",
+        "",
+        "## Ground truth: the reference optimal-control problem",
+        "",
+        f"Cost (11), ∫ Q(e) + u_eᵀ B_e u_e dt, on the closed loop plant + kinematic controller + feedforward with "
+        f"u_e free (the isolated error system (10) is ill-posed: {ro['isolated_error_system_pbh']}). "
+        f"Radau IIA degree {ro['degree']}, {ro['intervals']} intervals graded {ro['grading']:g}:1 toward t_k, "
+        f"horizon {ro['horizon']:g} s, IPOPT tol {ro['tol']:g}, noise-free, warm-started from the previous sample.",
+        "",
+        "Its own error, estimated by doubling the horizon and by bisecting every mesh interval:",
+        "",
+        "| sample | horizon error in W* | mesh error in W* | horizon error in u_e* | mesh error in u_e* |",
+        "|---|---|---|---|---|",
+    ]
+    for e in ro["error_estimates"]:
+        lines.append(
+            f"| {e['k']} | {_fmt(e['horizon_value'], 3)} | {_fmt(e['mesh_value'], 3)} | "
+            f"{_fmt(e['horizon_u0'], 3)} | {_fmt(e['mesh_u0'], 3)} |"
+        )
+    if not ro["error_estimates"]:
+        lines.append("| — | not estimated | | | |")
+    lines += [
+        "",
+        "## Per sample",
+        "",
+        "| k | t_k [s] | status | W* | Ŵ | ε_u = ‖u_e* − û_e‖ | ‖u_e* − u_LQR‖ | ‖u_e*‖ | J_SOLA/J* | J_ff/J* | J_LQR/J* |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["success"]:
+            lines.append(
+                f"| {r['k']} | {r['t']:.3g} | {r['status']} | {_fmt(r['W_star'])} | {_fmt(r['W_hat'])} | "
+                f"{_fmt(r['eps_u'])} | {_fmt(r['eps_u_lqr'])} | {_fmt(r['eps_u_feedforward'])} | "
+                f"{_fmt(r['ratio_sola'])} | {_fmt(r['ratio_feedforward'])} | {_fmt(r['ratio_lqr'])} |"
+            )
+        else:
+            lines.append(
+                f"| {r['k']} | {r['t']:.3g} | **failed: {r['status']}** | — | {_fmt(r['W_hat'])} | — | — | — | — | — | — |"
+            )
+    e = st["eps_u"]
+    lines += [
+        "",
+        f"Failed samples: {st['samples_failed']} of {st['samples_total']} (kept out of the statistics).",
+        "",
+        "## Statistics over the successful samples",
+        "",
+        "| quantity | sup | RMS | p50 | p90 |",
+        "|---|---|---|---|---|",
+    ]
+    for key, lab in (
+        ("eps_u", "ε_u (SOLA)"),
+        ("eps_u_lqr", "‖u_e* − u_LQR‖"),
+        ("eps_u_feedforward", "‖u_e*‖ (feedforward only)"),
+        ("value_gap", "|W* − Ŵ|"),
+        ("ratio_sola", "J_SOLA(Γ̂ frozen)/J*"),
+        ("ratio_feedforward", "J_ff/J*"),
+        ("ratio_lqr", "J_LQR/J*"),
+        ("hjb_residual_abs", "|Ĥ| along the run"),
+        ("hjb_residual_abs_last_half", "|Ĥ| over the last half"),
+    ):
+        s = st[key]
+        lines.append(f"| {lab} | {_fmt(s['sup'])} | {_fmt(s['rms'])} | {_fmt(s['p50'])} | {_fmt(s['p90'])} |")
+    lines.append("")
+    lines.append(
+        "ε_u per channel (sup / RMS): "
+        + ", ".join(f"{c} {_fmt(v['sup'], 3)} / {_fmt(v['rms'], 3)}" for c, v in st["eps_u_channels"].items())
+    )
+    cs = st["cost_from_start"]
+    lines += [
+        "",
+        f"Cost from the start over {cs['window']:g} s: online learning run (with probing, disturbances and noise) "
+        f"J_SOLA = {_fmt(cs['J_sola_online'])}; optimal J* = {_fmt(cs['J_star'])} "
+        f"(ratio {_fmt(cs['ratio'])}); the final learned weights frozen and flown noise-free from the start: "
+        f"{_fmt(cs['J_sola_frozen_final_weights_from_start'])}.",
+        "",
+        f"![controls]({figs['controls']})",
+        "",
+        f"![eps_u]({figs['eps_u']}) ![value]({figs['value']})",
+        "",
+        f"![costs]({figs['costs']})",
+        "",
+        "## What the numbers mean",
+        "",
+    ]
+    lines += _interpretation(data)
+    lines += [
+        "",
+        "## Timings",
+        "",
+        f"Flight {timings['flight']:.2f} s, OCP build {timings['ocp_build']:.2f} s, OCP solves "
+        f"{timings['ocp_solves']:.2f} s, total {timings['total']:.1f} s "
+        f"({platform.processor() or platform.machine()}, Python {sys.version.split()[0]}). "
+        "Timings live in `timings.json`, not in `data.json`.",
+        "",
+    ]
+    _ = good
+    return "\n".join(lines)
+
+
+def _interpretation(data: dict) -> list[str]:
+    st = data["statistics"]
+    ro = data["reference_ocp"]
+    out = []
+    eps = st["eps_u"]
+    if eps["count"] == 0:
+        return ["No reference solve succeeded, so no gap can be stated."]
+    errs = [
+        (e["horizon_u0"] or 0.0) + (e["mesh_u0"] or 0.0)
+        for e in ro["error_estimates"]
+        if e["mesh_u0"] is not None
+    ]
+    verr = [
+        (e["horizon_value"] or 0.0) + (e["mesh_value"] or 0.0)
+        for e in ro["error_estimates"]
+        if e["mesh_value"] is not None
+    ]
+    if errs:
+        ratio = eps["p50"] / max(max(errs), 1e-300)
+        out.append(
+            f"- The ground truth is trustworthy here: its estimated error in u_e* is at most {max(errs):.2g} and "
+            f"in W* at most {max(verr):.2g}, about {ratio:.1e} times smaller than the median gap ε_u = "
+            f"{eps['p50']:.3g}. The gaps below are properties of the controllers, not of the reference."
+        )
+    else:
+        out.append("- The reference's own error was not estimated in this run (error_samples = 'none').")
+    out.append(
+        f"- Near-optimality bound of Theorem 3: the learned feedback term is within ε_u ≤ {eps['sup']:.3g} "
+        f"(sup over the samples; RMS {eps['rms']:.3g}) of the optimal u_e*. For scale, the feedforward-only "
+        f"controller (û_e ≡ 0) is {st['eps_u_feedforward']['sup']:.3g} away (sup), and an LQR on the "
+        f"linearised closed loop {st['eps_u_lqr']['sup']:.3g}."
+    )
+    rs, rf, rl = st["ratio_sola"], st["ratio_feedforward"], st["ratio_lqr"]
+    if rs["count"]:
+        verdict = "better than" if rs["p50"] < rf["p50"] else "worse than"
+        out.append(
+            f"- In cost, the learned controller with its weights frozen at t_k costs a median {rs['p50']:.3g}× the "
+            f"optimum from the same state ({verdict} feedforward only, {rf['p50']:.3g}×; LQR {rl['p50']:.3g}×). "
+            "A ratio of 1 is optimal."
+        )
+    out.append(
+        f"- The HJB residual |Ĥ| that the tuning law (24) drives down is {st['hjb_residual_abs_last_half']['rms']:.3g} "
+        f"(RMS over the last half of the flight) versus {st['hjb_residual_abs']['sup']:.3g} at its worst: a small Ĥ "
+        "along the visited states does not by itself make û_e optimal, since the critic sees only the model error "
+        "system (10), f_e = f(V) − f(V_d), while the optimum is taken on the true closed loop."
+    )
+    return out
+
+
+def write_report(
+    scenario: Scenario | str | Path | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> Path:
+    """Compute the gap and write the report folder atomically; return its path.
+
+    Raises
+    ------
+    ScenarioError, OutputError
+        For a bad scenario or an unwritable output location (checked before any work).
+    """
+    from reference_ocp.gap import compute_gap
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
+    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
+    gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
+    validate_data(json.loads(json.dumps(gap.data, default=json_default)))
+    with atomic_directory(out) as tmp:
+        figs = _figures(gap, tmp)
+        write_json(tmp / "data.json", gap.data)
+        write_json(tmp / "timings.json", gap.timings)
+        write_text(tmp / "report.md", _markdown(gap.data, figs, gap.timings))
+    return out
