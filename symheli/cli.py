@@ -104,7 +104,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("reports") / sc.name
+    default_dir = "default" if args.scenario is None else sc.name
+    out = Path(args.out) if args.out else Path("reports") / default_dir
     t0 = time.perf_counter()
     path = write_report(
         sc, out, samples=args.samples, seed=args.seed, progress=None if args.quiet else _progress
@@ -213,7 +214,7 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("report", help="the optimality-gap report (main job)")
     s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
-    s.add_argument("--out", default=None, help="output directory (default: reports/<scenario>)")
+    s.add_argument("--out", default=None, help="output directory (default: reports/default, or reports/<scenario>)")
     s.add_argument("--samples", type=_positive_int, default=None, help="number K of sample times")
     s.add_argument("--seed", type=_nonneg_int, default=None, help="seed of noise and disturbances")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
