@@ -1,0 +1,286 @@
+"""The controller as a sampled-data system: one control tick, one plant step.
+
+On an embedded target the controller of Fig. 2 runs at a fixed rate. At each
+tick k (time t_k = t0 + k·dt) it reads the measured state x_m = x(t_k) + ξ_k
+and
+
+1. computes the control U_k = u_d + û_e (+ the probing signal, if the
+   scenario's critic is enabled) from (x_m, t_k, xc_k, Γ̂_k) — the same laws as
+   the continuous loop of :mod:`symheli.closed_loop` (feedforward (29), critic
+   control (22));
+2. advances its own state — the thrust dynamic extension xc = (ζ, ζ̇) and the
+   critic weights Γ̂ (tuning law (24)) — by one classical RK4 step of length dt
+   of ẋc = xc_dot(x_m, xc, t), Γ̂̇ = Γ̂̇(x_m, xc, Γ̂, t), **with the
+   measurement x_m held** over the tick (time advances inside the step).
+
+U_k is applied to the plant by a zero-order hold over [t_k, t_k + dt]. The
+plant one-step is RK4 of ``heli_rhs`` with U_k and the disturbance τ_d held.
+
+This is a different (sampled-data) system from the continuous closed loop
+integrated by :func:`symheli.simulation.simulate`, where the controller sees
+the RK4 stage states of the plant; the two agree to O(dt) (see
+docs/codegen.md). The Functions built here, ``controller_step`` and
+``plant_step``, are the ones that :mod:`symheli.codegen` turns into C, and
+:func:`simulate_sampled` is their Python reference: the sampled loop with the
+time loop in CasADi (``mapaccum`` through
+:class:`~symheli.integrators.FixedStepSimulator`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import _validation as v
+from .closed_loop import ClosedLoop
+from .errors import ParameterError
+from .integrators import Backend, FixedStepSimulator
+from .model import HelicopterModel
+from .scenario import Scenario, load_scenario
+
+__all__ = [
+    "SampledDataLoop",
+    "SampledResult",
+    "controller_step_function",
+    "plant_step_function",
+    "simulate_sampled",
+]
+
+
+def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = "controller_step") -> ca.Function:
+    """One tick of the sampled-data controller as an SX Function.
+
+    ``controller_step(x_m[12], t, xc[2], Gamma[L]) -> (U[4], xc_next[2], Gamma_next[L])``
+
+    ``U = u_d + û_e`` (+ probing when the critic is enabled) evaluated at the
+    start of the tick; ``(xc_next, Gamma_next)`` is one RK4 step of length
+    ``dt`` of the controller's internal dynamics with ``x_m`` held.
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+        The scenario's symbolic closed loop (laws, critic, gains).
+    dt : float
+        Tick length [s], > 0.
+    name : str
+        Function name (the C symbol).
+    """
+    h = v.positive("dt", dt)
+    L = closed_loop.L
+    x_m = ca.SX.sym("x_m", 12)
+    t = ca.SX.sym("t")
+    xc = ca.SX.sym("xc", 2)
+    G = ca.SX.sym("Gamma", L)
+    zero = ca.SX.zeros(12)
+
+    def signals(xc_: ca.SX, G_: ca.SX, t_: ca.SX) -> dict[str, ca.SX]:
+        return closed_loop.loop_expressions(x_m, xc_, G_, t_, zero)
+
+    def rate(xc_: ca.SX, G_: ca.SX, t_: ca.SX) -> tuple[ca.SX, ca.SX]:
+        ex = signals(xc_, G_, t_)
+        return ex["xc_dot"], ex["Gamma_dot"]
+
+    U = signals(xc, G, t)["U"]
+    a1, b1 = rate(xc, G, t)
+    a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, t + h / 2)
+    a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, t + h / 2)
+    a4, b4 = rate(xc + h * a3, G + h * b3, t + h)
+    xc_next = xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    return ca.Function(
+        name,
+        [x_m, t, xc, G],
+        [U, xc_next, G_next],
+        ["x_m", "t", "xc", "Gamma"],
+        ["U", "xc_next", "Gamma_next"],
+    )
+
+
+def plant_step_function(model: HelicopterModel, dt: float, *, name: str = "plant_step") -> ca.Function:
+    """One RK4 step of the plant ``heli_rhs`` with U and τ_d held (zero-order hold).
+
+    ``plant_step(x[12], U[4], tau_d[6]) -> x_next[12]``.
+    """
+    h = v.positive("dt", dt)
+    x = ca.SX.sym("x", 12)
+    U = ca.SX.sym("U", 4)
+    tau = ca.SX.sym("tau_d", 6)
+
+    def rhs(x_: ca.SX) -> ca.SX:
+        return model.rhs_expr(x_, U, tau)
+
+    k1 = rhs(x)
+    k2 = rhs(x + h / 2 * k1)
+    k3 = rhs(x + h / 2 * k2)
+    k4 = rhs(x + h * k3)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x, U, tau], [xn], ["x", "U", "tau_d"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class SampledDataLoop:
+    """The sampled-data loop of a scenario: controller tick + plant step.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run description; its ``dt`` is the tick length.
+    closed_loop : ClosedLoop, optional
+        Pre-built symbolic closed loop of the same scenario.
+
+    Attributes
+    ----------
+    functions : dict of casadi.Function
+        ``controller_step`` and ``plant_step`` (SX, see the module docstring),
+        and ``sampled_step(z, t, w) -> z_next`` (MX, calling the two), with
+        z = (x, xc, Γ̂) and w = (τ_d, ξ) the per-step held disturbance and
+        sensor noise of :meth:`ClosedLoop.held_inputs`.
+    """
+
+    scenario: Scenario
+    closed_loop: ClosedLoop | None = None
+    functions: dict[str, ca.Function] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.scenario, Scenario):
+            raise ParameterError(f"scenario must be a Scenario; got {type(self.scenario).__name__}")
+        cl = self.closed_loop if self.closed_loop is not None else ClosedLoop(self.scenario)
+        object.__setattr__(self, "closed_loop", cl)
+        dt = self.scenario.dt
+        ctrl = controller_step_function(cl, dt)
+        plant = plant_step_function(cl.model, dt)
+        L = cl.L
+        z = ca.MX.sym("z", 14 + L)
+        t = ca.MX.sym("t")
+        w = ca.MX.sym("w", 18)
+        x, xc, G = z[0:12], z[12:14], z[14 : 14 + L]
+        U, xc_n, G_n = ctrl(x + w[6:18], t, xc, G)
+        x_n = plant(x, U, w[0:6])
+        step = ca.Function("sampled_step", [z, t, w], [ca.vertcat(x_n, xc_n, G_n)], ["z", "t", "w"], ["z_next"])
+        object.__setattr__(self, "functions", {"controller_step": ctrl, "plant_step": plant, "sampled_step": step})
+
+    @property
+    def L(self) -> int:
+        """Number of critic weights."""
+        return self.closed_loop.L  # type: ignore[union-attr]
+
+    def initial_state(self) -> np.ndarray:
+        """z(0) = (x(0), xc(0), Γ̂(0)) of the scenario (as :meth:`ClosedLoop.initial_state`)."""
+        return self.closed_loop.initial_state()[: 14 + self.L]  # type: ignore[union-attr]
+
+
+@dataclass
+class SampledResult:
+    """Trajectory of the sampled-data loop (row k is tick k, t_k = k·dt).
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+    x : ndarray (N+1, 12)
+        Plant state at the ticks.
+    xc : ndarray (N+1, 2)
+        Controller thrust extension (ζ, ζ̇).
+    weights : ndarray (N+1, L)
+        Critic weights Γ̂.
+    U : ndarray (N+1, 4)
+        Control computed at each tick (applied over [t_k, t_k + dt]; the last
+        row is computed but not applied).
+    success, status, message
+        Outcome (see :class:`~symheli.integrators.FixedStepResult`).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    xc: np.ndarray
+    weights: np.ndarray
+    U: np.ndarray
+    success: bool
+    status: str
+    message: str
+
+    def save_csv(self, path: str | Path) -> Path:
+        """Write t, x, U as CSV with the columns of ``example_main`` (``%.17g``)."""
+        from .io import write_text
+
+        cols = ["t", *[f"x{i}" for i in range(12)], *[f"U{i}" for i in range(4)]]
+        data = np.column_stack([self.t, self.x, self.U])
+        lines = [",".join(cols)] + [",".join(f"{val:.17g}" for val in row) for row in data]
+        return write_text(path, "\n".join(lines) + "\n")
+
+
+def simulate_sampled(
+    scenario: Scenario | str | Path | None = None,
+    duration: float | None = None,
+    *,
+    disturbances: bool = True,
+    backend: Backend = "auto",
+    chunk: int = 5000,
+    loop: SampledDataLoop | None = None,
+) -> SampledResult:
+    """Fly the sampled-data loop (``controller_step`` + ``plant_step``) in CasADi.
+
+    The Python reference of the generated C ``example_main``: the same two
+    Functions, called once per tick, with the time loop in a ``mapaccum``
+    (compiled C or the SX virtual machine, see
+    :class:`~symheli.integrators.FixedStepSimulator`), never a Python loop.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path, optional
+        Scenario, shipped scenario name or TOML path (default ``"helix"``).
+    duration : float, optional
+        Simulated time [s]; default the scenario's. Rounded to whole ticks.
+    disturbances : bool
+        Apply the scenario's seeded τ_d and sensor noise ξ (held per tick);
+        False flies with none (as ``example_main`` does).
+    backend : {"auto", "compiled", "vm"}
+        Time-loop backend.
+    chunk : int
+        Ticks per ``mapaccum`` call.
+    loop : SampledDataLoop, optional
+        Pre-built loop of the same scenario.
+
+    Returns
+    -------
+    SampledResult
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    lp = loop if loop is not None else SampledDataLoop(scenario)
+    T = scenario.duration if duration is None else v.positive("duration", duration)
+    dt = scenario.dt
+    n = round(T / dt)
+    if n < 1:
+        raise ParameterError(f"duration must be at least one tick (dt={dt:g}); got {T!r}")
+    cl = lp.closed_loop
+    w = cl.held_inputs(n) if disturbances else np.zeros((n, 18))  # type: ignore[union-attr]
+    limit = np.pi / 2 - scenario.singularity_margin
+
+    def stop(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, str, str]:
+        bad = np.abs(z[:, 4]) >= limit
+        msg = ""
+        if bad.any():
+            i = int(np.argmax(bad))
+            msg = f"pitch theta={z[i, 4]:.4g} rad reached the singularity margin at t={t[i]:.4g} s"
+        return bad, "singular", msg
+
+    sim = FixedStepSimulator(lp.functions["sampled_step"], dt, chunk=chunk, backend=backend)
+    res = sim.run(lp.initial_state(), 0.0, n, w, stop=stop)
+    L = lp.L
+    N = len(res.t)
+    xs, xcs, Gs = res.x[:, 0:12], res.x[:, 12:14], res.x[:, 14 : 14 + L]
+    xi = np.vstack([w[:, 6:18], w[-1:, 6:18]])[:N]
+    U = lp.functions["controller_step"].map(N)((xs + xi).T, res.t[None, :], xcs.T, Gs.T)[0]
+    return SampledResult(
+        t=res.t,
+        x=xs,
+        xc=xcs,
+        weights=Gs,
+        U=np.array(U).T,
+        success=res.success,
+        status=res.status,
+        message=res.message,
+    )
