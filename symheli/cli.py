@@ -231,7 +231,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-_EXTRA_COMMANDS: dict[str, Callable] = {}
+def _register_codegen(sub: argparse._SubParsersAction, name: str) -> None:
+    from .codegen import register_cli
+
+    register_cli(sub, name)
+
+
+_EXTRA_COMMANDS: dict[str, Callable] = {"codegen": _register_codegen}
 
 
 def _known_errors() -> tuple[type[BaseException], ...]:
