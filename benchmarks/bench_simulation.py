@@ -9,7 +9,9 @@ RTF = simulated time / wall time.
 Variants timed (medians of several runs, with min/max):
 
 (a) the compiled ``mapaccum`` loop (chunks of 5000 steps, as ``simulate`` runs
-    it), on a warmed-up :class:`~symheli.integrators.FixedStepSimulator`; and
+    it), on a warmed-up :class:`~symheli.integrators.FixedStepSimulator`; (a')
+    the same compiled library called through ``Function.buffer`` with numpy
+    buffers (no DM conversion of the 57×5000 chunk outputs); and
     ``simulate()`` end to end (which also regenerates the C source to look it
     up in the cache, draws the disturbances and evaluates the diagnostics);
 (b) the same ``mapaccum`` loop in CasADi's SX virtual machine;
@@ -20,8 +22,8 @@ Variants timed (medians of several runs, with min/max):
 
 The profile part reports the instruction counts (``Function.n_instructions``)
 of the right-hand side and of the RK4 step, the operations by type, and the
-loop speed for several compiler flags and with CasADi's common-subexpression
-elimination (``cse``).
+loop speed (zero-copy, one chunk) for several compiler flags and with
+CasADi's common-subexpression elimination (``cse``).
 
 Code generation and compilation go to a temporary cache (``SYMHELI_CACHE``),
 so the first-call time includes compiling; the user's cache is not touched.
@@ -77,6 +79,33 @@ def _time(fn: Callable[[], object], repeats: int) -> list[float]:
         fn()
         out.append(time.perf_counter() - t0)
     return out
+
+
+class _Buffered:
+    """Zero-copy evaluation of a ``mapaccum`` loop ``(x0, t[1×n], w[nw×n]) -> X[nx×n]`` (``Function.buffer``)."""
+
+    def __init__(self, fun: ca.Function) -> None:
+        nx, n, nw = fun.size1_in(0), fun.size2_in(1), fun.size1_in(2)
+        self.x0, self.t = np.zeros(nx), np.zeros(n)
+        self.w = np.zeros((n, nw))  # row-major n×nw is CasADi's column-major nw×n
+        self.out = np.zeros((n, nx))
+        self._buf, self._eval = fun.buffer()
+        for i, a in enumerate((self.x0, self.t, self.w)):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self.out))
+
+    def __call__(self, x0: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
+        self.x0[:], self.t[:], self.w[:] = x0, t, w
+        self._eval()
+        return self.out
+
+
+def _run_buffered(loop: _Buffered, s0: np.ndarray, t: np.ndarray, w: np.ndarray, chunk: int) -> np.ndarray:
+    xs, xk = [s0[None, :]], s0
+    for a in range(0, len(w), chunk):
+        xs.append(loop(xk, t[a : a + chunk], w[a : a + chunk]).copy())
+        xk = xs[-1][-1]
+    return np.vstack(xs)
 
 
 def _op_counts(fun: ca.Function) -> dict[str, int]:
@@ -168,11 +197,18 @@ def _bench(
     assert first.success, first.message
     loop = _stats(_time(lambda: sim.run(s0, 0.0, n, w), repeats), duration)
     loop["first_call_s"] = first_s  # includes C generation + compilation of the chunk loops
+    chunk = min(CHUNK, n)
+    buffered = _Buffered(sim._loop(chunk))  # the same compiled library, called without DM copies
+    t_grid = dt * np.arange(n)
+    xb = _run_buffered(buffered, s0, t_grid, w, chunk)
+    buffer_stats = _stats(_time(lambda: _run_buffered(buffered, s0, t_grid, w, chunk), repeats), duration)
+    buffer_stats["max_diff_vs_loop"] = float(np.abs(xb - first.x).max())
     simulate(sc, closed_loop=cl)  # warm the cache for simulate's own Functions
     wall: list[float] = []
     totals = _time(lambda: wall.append(simulate(sc, closed_loop=cl).wall_time), repeats)
     out["compiled"] = {
         "loop": loop,
+        "loop_zero_copy": buffer_stats,
         "simulate_integration": _stats(wall, duration),
         "simulate_total": _stats(totals, duration),
     }
@@ -226,8 +262,8 @@ def _profile(
         "rhs_operations_cse": _op_counts(rhs_cse),
     }
     n = min(n, len(w))
-    tt = dt * np.arange(n)[None, :]
-    wT = w[:n].T
+    tt = dt * np.arange(n)
+    wT = w[:n]
     variants = {}
     for label, st, flags in (
         ("-O2", step, ("-O2",)),
@@ -238,7 +274,7 @@ def _profile(
     ):
         loop = st.mapaccum(f"{st.name()}_loop{n}", n, 1)
         t0 = time.perf_counter()
-        f = compile_function(loop, flags=flags)
+        f = _Buffered(compile_function(loop, flags=flags))
         compile_s = time.perf_counter() - t0
         f(s0, tt, wT)
         st_ = _stats(_time(lambda f=f: f(s0, tt, wT), repeats), n * dt)
@@ -280,6 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{'variant':<34}{'median[s]':>10}{'min[s]':>9}{'max[s]':>9}{'RTF':>9}  (range)")
     c = r["compiled"]
     print(_row(f"(a) compiled loop ({c['loop']['runs']} runs)", c["loop"]))
+    print(_row("(a') same C loop, zero-copy buffers", c["loop_zero_copy"]))
     print(_row("(a) simulate(): integration", c["simulate_integration"]))
     print(_row("(a) simulate(): total", c["simulate_total"]))
     print(_row(f"(b) VM loop ({r['vm']['loop']['runs']} runs)", r["vm"]["loop"]))
@@ -291,9 +328,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     print(f"first compiled call (generate + compile C): {c['loop']['first_call_s']:.2f} s")
     print(f"max |VM − compiled| over the run: {r['vm_vs_compiled_max_diff']:.2e}")
-    rtf = c["loop"]["rtf"]
-    verdict = "met" if rtf >= TARGET_RTF else "MISSED"
-    print(f"target RTF >= {TARGET_RTF:g} (compiled loop): {verdict} ({rtf:.0f})")
+    for label, key in (("compiled loop as simulate() runs it", "loop"), ("zero-copy", "loop_zero_copy")):
+        rtf = c[key]["rtf"]
+        verdict = "met" if rtf >= TARGET_RTF else "MISSED"
+        print(f"target RTF >= {TARGET_RTF:g}, {label}: {verdict} ({rtf:.0f})")
     if "profile" in r:
         p = r["profile"]
         print(
