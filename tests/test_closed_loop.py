@@ -80,9 +80,7 @@ def test_error_cost_is_quadratic(error_system) -> None:
     rng = np.random.default_rng(2)
     e, u = rng.normal(size=6), rng.normal(size=4)
     r = float(error_system.running_cost(e, u, np.zeros(12)))
-    assert r == pytest.approx(
-        e @ np.diag([1.0, 2, 3, 4, 5, 6]) @ e + u @ np.diag([0.05, 1, 1, 1]) @ u, rel=1e-14
-    )
+    assert r == pytest.approx(e @ np.diag([1.0, 2, 3, 4, 5, 6]) @ e + u @ np.diag([0.05, 1, 1, 1]) @ u, rel=1e-14)
 
 
 def test_isolated_error_system_is_not_stabilisable_at_hover(error_system) -> None:
@@ -140,9 +138,7 @@ def test_closed_loop_rhs_is_plant_plus_measured_controllers(helix_loop: ClosedLo
         v = np.array(cl.functions["probing"](t)).ravel()
         U = u_d + u_hat + v
         sdot = np.array(cl.functions["closed_loop_rhs"](s, t, w)).ravel()
-        np.testing.assert_allclose(
-            sdot[0:12], np.array(MODEL["heli_rhs"](x, U, tau)).ravel(), rtol=1e-11, atol=1e-11
-        )
+        np.testing.assert_allclose(sdot[0:12], np.array(MODEL["heli_rhs"](x, U, tau)).ravel(), rtol=1e-11, atol=1e-11)
         np.testing.assert_allclose(sdot[12:14], xc_dot, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(
             sdot[14 : 14 + cl.L], np.array(cl.critic.Gamma_dot(e, Gamma, p)).ravel(), rtol=1e-10, atol=1e-12
@@ -182,9 +178,7 @@ def test_tracking_rhs_is_the_noise_free_loop_with_free_u_e(helix_loop: ClosedLoo
     s, t, _ = _random_loop_point(cl, rng)
     xa = s[0:14]
     u_e = rng.normal(size=4)
-    Vd, u_d, xc_dot = (
-        np.array(a).ravel() for a in cl.controller.functions["feedforward"](xa[0:12], xa[12:14], t)
-    )
+    Vd, u_d, xc_dot = (np.array(a).ravel() for a in cl.controller.functions["feedforward"](xa[0:12], xa[12:14], t))
     xa_dot = np.array(cl.functions["tracking_rhs"](xa, u_e, t)).ravel()
     np.testing.assert_allclose(
         xa_dot[0:12],
@@ -196,9 +190,7 @@ def test_tracking_rhs_is_the_noise_free_loop_with_free_u_e(helix_loop: ClosedLoo
     e = xa[6:12] - Vd
     np.testing.assert_allclose(np.array(cl.functions["tracking_error"](xa, t)).ravel(), e, atol=1e-13)
     r = float(cl.functions["tracking_cost"](xa, u_e, t))
-    assert r == pytest.approx(
-        e @ np.diag(cl.scenario.critic.Q) @ e + u_e @ np.diag(cl.scenario.critic.B_e) @ u_e
-    )
+    assert r == pytest.approx(e @ np.diag(cl.scenario.critic.Q) @ e + u_e @ np.diag(cl.scenario.critic.B_e) @ u_e)
 
 
 def test_probing_is_bounded_and_decays(helix_loop: ClosedLoop) -> None:
@@ -241,3 +233,29 @@ def test_initial_state(helix_loop: ClosedLoop) -> None:
     assert s0[12] == pytest.approx(P.mass * np.linalg.norm(acc))
     np.testing.assert_array_equal(s0[14:], 0.0)
     assert math.isfinite(s0.sum())
+
+
+def test_equation_8_holds_on_the_reference_only() -> None:
+    """(8) V̇_d = f(V_d) + g u_d, from which (10) follows, holds along the reference;
+    off it the backstepping V_d moves differently, so (10) is the critic's model, not exact."""
+    from symheli.simulation import simulate
+
+    heli_f = MODEL["heli_f"]
+    dt = 0.002
+    for offset, on_ref in (((0.0,) * 12, True), (None, False)):
+        sc = load_scenario("helix").replace(duration=2.0, dt=dt, disturbance=DisturbanceSettings())
+        if offset is not None:
+            sc = sc.replace(initial_offset=offset)
+        res = simulate(sc, critic=False)
+        Vd_dot = (res.V_d[2:] - res.V_d[:-2]) / (2 * dt)  # central differences, O(dt²)
+        model = np.array(
+            [
+                np.array(heli_f(res.x[k, 0:6], res.V_d[k])).ravel() + MODEL.g @ res.u_d[k]
+                for k in range(1, len(res.t) - 1)
+            ]
+        )
+        mismatch = np.abs(Vd_dot - model).max()
+        if on_ref:
+            assert mismatch < 1e-8  # measured 2e-11
+        else:
+            assert mismatch > 0.1  # measured 4.7
