@@ -1,0 +1,244 @@
+"""The helicopter reference OCP solved by symheli's collocation and by rockit, side by side.
+
+Problem: cost (11) on the closed loop of the ``helix`` scenario (14 states
+xa = (x, ζ, ζ̇), 4 inputs u_e, time-varying), horizon T = 20 s, N = 100 uniform
+intervals (``grading=1`` on ours), Radau IIA degree 3, IPOPT tol 1e-10, from
+the scenario's initial state. Both transcriptions get the *same* CasADi
+Functions F = ``tracking_rhs`` and L = ``tracking_cost``, IPOPT with
+``expand=True`` (SX) and MUMPS.
+
+Control parametrisation. Ours has one control value per collocation point
+(u is a degree-2 polynomial on each interval); rockit's DirectCollocation
+holds u constant over each control interval. Two rockit problems are solved:
+
+``rockit_matched``
+    the same discretisation as ours: rockit's control is the 4×3 matrix of
+    values at the 3 Radau points of the interval and the dynamics see
+    u(t) = Σ_j U_j ℓ_j(τ(t)) (Lagrange interpolation in the interval's local
+    time τ, so u = U_j exactly at collocation point j). The NLPs are then the
+    same (same unknowns, same collocation equations, same quadrature
+    weights), and the optima must agree to 1e-6 relative (measured ~1e-12).
+``rockit_native``
+    rockit's default piecewise-constant u: a smaller feasible set, so its
+    optimum is ≥ ours; the difference is reported, not compared to 1e-6.
+
+Timings: *cold* = build (Function → NLP → IPOPT solver) + first solve from
+x ≡ x0, u ≡ 0 (rockit: x ≡ x0 as initial guess); *warm* = re-solve from a
+nearby state (position +1 cm) starting at the previous solution, primal and
+dual (rockit: ``opti.set_initial`` of x, lam_g).
+
+Run ``python -m benchmarks.bench_ocp_rockit`` (``--quick``: N = 10, 1 repeat).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from reference_ocp.helicopter import HelicopterOCP
+from reference_ocp.options import CollocationOptions
+from reference_ocp.scheme import CollocationScheme
+from symheli.closed_loop import ClosedLoop
+from symheli.scenario import load_scenario
+
+from .machine import machine
+
+__all__ = ["bench_ocp_rockit", "main"]
+
+_TOL = 1e-10
+_NEARBY = np.r_[0.01, np.zeros(13)]  # 1 cm in x
+
+
+def _stat(v: Sequence[float]) -> dict[str, float]:
+    return {"median": float(statistics.median(v)), "min": float(min(v)), "max": float(max(v)), "n": len(v)}
+
+
+def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float) -> dict:
+    opts = CollocationOptions(degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL)
+    t0 = time.perf_counter()
+    ocp = HelicopterOCP(closed_loop=cl, options=opts)
+    build = time.perf_counter() - t0
+    cold = ocp.solve(xa0, 0.0, warm_start=False)
+    warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
+    return {
+        "build_s": build,
+        "cold_solve_s": cold.solve_time,
+        "cold_total_s": build + cold.solve_time,
+        "cold_iterations": cold.iterations,
+        "warm_solve_s": warm.solve_time,
+        "warm_iterations": warm.iterations,
+        "value": cold.value,
+        "value_nearby": warm.value,
+        "success": bool(cold.success and warm.success),
+        "variables": ocp.ocp.variables,
+    }
+
+
+def _rockit(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, matched: bool) -> dict:
+    from rockit import DirectCollocation, Ocp
+
+    F, L = cl.functions["tracking_rhs"], cl.functions["tracking_cost"]
+    t_start = time.perf_counter()
+    ocp = Ocp(t0=0.0, T=horizon)
+    x = ocp.state(14)
+    p0 = ocp.parameter(14)
+    t = ocp.t
+    if matched:
+        tau = CollocationScheme("radau", degree).nodes
+        U = ocp.control(4 * degree)
+        h = horizon / N
+        off = 0.5 * (tau.min() + tau.max())  # every Radau point has |τ_j − off| < 1/2
+        k = ca.floor(t / h - off + 0.5)  # interval index of a collocation time (numeric at every root)
+        s = t / h - k  # local time τ ∈ (0, 1]
+        u = 0
+        for j in range(degree):
+            lj = 1
+            for i in range(degree):
+                if i != j:
+                    lj = lj * (s - tau[i]) / (tau[j] - tau[i])
+            u = u + lj * U[4 * j : 4 * j + 4]
+    else:
+        u = U = ocp.control(4)
+    ocp.set_der(x, F(x, u, t))
+    ocp.add_objective(ocp.integral(L(x, u, t)))
+    ocp.subject_to(ocp.at_t0(x) == p0)
+    ocp.set_value(p0, xa0)
+    ocp.set_initial(x, ca.DM(xa0))
+    ocp.solver(
+        "ipopt",
+        {"expand": True, "print_time": False, "record_time": True,
+         "ipopt": {"tol": _TOL, "print_level": 0, "sb": "yes"}},
+    )
+    ocp.method(DirectCollocation(N=N, degree=degree, scheme="radau"))
+    sol = ocp.solve()
+    cold_total = time.perf_counter() - t_start
+    st = sol.stats
+    cold_ipopt = float(st.get("t_wall_total", float("nan")))
+    value = float(sol.value(ocp.objective))
+    opti = ocp._method.opti
+    ocp.set_value(p0, xa0 + _NEARBY)
+    opti.set_initial(opti.x, sol.value(opti.x))
+    opti.set_initial(opti.lam_g, sol.value(opti.lam_g))
+    t1 = time.perf_counter()
+    sol2 = ocp.solve()
+    warm_total = time.perf_counter() - t1
+    st2 = sol2.stats
+    return {
+        "build_s": cold_total - cold_ipopt,
+        "cold_solve_s": cold_ipopt,
+        "cold_total_s": cold_total,
+        "cold_iterations": int(st["iter_count"]),
+        "warm_solve_s": float(st2.get("t_wall_total", float("nan"))),
+        "warm_total_s": warm_total,
+        "warm_iterations": int(st2["iter_count"]),
+        "value": value,
+        "value_nearby": float(sol2.value(ocp.objective)),
+        "success": bool(st["success"] and st2["success"]),
+        "status": str(st2["return_status"]),
+    }
+
+
+def bench_ocp_rockit(
+    intervals: int = 100, degree: int = 3, horizon: float = 20.0, repeats: int = 3, scenario: str = "helix"
+) -> dict:
+    """Solve the helicopter OCP with ours and rockit ``repeats`` times; medians and ratios.
+
+    Returns
+    -------
+    dict
+        ``{"machine", "problem", "ours", "rockit_matched", "rockit_native",
+        "comparison"}``; each solver entry has ``runs`` (list of per-run dicts)
+        and ``stats`` (median/min/max of every timing). A missing or failing
+        rockit is recorded as ``{"unavailable": reason}``.
+    """
+    cl = ClosedLoop(load_scenario(scenario))
+    xa0 = cl.initial_state()[:14]
+    out: dict = {
+        "machine": machine(),
+        "problem": (
+            f"helicopter closed loop ({scenario}), 14 states, 4 inputs, T={horizon:g} s, "
+            f"N={intervals} uniform intervals, Radau degree {degree}, IPOPT tol {_TOL:g}"
+        ),
+        "intervals": intervals, "degree": degree, "horizon": horizon, "repeats": repeats,
+    }
+    try:
+        import rockit  # noqa: F401
+        rockit_ok = ""
+    except ImportError as exc:
+        rockit_ok = f"rockit not installed ({exc}); pip install rockit-meco"
+    solvers = {"ours": None, "rockit_matched": True, "rockit_native": False}
+    for name, matched in solvers.items():
+        if name != "ours" and rockit_ok:
+            out[name] = {"unavailable": rockit_ok}
+            continue
+        runs = []
+        try:
+            for _ in range(repeats if name != "rockit_native" else 1):
+                if name == "ours":
+                    runs.append(_ours(cl, xa0, intervals, degree, horizon))
+                else:
+                    runs.append(_rockit(cl, xa0, intervals, degree, horizon, matched))
+        except Exception as exc:  # rockit failure is data, not a crash of the runner
+            out[name] = {"unavailable": f"{type(exc).__name__}: {exc}"}
+            continue
+        keys = [k for k, v in runs[0].items() if k.endswith("_s")]
+        out[name] = {"runs": runs, "stats": {k: _stat([r[k] for r in runs]) for k in keys},
+                     "value": runs[0]["value"], "success": all(r["success"] for r in runs)}
+    cmp: dict = {}
+    o = out["ours"]
+    for name in ("rockit_matched", "rockit_native"):
+        r = out.get(name, {})
+        if "runs" not in r:
+            continue
+        rel = abs(r["value"] - o["value"]) / abs(o["value"])
+        c = {"value_ours": o["value"], "value_rockit": r["value"], "relative_difference": rel}
+        n = min(len(r["runs"]), len(o["runs"]))
+        for key in ("cold_total_s", "build_s", "cold_solve_s", "warm_solve_s"):
+            ratios = [r["runs"][i][key] / o["runs"][i][key] for i in range(n)]  # same-run ratios
+            c[f"{key[:-2]}_ratio_rockit_over_ours"] = _stat(ratios)
+        cmp[name] = c
+    if "rockit_matched" in cmp:
+        cmp["rockit_matched"]["agree_1e-6"] = cmp["rockit_matched"]["relative_difference"] < 1e-6
+    out["comparison"] = cmp
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point: print the comparison (and optionally write JSON)."""
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_ocp_rockit", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="N=10, 1 repeat (smoke test)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", help="write the results to this file")
+    args = ap.parse_args(argv)
+    r = bench_ocp_rockit(intervals=10, repeats=1) if args.quick else bench_ocp_rockit(repeats=args.repeats)
+    print(r["problem"])
+    for name in ("ours", "rockit_matched", "rockit_native"):
+        e = r[name]
+        if "unavailable" in e:
+            print(f"{name:<15} unavailable: {e['unavailable']}")
+            continue
+        s = e["stats"]
+        print(
+            f"{name:<15} value {e['value']:.12g}  build {s['build_s']['median']:.3f} s  "
+            f"cold solve {s['cold_solve_s']['median']:.3f} s ({e['runs'][0]['cold_iterations']} it)  "
+            f"cold total {s['cold_total_s']['median']:.3f} s  warm {s['warm_solve_s']['median'] * 1e3:.1f} ms "
+            f"({e['runs'][0]['warm_iterations']} it)"
+        )
+    for name, c in r["comparison"].items():
+        print(f"{name}: relative value difference {c['relative_difference']:.3g}; "
+              f"cold total rockit/ours {c['cold_total_ratio_rockit_over_ours']['median']:.2f}x, "
+              f"warm rockit/ours {c['warm_solve_ratio_rockit_over_ours']['median']:.2f}x")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(r, fh, indent=2, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,70 @@
+"""Smoke tests of the benchmarks: each runs in its tiny ``--quick`` size. No timing assertions."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import pytest
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def test_machine_names_cpu_and_versions():
+    from benchmarks.machine import machine, machine_line
+
+    m = machine()
+    for key in ("cpu", "cores", "python", "casadi", "numpy", "gcc"):
+        assert m[key]
+    assert str(m["casadi"]) in machine_line(m)
+
+
+def test_loop_quick_runs_every_method(capsys):
+    from benchmarks.bench_loop import bench_loop, main
+
+    r = bench_loop(duration=0.05, repeats=1, budget=2.0, python_steps=20)
+    for run in r["runs"].values():
+        for k in ("compiled", "vm", "python_loop"):
+            assert run[k]["wall"]["median"] > 0
+        assert "finished" in run["solve_ivp"]
+        assert run["vm_vs_compiled_state_difference"] < 1e-9
+    assert main(["--quick"]) == 0
+    assert "solve_ivp" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_ocp_rockit_quick():
+    from benchmarks.bench_ocp_rockit import bench_ocp_rockit
+
+    r = bench_ocp_rockit(intervals=5, repeats=1)
+    assert r["ours"]["success"]
+    if "runs" in r.get("rockit_matched", {}):  # rockit is an optional extra
+        assert r["comparison"]["rockit_matched"]["relative_difference"] < 1e-6
+
+
+@pytest.mark.slow
+def test_scaling_quick():
+    from benchmarks.bench_scaling import bench_scaling
+
+    r = bench_scaling(quick=True)
+    assert len(r["ocp_helicopter"]["rows"]) == 2
+    assert r["codegen"]["rows"][1]["instructions"] > r["codegen"]["rows"][0]["instructions"]
+
+
+def test_fit_exponent():
+    from benchmarks.bench_scaling import fit_exponent
+
+    assert fit_exponent([1, 2, 4], [3, 12, 48]) == pytest.approx(2.0)
+
+
+def test_runner_writes_report_and_skips_missing(tmp_path, monkeypatch):
+    runner = importlib.import_module("benchmarks.__main__")
+    monkeypatch.setitem(runner.BENCHMARKS, "absent", ("bench_does_not_exist", ("run",), lambda q, r: {}))
+    assert runner.main(["--quick", "--only", "loop", "--out", str(tmp_path), "--repeat", "1"]) == 0
+    data = json.loads((tmp_path / "benchmarks.json").read_text())
+    assert "loop" in data["benchmarks"] and data["machine"]["cpu"]
+    md = (tmp_path / "benchmarks.md").read_text()
+    assert "Machine:" in md and "## loop" in md
+    assert (tmp_path / "bench_loop.png").stat().st_size > 0
+    out = runner.run_all(quick=True, only=["absent"])
+    assert "skipped" in out["benchmarks"]["absent"]
