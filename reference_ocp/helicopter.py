@@ -352,22 +352,25 @@ class HelicopterOCP:
     def lqr_gain(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """LQR gain of the closed loop linearised on the reference at time t.
 
-        Linearisation of ẋa = F(xa, u_e, t) in heading-frame error coordinates
-        δ = xa − xa_ref(t) at δ = 0, u_e = 0 (A = ∂F/∂xa, B = ∂F/∂u_e, by CasADi),
-        with the quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa)
-        and B_e, solved with scipy's CARE. Returns (K, P).
+        Linearisation of the error dynamics δ̇ = (∂δ/∂xa) F(xa, u_e, t) + ∂δ/∂t in
+        heading-frame error coordinates δ = D(t)(xa − xa_ref(t)) at δ = 0, u_e = 0
+        (by CasADi; A_δ = D A D⁻¹ + Ḋ D⁻¹ includes the rotation of the heading
+        frame, time-invariant along a constant-yaw-rate reference), with the
+        quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa) and B_e,
+        solved with scipy's CARE. Returns (K, P).
         """
         xa = ca.SX.sym("xa", 14)
         u = ca.SX.sym("u", 4)
         ts = ca.SX.sym("t")
         d = self._heading_frame_error(xa, ts)
-        Jd = ca.jacobian(d, xa)  # δ = D(xa − xr): A_δ = D A D⁻¹
+        Jd = ca.jacobian(d, xa)  # δ = D(t)(xa − xr(t))
+        d_dot = Jd @ self.F(xa, u, ts) + ca.jacobian(d, ts)  # Ḋ term: the heading frame rotates
         f = ca.Function(
             "lin",
             [xa, u, ts],
             [
-                ca.jacobian(self.F(xa, u, ts), xa),
-                ca.jacobian(self.F(xa, u, ts), u),
+                ca.jacobian(d_dot, xa),
+                ca.jacobian(d_dot, u),
                 ca.jacobian(self.closed_loop.functions["tracking_error"](xa, ts), xa),
                 Jd,
             ],
@@ -375,8 +378,8 @@ class HelicopterOCP:
         xr = np.array(ca.Function("xr", [ts], [self._reference_state_expr(ts)])(t)).reshape(-1)
         A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
         Dinv = np.linalg.inv(D)
-        A_d = D @ A @ Dinv
-        B_d = D @ B
+        A_d = A @ Dinv
+        B_d = B
         Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
         R = np.diag(self.scenario.critic.B_e)
         P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
