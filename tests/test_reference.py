@@ -101,9 +101,7 @@ def test_hover_is_constant() -> None:
 
 
 def test_custom_derivatives_match_finite_differences() -> None:
-    ref = custom(
-        ["3*cos(0.2*t) + 0.1*t**2", "exp(-0.1*t)*sin(t)", "-10 - tanh(0.3*t - 1)"], "0.2*t + 0.1*sin(1.5*t)"
-    )
+    ref = custom(["3*cos(0.2*t) + 0.1*t**2", "exp(-0.1*t)*sin(t)", "-10 - tanh(0.3*t - 1)"], "0.2*t + 0.1*sin(1.5*t)")
     t = np.linspace(0.5, 12.0, 24)
     h = 1e-4
     ev, ep, em = ref.evaluate(t), ref.evaluate(t + h), ref.evaluate(t - h)
@@ -217,9 +215,7 @@ def test_flat_attitude_realises_the_acceleration(ref: Reference) -> None:
         att["phi"], att["theta"], ev["psi_d"]
     )
     np.testing.assert_allclose(acc, ev["rho_d_ddot"], atol=1e-12)
-    np.testing.assert_allclose(
-        att["thrust_per_mass"], np.linalg.norm(G * np.eye(3)[2] - ev["rho_d_ddot"], axis=1)
-    )
+    np.testing.assert_allclose(att["thrust_per_mass"], np.linalg.norm(G * np.eye(3)[2] - ev["rho_d_ddot"], axis=1))
 
 
 def test_flat_attitude_closed_forms() -> None:

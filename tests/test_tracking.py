@@ -38,9 +38,7 @@ def _R(Theta: np.ndarray) -> np.ndarray:
     return Rotation.from_euler("ZYX", [Theta[2], Theta[1], Theta[0]]).as_matrix()
 
 
-def _perturbed_state(
-    ctl: TrackingController, t: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
+def _perturbed_state(ctl: TrackingController, t: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     x = ctl.state_on_reference(t) + rng.normal(scale=[0.5] * 3 + [0.1] * 3 + [0.3] * 3 + [0.2] * 3)
     xc = ctl.initial_extension(t) + rng.normal(scale=[2.0, 1.0])
     return x, xc
