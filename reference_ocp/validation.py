@@ -1,0 +1,218 @@
+"""Validation report of the reference OCP solver on problems with a known solution.
+
+Shows how good the ground truth is, and whether its *own* error estimates
+(horizon doubled, mesh bisected) are honest, on:
+
+* linear-quadratic problems, where V*(x0) = x0ᵀPx0 and u*(x0) = −R⁻¹BᵀPx0
+  with P from scipy's CARE (the Q(x) = xᵀQx convention of cost (11));
+* the nonlinear system of Vamvoudakis & Lewis (2010),
+  ẋ1 = −x1 + x2, ẋ2 = −½x1 − ½x2(1 − (cos 2x1 + 2)²) + (cos 2x1 + 2)u,
+  Q = x1² + x2², R = 1, with V* = ½x1² + x2² and u* = −(cos 2x1 + 2)x2.
+
+Everything is solved by :func:`~reference_ocp.infinite_horizon.solve_infinite_horizon`
+with its default transcription. Written as ``report.md`` + ``data.json``
+atomically::
+
+    python -m reference_ocp.validation [--out reports/validation]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from symheli.io import atomic_directory, write_json, write_text
+from symheli.system import ControlAffine
+
+from .infinite_horizon import DEFAULT_INFINITE_HORIZON_OPTIONS, InfiniteHorizonOCP
+
+__all__ = ["lq_cases", "run_validation", "vamvoudakis_lewis", "write_validation_report"]
+
+
+def lq_cases() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]]]]:
+    """(name, A, B, Q, R, initial states) of the LQ test problems."""
+    return [
+        ("scalar unstable", np.array([[1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[1.0]]),
+         [[1.0], [-3.0]]),
+        ("double integrator", np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), np.eye(2),
+         np.array([[0.5]]), [[1.0, 0.0], [-0.5, 2.0]]),
+        ("lightly damped oscillator, 2 inputs", np.array([[0.0, 1.0], [-4.0, -0.1]]), np.eye(2),
+         np.diag([2.0, 0.5]), np.diag([1.0, 3.0]), [[1.0, -1.0]]),
+        ("3-state unstable, 1 input", np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, -2.0, 0.5]]),
+         np.array([[0.0], [0.0], [1.0]]), np.diag([1.0, 0.1, 0.1]), np.array([[0.2]]), [[1.0, 0.0, -1.0]]),
+    ]  # fmt: skip
+
+
+def _lq_system(k: int, A, B, Q, R) -> ControlAffine:
+    x = ca.SX.sym("x", A.shape[0])
+    return ControlAffine(x, ca.DM(A) @ x, ca.DM(B), x.T @ ca.DM(Q) @ x, R, name=f"lq{k}")
+
+
+def vamvoudakis_lewis() -> ControlAffine:
+    """The Vamvoudakis–Lewis (2010) example with its closed-form value function."""
+    x = ca.SX.sym("x", 2)
+    c = ca.cos(2 * x[0]) + 2
+    f = ca.vertcat(-x[0] + x[1], -0.5 * x[0] - 0.5 * x[1] * (1 - c**2))
+    return ControlAffine(x, f, ca.vertcat(0, c), x[0] ** 2 + x[1] ** 2, [[1.0]], name="vamvoudakis_lewis")
+
+
+VL_STATES = [[0.5, -0.5], [1.0, 1.0], [-1.5, 0.5], [2.0, -1.0]]
+
+
+def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:
+    u0 = np.asarray(res.u0, dtype=float).reshape(-1)
+    he, me = res.horizon_error, res.mesh_error
+    err_v = abs(float(res.value) - V_true)
+    return {
+        "problem": problem,
+        "x0": [float(v) for v in x0],
+        "success": bool(res.success),
+        "status": str(res.status),
+        "iterations": int(res.iterations),
+        "horizon": float(res.horizon),
+        "value": float(res.value),
+        "value_true": V_true,
+        "value_error_true": err_v,
+        "value_rel_error_true": err_v / abs(V_true) if V_true else None,
+        "u0": u0.tolist(),
+        "u0_true": u_true.tolist(),
+        "u0_error_true": float(np.max(np.abs(u0 - u_true))),
+        "horizon_error_value": he.value if he is not None else None,
+        "mesh_error_value": me.value if me is not None else None,
+        "horizon_error_u0": he.u0 if he is not None else None,
+        "mesh_error_u0": me.u0 if me is not None else None,
+        "value_error_estimate": float(res.value_error),
+        "u0_error_estimate": float(res.u0_error),
+    }
+
+
+def run_validation() -> tuple[dict, dict]:
+    """Solve every case; return (data, timings)."""
+    rows, timings = [], {}
+    t_all = time.perf_counter()
+    for k, (name, A, B, Q, R, states) in enumerate(lq_cases()):
+        t_s = time.perf_counter()
+        P = sla.solve_continuous_are(A, B, Q, R)
+        K = np.linalg.solve(R, B.T @ P)
+        prob = InfiniteHorizonOCP(_lq_system(k, A, B, Q, R))
+        for x0 in states:
+            x0a = np.asarray(x0, dtype=float)
+            res = prob.solve(x0a, warm_start=False)
+            rows.append(_row(f"LQ: {name}", x0, res, float(x0a @ P @ x0a), -K @ x0a))
+        timings[name] = time.perf_counter() - t_s
+    t_s = time.perf_counter()
+    prob = InfiniteHorizonOCP(vamvoudakis_lewis())
+    for x0 in VL_STATES:
+        x1, x2 = x0
+        res = prob.solve(np.asarray(x0, dtype=float), warm_start=False)
+        V = 0.5 * x1**2 + x2**2
+        u = np.array([-(np.cos(2 * x1) + 2) * x2])
+        rows.append(_row("Vamvoudakis-Lewis 2010", x0, res, V, u))
+    timings["vamvoudakis_lewis"] = time.perf_counter() - t_s
+    timings["total"] = time.perf_counter() - t_all
+    o = DEFAULT_INFINITE_HORIZON_OPTIONS
+    ok = [r for r in rows if r["success"]]
+    honest = [
+        r for r in ok
+        if r["value_error_true"] <= max(10 * r["value_error_estimate"], 1e-9 * max(1.0, abs(r["value_true"])))
+    ]  # fmt: skip
+    data = {
+        "schema_version": "1.0",
+        "transcription": {
+            "scheme": o.scheme,
+            "degree": o.degree,
+            "intervals": o.intervals,
+            "grading": o.grading,
+            "tol": o.tol,
+            "horizon": "16 / slowest LQR decay rate",
+            "terminal_cost": "x(T)' P x(T), P from the CARE of the linearisation",
+        },
+        "cases": rows,
+        "summary": {
+            "cases": len(rows),
+            "failed": len(rows) - len(ok),
+            "max_value_rel_error_true": max((r["value_rel_error_true"] or 0.0) for r in ok) if ok else None,
+            "max_u0_error_true": max(r["u0_error_true"] for r in ok) if ok else None,
+            "estimate_within_10x_or_1e-9": len(honest),
+        },
+    }
+    return data, timings
+
+
+def _g(x, d: int = 2) -> str:
+    return "—" if x is None or not np.isfinite(x) else f"{x:.{d}e}"
+
+
+def _markdown(data: dict, timings: dict) -> str:
+    tr, sm = data["transcription"], data["summary"]
+    lines = [
+        "# Validation of the reference OCP solver on problems with a known solution",
+        "",
+        "Regenerate with `python -m reference_ocp.validation --out reports/validation`; `data.json` holds "
+        "every number below.",
+        "",
+        f"Solver: `solve_infinite_horizon` with its default transcription — {tr['scheme']} degree "
+        f"{tr['degree']}, {tr['intervals']} intervals graded {tr['grading']:g}:1, IPOPT tol {tr['tol']:g}, "
+        f"horizon {tr['horizon']}, terminal cost {tr['terminal_cost']}. The *estimated* errors are the solver's "
+        "own (horizon doubled, mesh bisected); the *true* errors compare with the analytic solution.",
+        "",
+        "Analytic truth: LQ problems V* = x0ᵀPx0, u* = −R⁻¹BᵀPx0 (scipy CARE); Vamvoudakis–Lewis (2010) "
+        "ẋ1 = −x1 + x2, ẋ2 = −½x1 − ½x2(1 − (cos 2x1 + 2)²) + (cos 2x1 + 2)u, Q = x1² + x2², R = 1: "
+        "V* = ½x1² + x2², u* = −(cos 2x1 + 2)x2.",
+        "",
+        "| problem | x0 | status | T [s] | V (reference) | V* (analytic) | rel. error | est. horizon err | "
+        "est. mesh err | true abs. err | u0 error (true) | est. u0 err |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in data["cases"]:
+        lines.append(
+            f"| {r['problem']} | {tuple(r['x0'])} | {r['status']} | {r['horizon']:.3g} | {r['value']:.12g} | "
+            f"{r['value_true']:.12g} | {_g(r['value_rel_error_true'])} | {_g(r['horizon_error_value'])} | "
+            f"{_g(r['mesh_error_value'])} | {_g(r['value_error_true'])} | {_g(r['u0_error_true'])} | "
+            f"{_g(r['u0_error_estimate'])} |"
+        )
+    lines += [
+        "",
+        f"Summary: {sm['cases']} cases, {sm['failed']} failed; worst relative value error "
+        f"{_g(sm['max_value_rel_error_true'])}, worst u0 error {_g(sm['max_u0_error_true'])}. In "
+        f"{sm['estimate_within_10x_or_1e-9']} of {sm['cases'] - sm['failed']} cases the true value error is "
+        "within 10× the estimated one (or below 1e-9 relative, the IPOPT tolerance level).",
+        "",
+        f"Wall time {timings['total']:.1f} s.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_validation_report(out_dir: str | Path = "reports/validation") -> Path:
+    """Run the validation and write report.md + data.json (+ timings.json) atomically."""
+    out = Path(out_dir)
+    data, timings = run_validation()
+    with atomic_directory(out) as tmp:
+        write_json(tmp / "data.json", data)
+        write_json(tmp / "timings.json", timings)
+        write_text(tmp / "report.md", _markdown(data, timings))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m reference_ocp.validation", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="reports/validation", help="output directory (default: reports/validation)")
+    args = p.parse_args(argv)
+    try:
+        out = write_validation_report(args.out)
+    except OSError as exc:
+        sys.stderr.write(f"reference_ocp.validation: error: {exc}\n")
+        return 2
+    print(f"validation report written to {out}/report.md")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
