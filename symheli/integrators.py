@@ -15,6 +15,7 @@ before the failure.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -24,7 +25,7 @@ import numpy as np
 
 from .compiled import CompilerUnavailableError, compile_function
 
-__all__ = ["FixedStepResult", "FixedStepSimulator", "rk4_step"]
+__all__ = ["FixedStepResult", "FixedStepSimulator", "map_over_trajectory", "rk4_step"]
 
 Backend = Literal["auto", "compiled", "vm"]
 
@@ -56,6 +57,36 @@ def rk4_step(rhs: ca.Function, dt: float, name: str = "rk4_step") -> ca.Function
     k4 = rhs(x + h * k3, t + h, w)
     xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function(name, [x, t, w], [xn], ["x", "t", "w"], ["x_next"])
+
+
+_LOOPS: dict[tuple[str, int, str], ca.Function] = {}
+"""Process-wide cache of built (and compiled) loops, keyed by the step's serialisation."""
+
+
+class _BufferedLoop:
+    """Zero-copy call of a loop ``(x0, t[1×n], w[nw×n]) -> X[nx×n]`` through ``Function.buffer``.
+
+    CasADi stores matrices column-major, so a C-contiguous numpy array of shape
+    (n, nw) is CasADi's nw×n; no DM conversion of the chunk is made.
+    """
+
+    def __init__(self, fun: ca.Function) -> None:
+        nx, n, nw = fun.size1_in(0), fun.size2_in(1), fun.size1_in(2)
+        self.fun = fun
+        self._x0, self._t = np.zeros(nx), np.zeros(n)
+        self._w = np.zeros((n, nw))
+        self._out = np.zeros((n, nx))
+        self._buf, self._eval = fun.buffer()
+        for i, a in enumerate((self._x0, self._t, self._w)):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self._out))
+
+    def __call__(self, x0: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
+        self._x0[:], self._t[:] = x0, t
+        if self._w.size:
+            self._w[:] = w
+        self._eval()
+        return self._out.copy()
 
 
 @dataclass
@@ -104,18 +135,30 @@ class FixedStepSimulator:
     dt: float
     chunk: int = 2000
     backend: Backend = "auto"
-    _cache: dict[int, ca.Function] = field(default_factory=dict, init=False, repr=False)
+    _cache: dict[int, _BufferedLoop] = field(default_factory=dict, init=False, repr=False)
+    _key: str = field(default="", init=False, repr=False)
 
-    def _loop(self, n: int) -> ca.Function:
+    def __post_init__(self) -> None:
+        if self.backend not in ("auto", "compiled", "vm"):
+            raise ValueError(f"backend must be 'auto', 'compiled' or 'vm'; got {self.backend!r}")
+        if isinstance(self.chunk, bool) or not isinstance(self.chunk, int) or self.chunk < 1:
+            raise ValueError(f"chunk must be a positive integer; got {self.chunk!r}")
+        self._key = hashlib.sha256(self.step.serialize().encode()).hexdigest()
+
+    def _loop(self, n: int) -> _BufferedLoop:
+        """The ``mapaccum`` loop of n steps (compiled once per process and machine), zero-copy."""
         if n not in self._cache:
-            fun = self.step.mapaccum(f"{self.step.name()}_loop{n}", n, 1)
-            if self.backend in ("auto", "compiled"):
-                try:
-                    fun = compile_function(fun)
-                except CompilerUnavailableError:
-                    if self.backend == "compiled":
-                        raise
-            self._cache[n] = fun
+            key = (self._key, n, self.backend)
+            if key not in _LOOPS:
+                fun = self.step.mapaccum(f"{self.step.name()}_loop{n}", n, 1)
+                if self.backend in ("auto", "compiled"):
+                    try:
+                        fun = compile_function(fun)
+                    except CompilerUnavailableError:
+                        if self.backend == "compiled":
+                            raise
+                _LOOPS[key] = fun
+            self._cache[n] = _BufferedLoop(_LOOPS[key])
         return self._cache[n]
 
     def run(
@@ -159,8 +202,7 @@ class FixedStepSimulator:
         status, message = "ok", f"{n_steps} steps of dt={self.dt:g} completed"
         while done < n_steps:
             k = min(self.chunk, n_steps - done)
-            fun = self._loop(k)
-            out = np.array(fun(xk, t_all[done : done + k][None, :], w[done : done + k].T)).T
+            out = self._loop(k)(xk, t_all[done : done + k], w[done : done + k])
             bad = ~np.isfinite(out).all(axis=1)
             st, msg = "nonfinite", ""
             if stop is not None:
@@ -184,3 +226,54 @@ class FixedStepSimulator:
             xk = out[-1]
             done += k
         return FixedStepResult(t_all, np.vstack(xs), True, status, message)
+
+
+_MAPS: dict[tuple[str, int, str], tuple[ca.Function, object, list[np.ndarray], list[np.ndarray]]] = {}
+
+
+def map_over_trajectory(
+    fun: ca.Function, columns: list[np.ndarray], *, chunk: int = 5000, backend: Backend = "auto"
+) -> list[np.ndarray]:
+    """Evaluate ``fun`` at every row of the given arrays (a trajectory), vectorised.
+
+    ``fun``'s inputs must be column vectors; ``columns[i]`` has shape
+    (N, size1_in(i)) (or (N,) for scalars). The evaluation runs a ``map`` of
+    ``chunk`` calls — compiled to C (cached per process and machine) unless
+    ``backend="vm"`` — with zero-copy buffers; the last chunk is padded.
+
+    Returns
+    -------
+    list of ndarray
+        One array per output, shape (N, size1_out(j)) (or (N,) for scalars).
+    """
+    N = len(columns[0])
+    cols = [np.asarray(c, dtype=float).reshape(N, -1) for c in columns]
+    chunk = max(1, min(chunk, N))
+    key = (hashlib.sha256(fun.serialize().encode()).hexdigest(), chunk, backend)
+    if key not in _MAPS:
+        mf = fun.map(f"{fun.name()}_map{chunk}", "serial", chunk, [], [])
+        if backend in ("auto", "compiled"):
+            try:
+                mf = compile_function(mf)
+            except CompilerUnavailableError:
+                if backend == "compiled":
+                    raise
+        buf, trigger = mf.buffer()
+        ins = [np.zeros((chunk, fun.size1_in(i))) for i in range(fun.n_in())]
+        outs = [np.zeros((chunk, fun.size1_out(j))) for j in range(fun.n_out())]
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        for j, a in enumerate(outs):
+            buf.set_res(j, memoryview(a))
+        _MAPS[key] = (mf, (buf, trigger), ins, outs)
+    _, (_buf, trigger), ins, outs = _MAPS[key]
+    results = [np.empty((N, o.shape[1])) for o in outs]
+    for a in range(0, N, chunk):
+        b = min(N, a + chunk)
+        for dst, src in zip(ins, cols, strict=True):
+            dst[: b - a] = src[a:b]
+            dst[b - a :] = src[b - 1]
+        trigger()
+        for res, o in zip(results, outs, strict=True):
+            res[a:b] = o[: b - a]
+    return [r[:, 0] if r.shape[1] == 1 else r for r in results]

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .closed_loop import OUTPUT_NAMES, ClosedLoop
-from .integrators import Backend, FixedStepSimulator, rk4_step
+from .integrators import Backend, FixedStepSimulator, map_over_trajectory, rk4_step
 from .io import json_default, write_text
 from .scenario import Scenario, load_scenario
 
@@ -202,11 +202,10 @@ def simulate(
     N = len(res.t)
     # diagnostics: held input of the step that starts at each stored time
     w_at = np.vstack([w, w[-1:]])[:N]
-    outs = cl.functions["closed_loop_outputs"].map(N)(res.x.T, res.t[None, :], w_at.T)
-    diag = {}
-    for k, val in zip(OUTPUT_NAMES, outs, strict=True):
-        a = np.array(val).T
-        diag[k] = a[:, 0] if a.shape[1] == 1 else a
+    outs = map_over_trajectory(
+        cl.functions["closed_loop_outputs"], [res.x, res.t, w_at], chunk=chunk, backend=backend
+    )
+    diag = dict(zip(OUTPUT_NAMES, outs, strict=True))
     ev = cl.reference.evaluate(res.t)
     L = cl.L
     return SimulationResult(
