@@ -146,6 +146,9 @@ def compute_gap(
         e_k = sola.e[0]
         u_hat = sola.u0
         W_hat = float(np.asarray(cl.critic.W_hat(e_k, Gk)).reshape(-1)[0])
+        # û_e at zero error with the same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
+        V_d = xa[6:12] - e_k
+        bias = np.asarray(cl.critic.u_hat(np.zeros(6), Gk, np.concatenate([xa[0:6], V_d]))).reshape(-1)
         ff = ocp.rollout(xa, tk, policy="zero")
         K_lqr, _ = ocp.lqr_gain(tk)
         lqr = ocp.rollout(xa, tk, policy="linear", gain=K_lqr)
@@ -153,6 +156,8 @@ def compute_gap(
             e=e_k.tolist(),
             u_hat=u_hat.tolist(),
             W_hat=W_hat,
+            u_hat_zero_error=bias.tolist(),
+            u_hat_bias_norm=float(np.linalg.norm(bias)),
             J_sola_frozen=sola.value,
             J_feedforward=ff.value,
             J_lqr=lqr.value,
@@ -257,6 +262,7 @@ def compute_gap(
                 np.array([r["ratio_feedforward"] or np.nan for r in good])
             ),
             "ratio_lqr": summary_statistics(np.array([r["ratio_lqr"] or np.nan for r in good])),
+            "u_hat_bias_norm": summary_statistics(np.array([r["u_hat_bias_norm"] for r in rows])),
             "hjb_residual_abs": summary_statistics(H),
             "hjb_residual_abs_last_half": summary_statistics(H[half]),
             "cost_from_start": {

@@ -192,6 +192,9 @@ class HelicopterOCP:
             and ``value_error`` (their sum, NaN if not estimated).
         """
         xa0 = self.check_state(xa0)
+        warm = self.options.warm_start if warm_start is None else bool(warm_start)
+        if guess is None and not (warm and self.ocp._last is not None):
+            guess = self.feedforward_guess(xa0, float(t0))
         res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
         he = me = None
@@ -203,6 +206,24 @@ class HelicopterOCP:
         )
         res["u0_error"] = he.u0 + me.u0 if (he is not None and me is not None) else float("nan")
         return res
+
+    def feedforward_guess(self, xa0: np.ndarray, t0: float) -> tuple:
+        """Initial guess for a cold solve: the feedforward-only trajectory (u_e ≡ 0) from xa0.
+
+        Returns ``(x_fn, u_fn)``, callables of absolute time (linear interpolation of
+        the fixed-step rollout), the form :meth:`CollocationOCP.solve` accepts.
+        """
+        ro = self.rollout(xa0, t0, policy="zero")
+        tt, xa = ro.t, ro.xa
+
+        def x_fn(t: np.ndarray) -> np.ndarray:
+            t = np.atleast_1d(np.asarray(t, dtype=float))
+            return np.vstack([np.interp(t, tt, xa[:, i]) for i in range(14)])
+
+        def u_fn(t: np.ndarray) -> np.ndarray:
+            return np.zeros((4, np.atleast_1d(t).size))
+
+        return x_fn, u_fn
 
     def tracking_error(self, result: CollocationResult, t: np.ndarray) -> np.ndarray:
         """e(t) = V − V_d along a solution, at absolute times ``t`` (shape (len(t), 6))."""

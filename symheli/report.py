@@ -39,7 +39,9 @@ DATA_SCHEMA = {
 }
 """Top-level keys of data.json and their types (see :func:`validate_data`)."""
 
-_SAMPLE_KEYS = {"k": int, "t": float, "success": bool, "status": str, "u_hat": list, "W_hat": float}
+_SAMPLE_KEYS = {
+    "k": int, "t": float, "success": bool, "status": str, "u_hat": list, "W_hat": float, "u_hat_bias_norm": float,
+}  # fmt: skip
 _SAMPLE_OK_KEYS = {
     "W_star": float,
     "u_star": list,
@@ -256,6 +258,7 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         ("ratio_sola", "J_SOLA(Γ̂ frozen)/J*"),
         ("ratio_feedforward", "J_ff/J*"),
         ("ratio_lqr", "J_LQR/J*"),
+        ("u_hat_bias_norm", "‖û_e(e = 0)‖ (bias of the learned law)"),
         ("hjb_residual_abs", "|Ĥ| along the run"),
         ("hjb_residual_abs_last_half", "|Ĥ| over the last half"),
     ):
@@ -338,11 +341,23 @@ def _interpretation(data: dict) -> list[str]:
             f"optimum from the same state ({verdict} feedforward only, {rf['p50']:.3g}×; LQR {rl['p50']:.3g}×). "
             "A ratio of 1 is optimal."
         )
+    b = st["u_hat_bias_norm"]
+    if b["count"] and b["sup"] is not None and b["sup"] > 1e-12:
+        out.append(
+            f"- The learned law is biased: û_e(e = 0) ≠ 0 (up to {b['sup']:.3g}, median {b['p50']:.3g}). The paper's "
+            "basis contains e, sin e, tanh e, …, whose gradients do not vanish at e = 0, so any weights that do not "
+            "cancel exactly give a constant control at zero error, which cost (11) integrates over the whole horizon. "
+            "A basis with ∇Φ(0) = 0 (e.g. `basis = \"quadratic\"`) has no bias."
+        )
+    out.append(
+        "- The critic learns on the model error system (10), ė = f_e(e) + g u_e. That system is not the true error "
+        "dynamics off the reference (the feedforward reacts to e) and it is not stabilisable (see above), so its HJB "
+        "equation (14) has no solution to converge to; the optimum here is taken on the true closed loop."
+    )
     out.append(
         f"- The HJB residual |Ĥ| that the tuning law (24) drives down is {st['hjb_residual_abs_last_half']['rms']:.3g} "
         f"(RMS over the last half of the flight) versus {st['hjb_residual_abs']['sup']:.3g} at its worst: a small Ĥ "
-        "along the visited states does not by itself make û_e optimal, since the critic sees only the model error "
-        "system (10), f_e = f(V) − f(V_d), while the optimum is taken on the true closed loop."
+        "along the visited states does not by itself make û_e optimal."
     )
     return out
 
