@@ -126,6 +126,13 @@ def _md_rockit(r: dict) -> list[str]:
         lines.append(f"| {name} | {e['value']:.12g} | {_mmm(s['build_s'])} | {_mmm(s['cold_solve_s'])} | "
                      f"{_mmm(s['cold_total_s'])} | {_mmm(s['warm_solve_s'], 1e3, ' ms')} | "
                      f"{r0['cold_iterations']}/{r0['warm_iterations']} |")
+    o = r.get("ours", {})
+    if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
+        lines.append(
+            f"| ours, default cold start (feedforward-rollout guess) | | | "
+            f"{_mmm(o['stats']['cold_feedforward_guess_s'])} | {_mmm(o['stats']['cold_feedforward_guess_total_s'])} "
+            f"| | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
+        )
     lines.append("")
     for name, c in r.get("comparison", {}).items():
         lines.append(
@@ -135,7 +142,11 @@ def _md_rockit(r: dict) -> list[str]:
             f"{_mmm(c['cold_total_ratio_rockit_over_ours'], unit='×')},"
             f" build {_mmm(c['build_ratio_rockit_over_ours'], unit='×')},"
             f" cold IPOPT {_mmm(c['cold_solve_ratio_rockit_over_ours'], unit='×')},"
-            f" warm {_mmm(c['warm_solve_ratio_rockit_over_ours'], unit='×')}.")
+            f" warm {_mmm(c['warm_solve_ratio_rockit_over_ours'], unit='×')}"
+            + (f"; cold build+solve vs ours with its default guess "
+               f"{_mmm(c['cold_total_ratio_rockit_over_ours_default_guess'], unit='×')}"
+               if "cold_total_ratio_rockit_over_ours_default_guess" in c else "")
+            + ".")
     return lines
 
 

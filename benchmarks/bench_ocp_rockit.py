@@ -64,13 +64,23 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float) 
     t0 = time.perf_counter()
     ocp = HelicopterOCP(closed_loop=cl, options=opts)
     build = time.perf_counter() - t0
-    cold = ocp.solve(xa0, 0.0, warm_start=False)
+    # the same initial guess as rockit's: x ≡ x0, u ≡ 0
+    const = (lambda tt: np.tile(xa0[:, None], (1, np.atleast_1d(tt).size)),
+             lambda tt: np.zeros((4, np.atleast_1d(tt).size)))  # fmt: skip
+    cold = ocp.solve(xa0, 0.0, warm_start=False, guess=const)
+    # symheli's default cold start: the feedforward-only rollout as the guess (its time included)
+    t1 = time.perf_counter()
+    cold_ff = ocp.solve(xa0, 0.0, warm_start=False)
+    cold_ff_wall = time.perf_counter() - t1
     warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
     return {
         "build_s": build,
         "cold_solve_s": cold.solve_time,
         "cold_total_s": build + cold.solve_time,
         "cold_iterations": cold.iterations,
+        "cold_feedforward_guess_s": cold_ff_wall,
+        "cold_feedforward_guess_total_s": build + cold_ff_wall,
+        "cold_feedforward_guess_iterations": cold_ff.iterations,
         "warm_solve_s": warm.solve_time,
         "warm_iterations": warm.iterations,
         "value": cold.value,
@@ -202,6 +212,8 @@ def bench_ocp_rockit(
         for key in ("cold_total_s", "build_s", "cold_solve_s", "warm_solve_s"):
             ratios = [r["runs"][i][key] / o["runs"][i][key] for i in range(n)]  # same-run ratios
             c[f"{key[:-2]}_ratio_rockit_over_ours"] = _stat(ratios)
+        ratios = [r["runs"][i]["cold_total_s"] / o["runs"][i]["cold_feedforward_guess_total_s"] for i in range(n)]
+        c["cold_total_ratio_rockit_over_ours_default_guess"] = _stat(ratios)
         cmp[name] = c
     if "rockit_matched" in cmp:
         cmp["rockit_matched"]["agree_1e-6"] = cmp["rockit_matched"]["relative_difference"] < 1e-6
