@@ -117,7 +117,7 @@ def _md_rockit(r: dict) -> list[str]:
              "| solver | value | build | cold solve (IPOPT) | cold build+solve | warm re-solve "
              "| iterations cold/warm |",
              "|---|---|---|---|---|---|---|"]
-    for name in ("ours", "rockit_matched", "rockit_native"):
+    for name in ("ours", "ours_interval", "rockit_matched", "rockit_native"):
         e = r.get(name, {})
         if "unavailable" in e:
             lines.append(f"| {name} | unavailable: {e['unavailable']} | | | | | |")
@@ -126,13 +126,15 @@ def _md_rockit(r: dict) -> list[str]:
         lines.append(f"| {name} | {e['value']:.12g} | {_mmm(s['build_s'])} | {_mmm(s['cold_solve_s'])} | "
                      f"{_mmm(s['cold_total_s'])} | {_mmm(s['warm_solve_s'], 1e3, ' ms')} | "
                      f"{r0['cold_iterations']}/{r0['warm_iterations']} |")
-    o = r.get("ours", {})
-    if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
-        lines.append(
-            f"| ours, default cold start (feedforward-rollout guess) | | | "
-            f"{_mmm(o['stats']['cold_feedforward_guess_s'])} | {_mmm(o['stats']['cold_feedforward_guess_total_s'])} "
-            f"| | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
-        )
+    for name in ("ours", "ours_interval"):
+        o = r.get(name, {})
+        if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
+            lines.append(
+                f"| {name}, default cold start (feedforward-rollout guess) | | | "
+                f"{_mmm(o['stats']['cold_feedforward_guess_s'])} | "
+                f"{_mmm(o['stats']['cold_feedforward_guess_total_s'])} "
+                f"| | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
+            )
     lines.append("")
     for name, c in r.get("comparison", {}).items():
         lines.append(
@@ -146,6 +148,9 @@ def _md_rockit(r: dict) -> list[str]:
             + (f"; cold build+solve vs ours with its default guess "
                f"{_mmm(c['cold_total_ratio_rockit_over_ours_default_guess'], unit='×')}"
                if "cold_total_ratio_rockit_over_ours_default_guess" in c else "")
+            + (f"; vs ours_interval with its default guess "
+               f"{_mmm(c['cold_total_ratio_rockit_over_ours_interval_default_guess'], unit='×')}"
+               if "cold_total_ratio_rockit_over_ours_interval_default_guess" in c else "")
             + ".")
     return lines
 

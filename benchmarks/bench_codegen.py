@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import subprocess
 import tempfile
@@ -30,13 +28,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from symheli.codegen import generate
 from symheli.compiled import find_compiler
 from symheli.controller_step import SampledDataLoop
 from symheli.scenario import load_scenario
+
+from .machine import machine
 
 __all__ = ["bench_codegen", "machine", "main"]
 
@@ -101,32 +100,6 @@ int main(int argc, char** argv) {
   return 0;
 }
 """
-
-
-def machine() -> dict[str, object]:
-    """CPU model, core count, gcc, Python and CasADi versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        cc = find_compiler()
-        gcc = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
-    except Exception as exc:
-        gcc = f"unavailable ({exc})"
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "compiler": gcc,
-        "python": platform.python_version(),
-        "casadi": ca.__version__,
-        "platform": platform.platform(),
-    }
 
 
 def _inputs(loop: SampledDataLoop) -> dict[str, list[np.ndarray]]:

@@ -12,8 +12,6 @@ Run ``python -m benchmarks.bench_critic`` (``--quick`` for a smoke test).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import time
 from collections.abc import Sequence
@@ -26,6 +24,8 @@ from symheli.compiled import CompilerUnavailableError, find_compiler
 from symheli.critic import Sola
 from symheli.system import ControlAffine
 
+from .machine import machine
+
 __all__ = ["bench_critic", "machine", "main"]
 
 #: Weights of V* = x1²/2 + x2² in the quadratic basis [x1², x1 x2, x2²].
@@ -37,25 +37,6 @@ def _vl_system() -> ControlAffine:
     c = ca.cos(2 * x[0]) + 2
     f = ca.vertcat(-x[0] + x[1], -0.5 * x[0] - 0.5 * x[1] * (1 - c**2))
     return ControlAffine(x, f, ca.vertcat(0, c), x[0] ** 2 + x[1] ** 2, [[1.0]], name="vl")
-
-
-def machine() -> dict[str, object]:
-    """CPU model (from /proc/cpuinfo when available), core count and versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "casadi": ca.__version__,
-    }
 
 
 def bench_critic(duration: float = 200.0, dt: float = 0.005, repeats: int = 7) -> dict[str, object]:
@@ -113,9 +94,7 @@ def bench_critic(duration: float = 200.0, dt: float = 0.005, repeats: int = 7) -
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; prints a table and returns 0."""
-    ap = argparse.ArgumentParser(
-        prog="python -m benchmarks.bench_critic", description=__doc__.splitlines()[0]
-    )
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_critic", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 s of simulated time, 2 repeats (smoke test)")
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
@@ -124,13 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     m = r["machine"]
     print("Sola.learn, 2-state Vamvoudakis-Lewis system, quadratic basis (L=3)")
     print(f"machine: {m['cpu']}, {m['cores']} cores; python {m['python']}, casadi {m['casadi']}")
-    print(
-        f"{r['duration']:g} s simulated at dt={r['dt']:g} s = {r['steps']} RK4 steps, "
-        f"median of {repeats} runs"
-    )
-    print(
-        f"{'backend':<10}{'median [s]':>12}{'min [s]':>10}{'max [s]':>10}{'steps/s':>12}{'warm-up [s]':>13}"
-    )
+    print(f"{r['duration']:g} s simulated at dt={r['dt']:g} s = {r['steps']} RK4 steps, median of {repeats} runs")
+    print(f"{'backend':<10}{'median [s]':>12}{'min [s]':>10}{'max [s]':>10}{'steps/s':>12}{'warm-up [s]':>13}")
     for name, b in r["backends"].items():
         if "unavailable" in b:
             print(f"{name:<10}unavailable: {b['unavailable']}")

@@ -59,8 +59,8 @@ def _stat(v: Sequence[float]) -> dict[str, float]:
     return {"median": float(statistics.median(v)), "min": float(min(v)), "max": float(max(v)), "n": len(v)}
 
 
-def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float) -> dict:
-    opts = CollocationOptions(degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL)
+def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, expand: str = "nlp") -> dict:
+    opts = CollocationOptions(degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL, expand=expand)
     t0 = time.perf_counter()
     ocp = HelicopterOCP(closed_loop=cl, options=opts)
     build = time.perf_counter() - t0
@@ -182,9 +182,9 @@ def bench_ocp_rockit(
         rockit_ok = ""
     except ImportError as exc:
         rockit_ok = f"rockit not installed ({exc}); pip install rockit-meco"
-    solvers = {"ours": None, "rockit_matched": True, "rockit_native": False}
+    solvers = {"ours": None, "ours_interval": None, "rockit_matched": True, "rockit_native": False}
     for name, matched in solvers.items():
-        if name != "ours" and rockit_ok:
+        if name.startswith("rockit") and rockit_ok:
             out[name] = {"unavailable": rockit_ok}
             continue
         runs = []
@@ -192,6 +192,8 @@ def bench_ocp_rockit(
             for _ in range(repeats if name != "rockit_native" else 1):
                 if name == "ours":
                     runs.append(_ours(cl, xa0, intervals, degree, horizon))
+                elif name == "ours_interval":  # expand only the interval Function: cheap build
+                    runs.append(_ours(cl, xa0, intervals, degree, horizon, expand="interval"))
                 else:
                     runs.append(_rockit(cl, xa0, intervals, degree, horizon, matched))
         except Exception as exc:  # rockit failure is data, not a crash of the runner
@@ -214,6 +216,11 @@ def bench_ocp_rockit(
             c[f"{key[:-2]}_ratio_rockit_over_ours"] = _stat(ratios)
         ratios = [r["runs"][i]["cold_total_s"] / o["runs"][i]["cold_feedforward_guess_total_s"] for i in range(n)]
         c["cold_total_ratio_rockit_over_ours_default_guess"] = _stat(ratios)
+        oi = out.get("ours_interval", {})
+        if "runs" in oi:
+            m = min(n, len(oi["runs"]))
+            ratios = [r["runs"][i]["cold_total_s"] / oi["runs"][i]["cold_feedforward_guess_total_s"] for i in range(m)]
+            c["cold_total_ratio_rockit_over_ours_interval_default_guess"] = _stat(ratios)
         cmp[name] = c
     if "rockit_matched" in cmp:
         cmp["rockit_matched"]["agree_1e-6"] = cmp["rockit_matched"]["relative_difference"] < 1e-6
@@ -230,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     r = bench_ocp_rockit(intervals=10, repeats=1) if args.quick else bench_ocp_rockit(repeats=args.repeats)
     print(r["problem"])
-    for name in ("ours", "rockit_matched", "rockit_native"):
+    for name in ("ours", "ours_interval", "rockit_matched", "rockit_native"):
         e = r[name]
         if "unavailable" in e:
             print(f"{name:<15} unavailable: {e['unavailable']}")

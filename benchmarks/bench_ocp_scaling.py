@@ -14,17 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
-import sys
-import time
 from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
 
 from reference_ocp import CollocationOCP, CollocationOptions
+
+from .machine import machine
 
 __all__ = ["main", "pendulum_chain", "run"]
 
@@ -63,9 +61,7 @@ def run(
             for N in intervals:
                 build, solve, iters, value, ok = [], [], [], [], True
                 for _ in range(repeats):
-                    opts = CollocationOptions(
-                        degree=d, intervals=N, horizon=horizon, grading=5.0, expand=mode
-                    )
+                    opts = CollocationOptions(degree=d, intervals=N, horizon=horizon, grading=5.0, expand=mode)
                     ocp = CollocationOCP(F, L, n, m, opts, name="bench")
                     res = ocp.solve(x0, 0.0, warm_start=False)
                     build.append(ocp.build_time)
@@ -98,21 +94,10 @@ def run(
                 }
     return {
         "problem": f"pendulum chain, n={n} states, m={m} inputs, horizon {horizon}, Radau IIA",
-        "machine": _machine(),
+        "machine": machine(),
         "repeats": repeats,
         "rows": rows,
         "fits": fits,
-    }
-
-
-def _machine() -> dict:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "python": sys.version.split()[0],
-        "casadi": ca.__version__,
-        "date": time.strftime("%Y-%m-%d"),
     }
 
 

@@ -46,7 +46,7 @@ from collections.abc import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from benchmarks.bench_critic import machine
+from benchmarks.machine import machine
 from symheli.closed_loop import ClosedLoop
 from symheli.compiled import compile_function
 from symheli.integrators import FixedStepSimulator, rk4_step
@@ -198,7 +198,7 @@ def _bench(
     loop = _stats(_time(lambda: sim.run(s0, 0.0, n, w), repeats), duration)
     loop["first_call_s"] = first_s  # includes C generation + compilation of the chunk loops
     chunk = min(CHUNK, n)
-    buffered = _Buffered(sim._loop(chunk))  # the same compiled library, called without DM copies
+    buffered = _Buffered(sim._loop(chunk).fun)  # the same compiled library, called without DM copies
     t_grid = dt * np.arange(n)
     xb = _run_buffered(buffered, s0, t_grid, w, chunk)
     buffer_stats = _stats(_time(lambda: _run_buffered(buffered, s0, t_grid, w, chunk), repeats), duration)

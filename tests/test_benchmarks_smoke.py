@@ -68,3 +68,26 @@ def test_runner_writes_report_and_skips_missing(tmp_path, monkeypatch):
     assert (tmp_path / "bench_loop.png").stat().st_size > 0
     out = runner.run_all(quick=True, only=["absent"])
     assert "skipped" in out["benchmarks"]["absent"]
+
+
+def test_simulation_quick():
+    """The closed-loop flight benchmark runs in its tiny size and reports every variant."""
+    from benchmarks.__main__ import BENCHMARKS, _call
+    from benchmarks.bench_simulation import bench_simulation
+
+    r = _call(bench_simulation, BENCHMARKS["simulation"][2](True, 1))
+    assert r["machine"]["cores"] >= 1
+    text = repr(r)
+    for key in ("compiled", "vm"):
+        assert key in text
+
+
+def test_codegen_quick():
+    """The code-generation benchmark compiles its C harness and times every method."""
+    from benchmarks.__main__ import BENCHMARKS, _call
+    from benchmarks.bench_codegen import bench_codegen
+
+    r = _call(bench_codegen, BENCHMARKS["codegen"][2](True, 1))
+    for row in r["functions"].values():
+        assert row["c_loop_ns"] > 0 and row["sx_vm_ns"] > 0 and row["python_call_ns"] > 0
+        assert row["n_instructions"] > 0
