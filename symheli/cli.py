@@ -128,7 +128,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     if args.time > sc.duration:
-        raise ValueError_(
+        raise UsageError(
             f"--time must be within the scenario's duration [0, {sc.duration:g}] s; got {args.time:g}"
         )
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_ocp"
@@ -188,7 +188,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
     return 0 if res.success else 1
 
 
-class ValueError_(ValueError):
+class UsageError(ValueError):
     """A bad command-line value."""
 
 
@@ -255,7 +255,7 @@ def _known_errors() -> tuple[type[BaseException], ...]:
         CompilerUnavailableError,
         FileNotFoundError,
         PermissionError,
-        ValueError_,
+        UsageError,
     )
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from .basis import paper_basis, quadratic_basis
 from .critic import Sola
 from .model import HelicopterModel
+from .reference import Reference
 from .scenario import Scenario
 from .system import ControlAffine
 from .tracking import TrackingController
@@ -116,7 +117,7 @@ class ClosedLoop:
         object.__setattr__(self, "functions", self._build())
 
     @property
-    def reference(self):
+    def reference(self) -> Reference:
         """The scenario's :class:`~symheli.reference.Reference`."""
         return self.controller.reference
 

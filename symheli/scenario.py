@@ -384,7 +384,7 @@ class Scenario:
         try:
             return cls(**kwargs)
         except (ParameterError, ShapeError) as exc:
-            raise ScenarioError(f"{source}: {_key_hint(exc)}") from None
+            raise ScenarioError(f"{source}: {exc}") from None
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
 
@@ -411,10 +411,6 @@ class Scenario:
 
 def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
-
-
-def _key_hint(exc: Exception) -> str:
-    return str(exc)
 
 
 def _build_section(cls: type, value: Any, where: str) -> Any:
