@@ -404,8 +404,12 @@ class CollocationOCP:
         return out[0], out[1]
 
     def _like(self, mesh: np.ndarray, suffix: str) -> CollocationOCP:
+        # The auxiliary problems of the error estimates are solved once each, from this
+        # problem's solution: their build time dominates, so expand only the interval
+        # Function (10-20x cheaper to build than a fully expanded NLP; same arithmetic).
+        opts = self.options.replace(expand="interval") if self.options.expand == "nlp" else self.options
         return CollocationOCP(
-            self.F, self.L, self.n, self.m, self.options, self.terminal_cost,
+            self.F, self.L, self.n, self.m, opts, self.terminal_cost,
             mesh=mesh, x_bounds=self._x_bounds, u_bounds=self._u_bounds, name=f"{self.name}_{suffix}",
         )
 

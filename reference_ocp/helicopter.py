@@ -33,7 +33,7 @@ from symheli.scenario import Scenario, load_scenario
 
 from .collocation import CollocationOCP
 from .options import CollocationOptions
-from .result import CollocationResult
+from .result import CollocationResult, ErrorEstimate
 from .wellposed import StabilizabilityResult, check_stabilizable
 
 __all__ = [
@@ -199,13 +199,46 @@ class HelicopterOCP:
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
         he = me = None
         if estimate_error and res.success:
-            he, me = self.ocp.estimate_error(res)
+            he, me = self._estimate_error(res)
         res["horizon_error"], res["mesh_error"] = he, me
         res["value_error"] = (
             he.value + me.value if (he is not None and me is not None) else float("nan")
         )
         res["u0_error"] = he.u0 + me.u0 if (he is not None and me is not None) else float("nan")
         return res
+
+    def _estimate_error(self, res: CollocationResult) -> tuple[ErrorEstimate, ErrorEstimate]:
+        """Horizon (T → 2T) and mesh (bisection) error estimates of a solution.
+
+        The doubled-horizon problem starts from the solution on [t0, t0 + T]
+        continued by the feedforward-only rollout from x(t0 + T) (the generic
+        estimate would hold x(t0 + T), which is far off on a moving reference);
+        the bisected problem starts from the solution's polynomials.
+        """
+        t0, T = float(res.t0), self.horizon
+        tail = self.rollout(np.asarray(res.state(t0 + T)).reshape(-1), t0 + T, policy="zero")
+
+        def x_fn(t: np.ndarray) -> np.ndarray:
+            t = np.atleast_1d(np.asarray(t, dtype=float))
+            inside = t <= t0 + T
+            out = np.empty((14, t.size))
+            if inside.any():
+                out[:, inside] = np.asarray(res.state(t[inside])).reshape(14, -1)
+            if (~inside).any():
+                out[:, ~inside] = np.vstack([np.interp(t[~inside], tail.t, tail.xa[:, i]) for i in range(14)])
+            return out
+
+        def u_fn(t: np.ndarray) -> np.ndarray:
+            t = np.atleast_1d(np.asarray(t, dtype=float))
+            out = np.zeros((4, t.size))
+            inside = t <= t0 + T
+            if inside.any():
+                out[:, inside] = np.asarray(res.control(t[inside])).reshape(4, -1)
+            return out
+
+        ext = self.ocp.extended().solve(res.x0, t0, guess=(x_fn, u_fn), warm_start=False)
+        ref = self.ocp.refined().solve(res.x0, t0, guess=res, warm_start=False)
+        return ErrorEstimate.between(res, ext), ErrorEstimate.between(res, ref)
 
     def feedforward_guess(self, xa0: np.ndarray, t0: float) -> tuple:
         """Initial guess for a cold solve: the feedforward-only trajectory (u_e ≡ 0) from xa0.

@@ -213,7 +213,8 @@ class ReportSettings:
         Ratio last/first interval length, ≥ 1.
     error_samples : str
         Where the reference's horizon and mesh errors are estimated:
-        ``"first"`` (sample 0, the largest errors), ``"all"`` or ``"none"``.
+        ``"all"`` (default: every sample has its error bars), ``"first"``
+        (sample 0, where the errors are largest) or ``"none"``.
     """
 
     samples: int = 8
@@ -221,7 +222,7 @@ class ReportSettings:
     intervals: int = 100
     degree: int = 3
     grading: float = 10.0
-    error_samples: str = "first"
+    error_samples: str = "all"
 
     def __post_init__(self) -> None:
         for name in ("samples", "intervals", "degree"):
