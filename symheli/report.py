@@ -129,24 +129,29 @@ def _figures(gap, out: Path) -> dict[str, str]:
     ax.semilogy(
         [r["t"] for r in good], [r["eps_u_feedforward"] + 1e-16 for r in good], "^:", label="‖u_e*‖ (û_e ≡ 0)"
     )
-    errs = gap.data["reference_ocp"]["error_estimates"]
-    for e in errs:
-        if e["horizon_u0"] is not None and e["mesh_u0"] is not None:
-            t = rows[e["k"]]["t"]
-            ax.semilogy(
-                [t], [e["horizon_u0"] + e["mesh_u0"] + 1e-16], "r*", ms=10, label="reference error in u_e*"
-            )
+    errs = [
+        e for e in gap.data["reference_ocp"]["error_estimates"] if e["horizon_u0"] is not None and e["mesh_u0"] is not None
+    ]
+    if errs:
+        ax.semilogy(
+            [rows[e["k"]]["t"] for e in errs],
+            [e["horizon_u0"] + e["mesh_u0"] + 1e-16 for e in errs],
+            "r*",
+            ms=10,
+            label="estimated error of u_e* itself",
+        )
     ax.set_xlabel("t_k [s]")
     ax.set_ylabel("control gap")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="center right")
     figs["eps_u"] = save_figure(fig, out / "eps_u.png").name
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot([r["t"] for r in good], [r["W_star"] for r in good], "kx-", label="W* (reference)")
     ax.plot([r["t"] for r in rows], [r["W_hat"] for r in rows], "o-", label="Ŵ = Γ̂ᵀΦ(e)")
     ax.set_xlabel("t_k [s]")
-    ax.set_ylabel("value")
+    ax.set_yscale("symlog", linthresh=1e-5)
+    ax.set_ylabel("value (symlog, linear below 1e-5)")
     ax.grid(True, alpha=0.3)
     ax.legend()
     figs["value"] = save_figure(fig, out / "value.png").name
