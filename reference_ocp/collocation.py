@@ -27,6 +27,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from symheli._validation import vector as _vector
 from symheli.errors import ParameterError, ShapeError
 
 from .options import CollocationOptions
@@ -545,15 +546,3 @@ def _check_bounds(label: str, bounds: object, size: int) -> tuple[np.ndarray, np
         bad = np.flatnonzero(lo > hi).tolist()
         raise ParameterError(f"{label}: lower bound exceeds upper bound at indices {bad}")
     return lo, hi
-
-
-def _vector(name: str, value: object, size: int) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ShapeError(f"{name} must be a numeric vector of length {size}; got {value!r}") from exc
-    if a.shape != (size,):
-        raise ShapeError(f"{name} has the wrong length; expected {size}, got {a.size}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(f"{name} must be finite; got {a.tolist()}")
-    return a

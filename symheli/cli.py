@@ -28,24 +28,23 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if val <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {val}")
-    return val
+def _integer_at_least(lo: int, what: str) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ ``lo``, refused as "expected <what>, got …"."""
+
+    def parse(text: str) -> int:
+        try:
+            val = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if val < lo:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {val}")
+        return val
+
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if val < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {val}")
-    return val
+_positive_int = _integer_at_least(1, "a positive integer")
+_nonneg_int = _integer_at_least(0, "a non-negative integer")
 
 
 def _nonneg_float(text: str) -> float:
