@@ -41,8 +41,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from reference_ocp.helicopter import HelicopterOCP
-from reference_ocp.options import CollocationOptions
+from reference_ocp.helicopter import DEFAULT_HELICOPTER_OPTIONS, HelicopterOCP
 from reference_ocp.scheme import CollocationScheme
 from symheli.closed_loop import ClosedLoop
 from symheli.scenario import load_scenario
@@ -60,7 +59,9 @@ def _stat(v: Sequence[float]) -> dict[str, float]:
 
 
 def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, expand: str = "nlp") -> dict:
-    opts = CollocationOptions(degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL, expand=expand)
+    opts = DEFAULT_HELICOPTER_OPTIONS.replace(
+        degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL, expand=expand
+    )
     t0 = time.perf_counter()
     ocp = HelicopterOCP(closed_loop=cl, options=opts)
     build = time.perf_counter() - t0
@@ -123,7 +124,7 @@ def _rockit(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float
     ocp.solver(
         "ipopt",
         {"expand": True, "print_time": False, "record_time": True,
-         "ipopt": {"tol": _TOL, "print_level": 0, "sb": "yes"}},
+         "ipopt": {"tol": _TOL, "print_level": 0, "sb": "yes", **dict(DEFAULT_HELICOPTER_OPTIONS.ipopt)}},
     )
     ocp.method(DirectCollocation(N=N, degree=degree, scheme="radau"))
     sol = ocp.solve()

@@ -30,8 +30,7 @@ import numpy as np
 from symheli.scenario import Scenario, load_scenario
 from symheli.simulation import SimulationResult, simulate
 
-from .helicopter import HelicopterOCP, isolated_error_system_check
-from .options import CollocationOptions
+from .helicopter import HelicopterOCP, isolated_error_system_check, options_from_report
 
 __all__ = ["SCHEMA_VERSION", "GapResult", "compute_gap", "summary_statistics"]
 
@@ -121,11 +120,8 @@ def compute_gap(
     sim = simulate(sc)
     timings["flight"] = time.perf_counter() - t_start
 
-    opts = CollocationOptions(
-        degree=rs.degree, intervals=rs.intervals, horizon=rs.horizon, grading=rs.grading, tol=1e-10
-    )
     t_b = time.perf_counter()
-    ocp = HelicopterOCP(sc, opts)
+    ocp = HelicopterOCP(sc, options_from_report(rs))
     timings["ocp_build"] = time.perf_counter() - t_b
     cl = ocp.closed_loop
     pbh = isolated_error_system_check(cl)

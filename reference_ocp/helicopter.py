@@ -29,7 +29,7 @@ import scipy.linalg as sla
 from symheli.closed_loop import ClosedLoop, helicopter_error_system
 from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
-from symheli.scenario import Scenario, load_scenario
+from symheli.scenario import ReportSettings, Scenario, load_scenario
 
 from .collocation import CollocationOCP
 from .options import CollocationOptions
@@ -42,6 +42,7 @@ __all__ = [
     "HelicopterOCP",
     "RolloutResult",
     "isolated_error_system_check",
+    "options_from_report",
 ]
 
 ERROR_NAMES = ("e_vx", "e_vy", "e_vz", "e_wx", "e_wy", "e_wz")
@@ -52,12 +53,27 @@ XA_NAMES = (
 )  # fmt: skip
 
 DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
-    scheme="radau", degree=3, intervals=100, horizon=20.0, grading=10.0, tol=1e-10
+    scheme="radau",
+    degree=3,
+    intervals=100,
+    horizon=20.0,
+    grading=10.0,
+    tol=1e-10,
+    # the KKT matrices of this well-scaled problem need no MUMPS scaling; skipping it saves
+    # ~15 % of a warm re-solve (same iterates: the optimum agrees to 1e-16)
+    ipopt={"mumps_scaling": 0, "mumps_permuting_scaling": 0},
 )
-"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10.
+"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, no MUMPS scaling.
 
 Measured on the default helix from its initial state: horizon error (T → 2T)
 ≈ 3e-11 and mesh error (bisection) ≈ 4e-8 on a value of 0.24 (see docs/reference_ocp.md)."""
+
+
+def options_from_report(report: ReportSettings) -> CollocationOptions:
+    """The transcription a scenario's ``[report]`` table asks for, on top of the defaults."""
+    return DEFAULT_HELICOPTER_OPTIONS.replace(
+        degree=report.degree, intervals=report.intervals, horizon=report.horizon, grading=report.grading
+    )
 
 
 def isolated_error_system_check(
@@ -113,7 +129,8 @@ class HelicopterOCP:
     scenario : Scenario, str or None
         Scenario (or shipped name / TOML path); default the helix scenario.
     options : CollocationOptions, optional
-        Transcription; default :data:`DEFAULT_HELICOPTER_OPTIONS`.
+        Transcription; default: the scenario's ``[report]`` mesh and horizon on top of
+        :data:`DEFAULT_HELICOPTER_OPTIONS` (:func:`options_from_report`).
     closed_loop : ClosedLoop, optional
         Pre-built closed loop of the same scenario.
     rollout_dt : float
@@ -140,7 +157,7 @@ class HelicopterOCP:
         else:
             self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
             self.closed_loop = ClosedLoop(self.scenario)
-        self.options = DEFAULT_HELICOPTER_OPTIONS if options is None else options
+        self.options = options_from_report(self.scenario.report) if options is None else options
         if not isinstance(self.options, CollocationOptions):
             raise ParameterError(f"options must be a CollocationOptions; got {type(self.options).__name__}")
         if self.options.horizon is None:
