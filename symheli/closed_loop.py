@@ -109,7 +109,14 @@ class ClosedLoop:
         controller = TrackingController(model, sc.reference.build(), sc.gains)
         err = helicopter_error_system(model, sc.critic.Q, sc.critic.B_e)
         basis = paper_basis(err.x) if sc.critic.basis == "paper" else quadratic_basis(err.x)
-        critic = Sola(err, basis, alpha1=sc.critic.alpha1, alpha2=sc.critic.alpha2, name="heli_sola")
+        critic = Sola(
+            err,
+            basis,
+            alpha1=sc.critic.alpha1,
+            alpha2=sc.critic.alpha2,
+            sigma_smoothing=sc.critic.sigma_smoothing or None,
+            name="heli_sola",
+        )
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "controller", controller)
         object.__setattr__(self, "error_system", err)

@@ -118,6 +118,9 @@ class CriticSettings:
         Time constant [s] of its exponential decay, > 0.
     weights0 : float
         Initial value of every weight Γ̂(0).
+    sigma_smoothing : float
+        0 (default): Σ of (25) is the exact switch. ε > 0: a logistic of width ε
+        replaces it (smooth right-hand side; an option, not the paper).
     """
 
     enabled: bool = True
@@ -129,6 +132,7 @@ class CriticSettings:
     probing_amplitude: tuple[float, ...] = (0.5, 0.02, 0.02, 0.02)
     probing_decay: float = 10.0
     weights0: float = 0.0
+    sigma_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -151,6 +155,7 @@ class CriticSettings:
         object.__setattr__(self, "probing_amplitude", tuple(float(x) for x in a))
         object.__setattr__(self, "probing_decay", v.positive("probing_decay", self.probing_decay))
         object.__setattr__(self, "weights0", v.finite("weights0", self.weights0))
+        object.__setattr__(self, "sigma_smoothing", v.nonnegative("sigma_smoothing", self.sigma_smoothing))
 
 
 @dataclass(frozen=True, kw_only=True)

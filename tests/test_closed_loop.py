@@ -259,3 +259,24 @@ def test_equation_8_holds_on_the_reference_only() -> None:
             assert mismatch < 1e-8  # measured 2e-11
         else:
             assert mismatch > 0.1  # measured 4.7
+
+
+def test_scenario_sigma_smoothing_reaches_the_critic() -> None:
+    """``[critic] sigma_smoothing`` selects the logistic Σ; 0 keeps the exact switch (25)."""
+    import dataclasses
+
+    import numpy as np
+
+    from symheli.scenario import load_scenario
+
+    sc = load_scenario("small")
+    exact = ClosedLoop(sc)
+    smooth = ClosedLoop(sc.replace(critic=dataclasses.replace(sc.critic, sigma_smoothing=1e-3)))
+    assert exact.critic.gains.sigma_smoothing is None
+    assert smooth.critic.gains.sigma_smoothing == 1e-3
+    rng = np.random.default_rng(3)
+    e, G, p = rng.normal(size=6) * 0.1, rng.normal(size=exact.L) * 0.01, rng.normal(size=12) * 0.1
+    s_exact = float(exact.critic.sigma(e, G, p))
+    s_smooth = float(smooth.critic.sigma(e, G, p))
+    assert s_exact in (0.0, 1.0)
+    assert 0.0 < s_smooth < 1.0
