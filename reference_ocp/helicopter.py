@@ -170,7 +170,8 @@ class HelicopterOCP:
         t_start = time.perf_counter()
         self.ocp = CollocationOCP(self.F, self.L, 14, 4, self.options, name="heli_ocp")
         self.build_time = time.perf_counter() - t_start
-        self._rollouts: dict[str, FixedStepSimulator] = {}
+        self._rollouts: dict[str, tuple[FixedStepSimulator, ca.Function]] = {}
+        self._lin: tuple[ca.Function, ca.Function] | None = None
 
     @property
     def horizon(self) -> float:
@@ -420,6 +421,31 @@ class HelicopterOCP:
         _ = rd3
         return ca.vertcat(rd, Theta, vel, om, zeta, zeta_dot)
 
+    def _linearisation(self) -> tuple[ca.Function, ca.Function]:
+        """``heading_frame_linearisation(xa, u_e, t) -> (A_δ D, B_δ, J_e, D)`` and ``xa_ref(t)``, built once."""
+        if self._lin is None:
+            xa = ca.SX.sym("xa", 14)
+            u = ca.SX.sym("u_e", 4)
+            ts = ca.SX.sym("t")
+            d = self._heading_frame_error(xa, ts)
+            Jd = ca.jacobian(d, xa)  # δ = D(t)(xa − xr(t))
+            d_dot = Jd @ self.F(xa, u, ts) + ca.jacobian(d, ts)  # Ḋ term: the heading frame rotates
+            lin = ca.Function(
+                "heading_frame_linearisation",
+                [xa, u, ts],
+                [
+                    ca.jacobian(d_dot, xa),
+                    ca.jacobian(d_dot, u),
+                    ca.jacobian(self.closed_loop.functions["tracking_error"](xa, ts), xa),
+                    Jd,
+                ],
+                ["xa", "u_e", "t"],
+                ["A", "B", "J_e", "D"],
+            )
+            xr = ca.Function("reference_state", [ts], [self._reference_state_expr(ts)], ["t"], ["xa_ref"])
+            self._lin = (lin, xr)
+        return self._lin
+
     def lqr_gain(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """LQR gain of the closed loop linearised on the reference at time t.
 
@@ -430,23 +456,8 @@ class HelicopterOCP:
         quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa) and B_e,
         solved with scipy's CARE. Returns (K, P).
         """
-        xa = ca.SX.sym("xa", 14)
-        u = ca.SX.sym("u", 4)
-        ts = ca.SX.sym("t")
-        d = self._heading_frame_error(xa, ts)
-        Jd = ca.jacobian(d, xa)  # δ = D(t)(xa − xr(t))
-        d_dot = Jd @ self.F(xa, u, ts) + ca.jacobian(d, ts)  # Ḋ term: the heading frame rotates
-        f = ca.Function(
-            "lin",
-            [xa, u, ts],
-            [
-                ca.jacobian(d_dot, xa),
-                ca.jacobian(d_dot, u),
-                ca.jacobian(self.closed_loop.functions["tracking_error"](xa, ts), xa),
-                Jd,
-            ],
-        )
-        xr = np.array(ca.Function("xr", [ts], [self._reference_state_expr(ts)])(t)).reshape(-1)
+        f, xr_fun = self._linearisation()
+        xr = np.array(xr_fun(t)).reshape(-1)
         A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
         Dinv = np.linalg.inv(D)
         A_d = A @ Dinv
