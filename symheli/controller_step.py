@@ -40,6 +40,7 @@ from .errors import ParameterError
 from .integrators import Backend, FixedStepSimulator
 from .model import HelicopterModel
 from .scenario import Scenario, load_scenario
+from .simulation import pitch_singularity_stop
 
 __all__ = [
     "SampledDataLoop",
@@ -257,18 +258,8 @@ def simulate_sampled(
         raise ParameterError(f"duration must be at least one tick (dt={dt:g}); got {T!r}")
     cl = lp.closed_loop
     w = cl.held_inputs(n) if disturbances else np.zeros((n, 18))  # type: ignore[union-attr]
-    limit = np.pi / 2 - scenario.singularity_margin
-
-    def stop(t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, str, str]:
-        bad = np.abs(z[:, 4]) >= limit
-        msg = ""
-        if bad.any():
-            i = int(np.argmax(bad))
-            msg = f"pitch theta={z[i, 4]:.4g} rad reached the singularity margin at t={t[i]:.4g} s"
-        return bad, "singular", msg
-
     sim = FixedStepSimulator(lp.functions["sampled_step"], dt, chunk=chunk, backend=backend)
-    res = sim.run(lp.initial_state(), 0.0, n, w, stop=stop)
+    res = sim.run(lp.initial_state(), 0.0, n, w, stop=pitch_singularity_stop(scenario.singularity_margin))
     L = lp.L
     N = len(res.t)
     xs, xcs, Gs = res.x[:, 0:12], res.x[:, 12:14], res.x[:, 14 : 14 + L]

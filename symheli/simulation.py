@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -142,6 +143,27 @@ class SimulationResult:
         )
 
 
+def pitch_singularity_stop(margin: float) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, str, str]]:
+    """Stop condition for :meth:`FixedStepSimulator.run`: |θ| ≥ π/2 − margin (θ is state 4).
+
+    Works on any state that starts with the plant's x = (ρ, Θ, v, ω).
+    """
+    limit = np.pi / 2 - margin
+
+    def stop(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, str, str]:
+        bad = np.abs(s[:, 4]) >= limit
+        msg = ""
+        if bad.any():
+            i = int(np.argmax(bad))
+            msg = (
+                f"pitch theta={s[i, 4]:.4g} rad reached the singularity margin "
+                f"(|theta| >= {limit:.4g}) at t={t[i]:.4g} s; run stopped"
+            )
+        return bad, "singular", msg
+
+    return stop
+
+
 def simulate(
     scenario: Scenario | str | Path | None = None,
     *,
@@ -183,21 +205,8 @@ def simulate(
     sim = FixedStepSimulator(step, scenario.dt, chunk=chunk, backend=backend)
     w = cl.held_inputs(n)
     s0 = cl.initial_state()
-    limit = np.pi / 2 - scenario.singularity_margin
-
-    def stop(t: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, str, str]:
-        bad = np.abs(s[:, 4]) >= limit
-        msg = ""
-        if bad.any():
-            i = int(np.argmax(bad))
-            msg = (
-                f"pitch theta={s[i, 4]:.4g} rad reached the singularity margin "
-                f"(|theta| >= {limit:.4g}) at t={t[i]:.4g} s; run stopped"
-            )
-        return bad, "singular", msg
-
     t0 = time.perf_counter()
-    res = sim.run(s0, 0.0, n, w, stop=stop)
+    res = sim.run(s0, 0.0, n, w, stop=pitch_singularity_stop(scenario.singularity_margin))
     wall = time.perf_counter() - t0
     N = len(res.t)
     # diagnostics: held input of the step that starts at each stored time
