@@ -22,8 +22,9 @@ out of the statistics.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,8 +32,18 @@ from symheli.scenario import Scenario, load_scenario
 from symheli.simulation import SimulationResult, simulate
 
 from .helicopter import HelicopterOCP, isolated_error_system_check, options_from_report
+from .result import CollocationResult
 
-__all__ = ["SCHEMA_VERSION", "GapResult", "compute_gap", "summary_statistics"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "Controller",
+    "GapResult",
+    "HelicopterProblem",
+    "SampleEvaluation",
+    "compute_gap",
+    "evaluate_state",
+    "summary_statistics",
+]
 
 SCHEMA_VERSION = "1.0"
 CHANNELS = ("thrust", "w1", "w2", "w3")
@@ -82,6 +93,238 @@ def _f(x: float) -> float | None:
     return x if np.isfinite(x) else None
 
 
+# --------------------------------------------------------------------------- one state
+CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola")
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """A feedback u_e = π(x, t) whose cost from a state is compared with the optimum W*.
+
+    Parameters
+    ----------
+    name : str
+        Column prefix in the rows (``J_<name>``, ``u_<name>``, ``eps_u_<name>``,
+        ``ratio_<name>``); a Python identifier.
+    kind : {"zero", "lqr", "linear", "sola"}
+        ``"zero"``: u ≡ 0 (for the helicopter: feedforward only); ``"lqr"``:
+        the problem's own LQR of its linearisation (at t0 for a time-varying
+        problem); ``"linear"``: u = −K δx with the given ``parameter`` K;
+        ``"sola"``: the critic's û (22) with the given frozen weights Γ̂.
+    parameter : array_like, optional
+        K (m × n) for ``"linear"``, Γ̂ (L,) for ``"sola"``; None otherwise.
+    """
+
+    name: str
+    kind: str
+    parameter: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise ValueError(f"controller name must be a Python identifier; got {self.name!r}")
+        if self.kind not in CONTROLLER_KINDS:
+            raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}; got {self.kind!r}")
+        needs = self.kind in ("linear", "sola")
+        if needs and self.parameter is None:
+            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter (gain or weights)")
+        if not needs and self.parameter is not None:
+            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} takes no parameter")
+        if needs:
+            a = np.array(self.parameter, dtype=float)
+            if not np.isfinite(a).all():
+                raise ValueError(f"controller {self.name!r}: parameter must be finite")
+            a.setflags(write=False)
+            object.__setattr__(self, "parameter", a)
+
+    def as_dict(self) -> dict:
+        """JSON-serialisable form."""
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "parameter": None if self.parameter is None else self.parameter.tolist(),
+        }
+
+
+class SampleProblem(Protocol):
+    """What :func:`evaluate_state` needs of a reference problem."""
+
+    def solve(
+        self, state: np.ndarray, t0: float, *, guess: Any = None, estimate_error: bool = False, **options: Any
+    ) -> CollocationResult:
+        """W*, u* from ``state`` at ``t0`` (with error estimates when asked)."""
+        ...
+
+    def controller_cost(self, controller: Controller, state: np.ndarray, t0: float) -> tuple[np.ndarray, float]:
+        """(π(state, t0), J_π(state, t0)): the controller's first control and its cost over the horizon."""
+        ...
+
+
+@dataclass
+class SampleEvaluation:
+    """Outcome of :func:`evaluate_state` at one state.
+
+    Attributes
+    ----------
+    row : dict
+        Plain data (JSON-ready): ``success``, ``status``, ``message``; when the
+        solve succeeded ``iterations``, ``W_star``, ``u_star`` (list),
+        ``horizon_error``/``mesh_error`` (dicts or None); per controller
+        ``u_<name>`` (list), ``J_<name>`` and, on success, ``eps_u_<name>`` =
+        ‖u* − π‖₂, ``eps_u_channels_<name>`` = |u* − π| per channel and
+        ``ratio_<name>`` = J_π/W* (None unless W* > 0).
+    result : CollocationResult or None
+        The reference solution (None if the solve raised), e.g. to warm-start the next state.
+    """
+
+    row: dict
+    result: CollocationResult | None
+
+
+def evaluate_state(
+    problem: SampleProblem,
+    state: np.ndarray,
+    t0: float = 0.0,
+    *,
+    controllers: Sequence[Controller] = (),
+    guess: CollocationResult | None = None,
+    estimate_error: bool = False,
+    solve_options: Mapping[str, Any] | None = None,
+) -> SampleEvaluation:
+    """The optimality gap at one state: W*, u_e*, and each controller's û, cost and ratio to W*.
+
+    This is the per-sample body shared by :func:`compute_gap` (``symheli
+    report``) and :func:`reference_ocp.sweep.sweep` (``symheli sweep``).
+    A refused state or a solver crash (ValueError, RuntimeError) gives a row
+    with ``success=False`` and ``status="error"``, not an exception.
+
+    Parameters
+    ----------
+    problem : SampleProblem
+        E.g. :class:`HelicopterProblem` or :class:`reference_ocp.sweep.ControlAffineProblem`.
+    state : ndarray
+        Initial state of the reference problem.
+    t0 : float
+        Initial time (0 for time-invariant problems).
+    controllers : sequence of Controller
+        Feedbacks to compare with the optimum (names must be distinct).
+    guess : CollocationResult, optional
+        Warm start of the reference solve (e.g. the previous state's solution).
+    estimate_error : bool
+        Also estimate the reference's horizon and mesh errors.
+    solve_options : mapping, optional
+        Extra keyword arguments of ``problem.solve`` (e.g. a tolerance).
+
+    Returns
+    -------
+    SampleEvaluation
+    """
+    names = [c.name for c in controllers]
+    if len(set(names)) != len(names):
+        raise ValueError(f"controller names must be distinct; got {names}")
+    row: dict = {}
+    evaluated = []
+    for c in controllers:
+        u_c, J_c = problem.controller_cost(c, state, t0)
+        u_c = np.asarray(u_c, dtype=float).reshape(-1)
+        evaluated.append((c.name, u_c, float(J_c)))
+        row[f"u_{c.name}"] = u_c.tolist()
+        row[f"J_{c.name}"] = float(J_c)
+    try:
+        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
+        ok, status, message = bool(res.success), str(res.status), str(res.message)
+    except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
+        res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
+    row.update(success=ok, status=status, message=message)
+    if ok:
+        u_star = np.asarray(res.u0, dtype=float).reshape(-1)
+        W_star = float(res.value)
+        he, me = res.get("horizon_error"), res.get("mesh_error")
+        row.update(
+            iterations=int(res.iterations),
+            W_star=W_star,
+            u_star=u_star.tolist(),
+            horizon_error=he.as_dict() if he is not None else None,
+            mesh_error=me.as_dict() if me is not None else None,
+        )
+        for name, u_c, J_c in evaluated:
+            diff = u_star - u_c
+            row[f"eps_u_{name}"] = float(np.linalg.norm(diff))
+            row[f"eps_u_channels_{name}"] = np.abs(diff).tolist()
+            row[f"ratio_{name}"] = J_c / W_star if W_star > 0 else None
+    return SampleEvaluation(row=row, result=res)
+
+
+class HelicopterProblem:
+    """The helicopter reference problem (11) as a :class:`SampleProblem`.
+
+    The state is the closed-loop state xa = (x, ζ, ζ̇) ∈ R¹⁴ at time t0;
+    controllers are flown by :meth:`HelicopterOCP.rollout` (``"zero"`` =
+    feedforward only, ``"lqr"`` = :meth:`HelicopterOCP.lqr_gain` at t0,
+    ``"linear"`` = a given 4×14 gain, ``"sola"`` = frozen weights Γ̂).
+    """
+
+    def __init__(self, ocp: HelicopterOCP) -> None:
+        self.ocp = ocp
+
+    def solve(
+        self, state: np.ndarray, t0: float, *, guess: Any = None, estimate_error: bool = False, **options: Any
+    ) -> CollocationResult:
+        """:meth:`HelicopterOCP.solve` (``options`` are passed through)."""
+        return self.ocp.solve(state, t0, guess=guess, estimate_error=estimate_error, **options)
+
+    def controller_cost(self, controller: Controller, state: np.ndarray, t0: float) -> tuple[np.ndarray, float]:
+        """First control and cost over the OCP's horizon of ``controller`` (fixed-step RK4)."""
+        ro = self.rollout(controller, state, t0)
+        return ro.u0, ro.value
+
+    def rollout(self, controller: Controller, state: np.ndarray, t0: float):
+        """The :class:`~reference_ocp.helicopter.RolloutResult` of ``controller`` from (state, t0)."""
+        if controller.kind == "zero":
+            return self.ocp.rollout(state, t0, policy="zero")
+        if controller.kind == "sola":
+            return self.ocp.rollout(state, t0, policy="sola", weights=controller.parameter)
+        gain = self.ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
+        return self.ocp.rollout(state, t0, policy="linear", gain=gain)
+
+
+def report_row(evaluation: dict) -> dict:
+    """The fields of a :func:`compute_gap` sample (data.json schema 1.0) from an :func:`evaluate_state` row
+    with the controllers ``sola``, ``feedforward`` and ``lqr``."""
+    r = evaluation
+    out = {
+        "u_hat": r["u_sola"],
+        "J_sola_frozen": r["J_sola"],
+        "J_feedforward": r["J_feedforward"],
+        "J_lqr": r["J_lqr"],
+        "u_lqr": r["u_lqr"],
+        "success": r["success"],
+        "status": r["status"],
+        "message": r["message"],
+    }
+    if r["success"]:
+        out.update(
+            iterations=r["iterations"],
+            W_star=r["W_star"],
+            u_star=r["u_star"],
+            eps_u=r["eps_u_sola"],
+            eps_u_channels=r["eps_u_channels_sola"],
+            eps_u_lqr=r["eps_u_lqr"],
+            eps_u_feedforward=r["eps_u_feedforward"],
+            ratio_sola=r["ratio_sola"],
+            ratio_feedforward=r["ratio_feedforward"],
+            ratio_lqr=r["ratio_lqr"],
+            suboptimality_sola=r["J_sola"] - r["W_star"],
+            horizon_error=r["horizon_error"],
+            mesh_error=r["mesh_error"],
+        )
+    return out
+
+
+def report_controllers(weights: np.ndarray) -> tuple[Controller, ...]:
+    """The controllers of the gap report: SOLA with frozen ``weights``, feedforward only, LQR."""
+    return (Controller("sola", "sola", weights), Controller("feedforward", "zero"), Controller("lqr", "lqr"))
+
+
 def compute_gap(
     scenario: Scenario | str | None = None,
     *,
@@ -129,6 +372,7 @@ def compute_gap(
     K = rs.samples
     n_avail = len(sim.t) - 1
     idx = [min(n_avail, round(k * sc.n_steps / K)) for k in range(K)]
+    problem = HelicopterProblem(ocp)
     rows = []
     trajectories = []
     previous = None
@@ -138,66 +382,31 @@ def compute_gap(
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
-        sola = ocp.rollout(xa, tk, policy="sola", weights=Gk)
-        e_k = sola.e[0]
-        u_hat = sola.u0
+        e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         W_hat = float(np.asarray(cl.critic.W_hat(e_k, Gk)).reshape(-1)[0])
         # û_e at zero error with the same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
         V_d = xa[6:12] - e_k
         bias = np.asarray(cl.critic.u_hat(np.zeros(6), Gk, np.concatenate([xa[0:6], V_d]))).reshape(-1)
-        ff = ocp.rollout(xa, tk, policy="zero")
-        K_lqr, _ = ocp.lqr_gain(tk)
-        lqr = ocp.rollout(xa, tk, policy="linear", gain=K_lqr)
-        row.update(
-            e=e_k.tolist(),
-            u_hat=u_hat.tolist(),
-            W_hat=W_hat,
-            u_hat_zero_error=bias.tolist(),
-            u_hat_bias_norm=float(np.linalg.norm(bias)),
-            J_sola_frozen=sola.value,
-            J_feedforward=ff.value,
-            J_lqr=lqr.value,
-            u_lqr=lqr.u0.tolist(),
-        )
+        est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
-        try:
-            est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
-            res = ocp.solve(xa, tk, guess=previous if previous is not None else None, estimate_error=est)
-            ok, status, message = bool(res.success), str(res.status), str(res.message)
-        except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
-            res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
+        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)
         solve_times.append(time.perf_counter() - t_s)
-        row.update(success=ok, status=status, message=message)
-        if ok:
+        r = report_row(ev.row)
+        row.update(
+            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias))
+        )
+        row.update(r)
+        if r["success"]:
+            res = ev.result
             previous = res
-            u_star = np.asarray(res.u0, dtype=float)
-            W_star = float(res.value)
-            diff = u_star - u_hat
-            row.update(
-                iterations=int(res.iterations),
-                W_star=W_star,
-                u_star=u_star.tolist(),
-                eps_u=float(np.linalg.norm(diff)),
-                eps_u_channels=np.abs(diff).tolist(),
-                value_gap=abs(W_star - W_hat),
-                eps_u_lqr=float(np.linalg.norm(u_star - lqr.u0)),
-                eps_u_feedforward=float(np.linalg.norm(u_star)),
-                ratio_sola=sola.value / W_star if W_star > 0 else None,
-                ratio_feedforward=ff.value / W_star if W_star > 0 else None,
-                ratio_lqr=lqr.value / W_star if W_star > 0 else None,
-                suboptimality_sola=sola.value - W_star,
-                horizon_error=res.horizon_error.as_dict() if res.horizon_error is not None else None,
-                mesh_error=res.mesh_error.as_dict() if res.mesh_error is not None else None,
-            )
+            row["value_gap"] = abs(r["W_star"] - W_hat)
             tt = np.linspace(tk, tk + min(rs.horizon, 10.0), 400)
-            trajectories.append(
-                {"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T}
-            )
+            trajectories.append({"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T})
         else:
             trajectories.append(None)
         rows.append(row)
         if progress is not None:
-            progress(k + 1, K, f"t={tk:.3g} s: {status}")
+            progress(k + 1, K, f"t={tk:.3g} s: {r['status']}")
     timings["ocp_solves"] = float(np.sum(solve_times))
     timings["ocp_solve_each"] = [float(x) for x in solve_times]
 
@@ -254,9 +463,7 @@ def compute_gap(
             "eps_u_feedforward": summary_statistics(np.array([r["eps_u_feedforward"] for r in good])),
             "value_gap": summary_statistics(np.array([r["value_gap"] for r in good])),
             "ratio_sola": summary_statistics(np.array([r["ratio_sola"] or np.nan for r in good])),
-            "ratio_feedforward": summary_statistics(
-                np.array([r["ratio_feedforward"] or np.nan for r in good])
-            ),
+            "ratio_feedforward": summary_statistics(np.array([r["ratio_feedforward"] or np.nan for r in good])),
             "ratio_lqr": summary_statistics(np.array([r["ratio_lqr"] or np.nan for r in good])),
             "u_hat_bias_norm": summary_statistics(np.array([r["u_hat_bias_norm"] for r in rows])),
             "hjb_residual_abs": summary_statistics(H),
