@@ -10,9 +10,14 @@ Public API
 - :class:`CollocationOptions`: frozen, validated transcription/IPOPT settings.
 - :func:`check_stabilizable`, :func:`require_stabilizable`: the PBH
   well-posedness test naming the non-stabilisable directions.
+- :func:`sweep`: W*, u* and the gap of given :class:`Controller` s at every state
+  of an array, in-process or on a Dask cluster (module :mod:`reference_ocp.sweep`;
+  import its other names with ``from reference_ocp.sweep import …``).
+- :func:`evaluate_state`: the optimality gap at one state (shared by reports and sweeps).
 """
 
 from .collocation import CollocationOCP, Guess
+from .gap import Controller, evaluate_state
 from .infinite_horizon import (
     DEFAULT_INFINITE_HORIZON_OPTIONS,
     HORIZON_DECAY_FACTOR,
@@ -22,6 +27,7 @@ from .infinite_horizon import (
 from .options import EXPAND_MODES, SCHEMES, CollocationOptions, graded_mesh
 from .result import CollocationResult, ErrorEstimate, InfiniteHorizonResult, PolynomialTrajectory
 from .scheme import CollocationScheme, lagrange_basis
+from .sweep import SweepResult, sweep
 from .wellposed import StabilizabilityResult, check_stabilizable, require_stabilizable
 
 __all__ = [
@@ -33,15 +39,19 @@ __all__ = [
     "CollocationOptions",
     "CollocationResult",
     "CollocationScheme",
+    "Controller",
     "ErrorEstimate",
     "Guess",
     "InfiniteHorizonOCP",
     "InfiniteHorizonResult",
     "PolynomialTrajectory",
     "StabilizabilityResult",
+    "SweepResult",
     "check_stabilizable",
+    "evaluate_state",
     "graded_mesh",
     "lagrange_basis",
     "require_stabilizable",
     "solve_infinite_horizon",
+    "sweep",
 ]

@@ -1,0 +1,783 @@
+"""The optimality gap over a whole set of initial states, in-process or on a Dask cluster.
+
+Theorem 3 of the seed bounds ε_u = ‖u* − û‖ over a compact set Υ of states;
+:func:`sweep` measures it there: every state of an array (K, n) gets one row
+of :func:`reference_ocp.gap.evaluate_state` (W*, u*, the reference's own error
+estimates, each controller's first control, cost and ratio to W*).
+
+Engine
+------
+* The problem is described by a small picklable *builder*
+  (:class:`ControlAffineBuilder`, :class:`HelicopterBuilder`) with a digest;
+  each worker process (each thread) builds the OCP once per digest and keeps
+  it (:func:`_problem_for`, a worker-local cache reached through
+  ``distributed.get_worker()``).
+* States go in fixed batches of ``batch_size`` consecutive sample indices.
+  The layout depends only on K and ``batch_size``, never on the number of
+  workers, and every batch starts cold (then warm-starts each solve from the
+  previous successful one in the same batch): the same states give the same
+  rows, bit for bit, in-process or on any cluster.
+* ``client=None`` runs the batches in this process; a
+  ``dask.distributed.Client`` submits them and collects them with
+  ``as_completed`` (a killed worker's batch is rescheduled by Dask).
+* With a ``table`` path, each finished batch is appended to a CSV file and
+  flushed (:class:`SweepTable`); ``resume=True`` keeps the rows already there
+  and computes only the missing batches; the final table is rewritten sorted
+  by sample index.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from symheli.errors import ParameterError, ShapeError
+from symheli.integrators import FixedStepSimulator, rk4_step
+from symheli.system import ControlAffine
+
+from .gap import Controller, HelicopterProblem, evaluate_state
+from .infinite_horizon import InfiniteHorizonOCP
+from .options import CollocationOptions
+from .result import CollocationResult
+
+__all__ = [
+    "DEFAULT_BATCH_SIZE",
+    "RATIO_THRESHOLD",
+    "ControlAffineBuilder",
+    "ControlAffineProblem",
+    "HelicopterBuilder",
+    "SweepResult",
+    "SweepTable",
+    "run_batches",
+    "solve_batch",
+    "sweep",
+    "sweep_statistics",
+    "table_columns",
+]
+
+#: States per Dask task: large enough that scheduling overhead (~ms) is negligible
+#: next to the solves (tens of ms to seconds each), small enough to balance 2–100 workers.
+DEFAULT_BATCH_SIZE = 8
+
+#: A controller is "near-optimal" at a state when J/J* ≤ this.
+RATIO_THRESHOLD = 1.05
+
+
+# ------------------------------------------------------------------ generic problem
+class ControlAffineProblem:
+    """The infinite-horizon problem of a :class:`symheli.ControlAffine` as a ``SampleProblem``.
+
+    Parameters
+    ----------
+    system : symheli.ControlAffine
+        Parameter-free, equilibrium at x = 0, u = 0 (see :class:`InfiniteHorizonOCP`).
+    options : CollocationOptions, optional
+        Transcription (default :data:`~reference_ocp.DEFAULT_INFINITE_HORIZON_OPTIONS`).
+    basis : casadi.SX, optional
+        Φ(x), an SX column of ``system.x``: needed only for ``"sola"`` controllers,
+        whose control is the critic's û = −½R⁻¹gᵀ∇Φᵀ Γ̂ (22).
+    rollout_steps : int
+        Fixed RK4 steps of a controller's rollout over the horizon T.
+
+    Notes
+    -----
+    A controller's cost is ∫₀ᵀ Q(x) + πᵀRπ dt along ẋ = f + g π (fixed-step
+    RK4, loop in CasADi) plus the same terminal cost x(T)ᵀPx(T) as the
+    reference problem, so that J_π ≥ W* up to the discretisation errors.
+    """
+
+    def __init__(
+        self,
+        system: ControlAffine,
+        options: CollocationOptions | None = None,
+        *,
+        basis: ca.SX | None = None,
+        rollout_steps: int = 4000,
+    ) -> None:
+        self.system = system
+        self.ih = InfiniteHorizonOCP(system, options)
+        self.horizon = self.ih.horizon
+        if isinstance(rollout_steps, bool) or not isinstance(rollout_steps, int) or rollout_steps < 10:
+            raise ParameterError(f"rollout_steps must be an integer >= 10; got {rollout_steps!r}")
+        self.rollout_steps = rollout_steps
+        self.basis = basis
+        self._sola_u: ca.Function | None = None
+        self._sims: dict[tuple[str, int], FixedStepSimulator] = {}
+
+    def solve(
+        self,
+        state: np.ndarray,
+        t0: float = 0.0,
+        *,
+        guess: CollocationResult | None = None,
+        estimate_error: bool = False,
+        warm_start: bool | None = None,
+        **options: Any,
+    ) -> CollocationResult:
+        """V*(state) by :meth:`InfiniteHorizonOCP.solve`; warm-started iff a ``guess`` is given.
+
+        The guess must be this problem's previous successful solution (the
+        batch loop of :func:`solve_batch` guarantees it); ``warm_start`` is
+        accepted for interface compatibility and ignored.
+        """
+        if t0 != 0.0:
+            raise ParameterError(f"t0 must be 0 for a time-invariant problem; got {t0!r}")
+        return self.ih.solve(state, estimate_error=estimate_error, warm_start=guess is not None, **options)
+
+    def policy(self, controller: Controller) -> ca.Function:
+        """π(x) of a controller as a CasADi Function ``x -> u``."""
+        x, n, m = self.system.x, self.system.n, self.system.m
+        if controller.kind == "zero":
+            u = ca.SX.zeros(m)
+        elif controller.kind == "lqr":
+            if self.ih.K is None:
+                raise ParameterError("controller kind 'lqr': the linearisation has no stabilising LQR")
+            u = -ca.DM(self.ih.K) @ x
+        elif controller.kind == "linear":
+            K = controller.parameter
+            if K.shape != (m, n):
+                raise ShapeError(f"controller {controller.name!r}: gain must be {m}x{n}; got {K.shape}")
+            u = -ca.DM(K) @ x
+        else:
+            u = self._sola_control()(x, controller.parameter)
+        return ca.Function(f"policy_{controller.name}", [x], [u], ["x"], ["u"])
+
+    def _sola_control(self) -> ca.Function:
+        if self._sola_u is None:
+            if self.basis is None:
+                raise ParameterError("a 'sola' controller needs the problem's basis Φ (basis=None given)")
+            from symheli.critic import Sola
+
+            sola = Sola(self.system, self.basis)
+            self._sola_u = ca.Function("sola_u", [self.system.x, sola._Gamma], [sola._terms_sx.u_hat])
+        return self._sola_u
+
+    def controller_cost(self, controller: Controller, state: np.ndarray, t0: float = 0.0) -> tuple[np.ndarray, float]:
+        """(π(x0), J_π(x0)); J is NaN if the rollout leaves the finite numbers."""
+        x0 = np.asarray(state, dtype=float).reshape(-1)
+        pol = self.policy(controller)
+        key = (controller.name, hash(controller.parameter.tobytes()) if controller.parameter is not None else 0)
+        if key not in self._sims:
+            sys_, n = self.system, self.system.n
+            z = ca.SX.sym("z", n + 1)
+            t = ca.SX.sym("t")
+            w = ca.SX.sym("w", 0)
+            u = pol(z[:n])
+            rhs = ca.Function(
+                "rollout_rhs",
+                [z, t, w],
+                [ca.vertcat(sys_.dynamics(z[:n], u, ca.SX(0, 1)), sys_.running_cost(z[:n], u, ca.SX(0, 1)))],
+            )
+            dt = self.horizon / self.rollout_steps
+            self._sims[key] = FixedStepSimulator(rk4_step(rhs, dt), dt, chunk=self.rollout_steps, backend="vm")
+        res = self._sims[key].run(np.concatenate([x0, [0.0]]), 0.0, self.rollout_steps)
+        u0 = np.asarray(pol(x0), dtype=float).reshape(-1)
+        if not res.success:
+            return u0, float("nan")
+        xT = res.x[-1, :-1]
+        tail = float(xT @ self.ih.P @ xT) if self.ih.P is not None else 0.0
+        return u0, float(res.x[-1, -1]) + tail
+
+
+# ------------------------------------------------------------------ builders (picklable)
+@dataclass(frozen=True)
+class ControlAffineBuilder:
+    """A picklable description of a :class:`ControlAffineProblem` (CasADi SX does not pickle).
+
+    Built with :meth:`from_system`; :meth:`build` recreates the system from
+    serialised Functions on a worker. ``digest`` identifies the problem.
+    """
+
+    functions: str
+    R: tuple
+    n: int
+    m: int
+    name: str
+    options: CollocationOptions | None
+    has_basis: bool
+    L: int
+    rollout_steps: int
+    digest: str = field(default="", compare=False)
+
+    @classmethod
+    def from_system(
+        cls,
+        system: ControlAffine,
+        options: CollocationOptions | None = None,
+        *,
+        basis: ca.SX | None = None,
+        rollout_steps: int = 4000,
+    ) -> ControlAffineBuilder:
+        """Describe ``system`` (and the optional basis Φ(x)) for shipping to workers."""
+        if not isinstance(system, ControlAffine):
+            raise ShapeError(f"system must be a symheli.ControlAffine; got {type(system).__name__}")
+        if options is not None and not isinstance(options, CollocationOptions):
+            raise ParameterError(f"options must be a CollocationOptions; got {type(options).__name__}")
+        x = system.x
+        outs = [system.f, system.g, system.Q]
+        L = 0
+        if basis is not None:
+            phi = ca.SX(basis)
+            L = phi.numel()
+            outs.append(phi)
+        fun = ca.Function(f"{system.name}_definition", [x, system.p], outs)
+        text = fun.serialize()
+        R = tuple(tuple(float(v) for v in row) for row in system.R)
+        h = hashlib.sha256()
+        for part in (text, repr(R), system.name, repr(options), str(basis is not None), str(rollout_steps)):
+            h.update(part.encode())
+        return cls(text, R, system.n, system.m, system.name, options, basis is not None, L, rollout_steps,
+                   h.hexdigest()[:16])  # fmt: skip
+
+    def build(self) -> ControlAffineProblem:
+        """The problem (built once per worker thread by the sweep's cache)."""
+        fun = ca.Function.deserialize(self.functions)
+        x = ca.SX.sym("x", self.n)
+        outs = fun(x, ca.SX(0, 1))
+        system = ControlAffine(x, outs[0], outs[1], outs[2], np.array(self.R), name=self.name)
+        basis = outs[3] if self.has_basis else None
+        return ControlAffineProblem(system, self.options, basis=basis, rollout_steps=self.rollout_steps)
+
+    def check_controllers(self, controllers: Sequence[Controller]) -> None:
+        """Refuse controllers this problem cannot fly (wrong gain shape or weight count, no basis)."""
+        for c in controllers:
+            if c.kind == "linear" and c.parameter.shape != (self.m, self.n):
+                raise ShapeError(f"controller {c.name!r}: gain must be {self.m}x{self.n}; got {c.parameter.shape}")
+            if c.kind == "sola":
+                if not self.has_basis:
+                    raise ParameterError(f"controller {c.name!r} (sola) needs basis=Φ(x); got basis=None")
+                if c.parameter.shape != (self.L,):
+                    raise ShapeError(
+                        f"controller {c.name!r}: weights must have {self.L} entries; got {c.parameter.shape}"
+                    )
+
+
+@dataclass(frozen=True)
+class HelicopterBuilder:
+    """A picklable description of the helicopter reference problem of a scenario."""
+
+    scenario: Any
+    options: CollocationOptions | None = None
+    digest: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.digest:
+            text = json.dumps(self.scenario.to_dict(), sort_keys=True) + repr(self.options)
+            object.__setattr__(self, "digest", hashlib.sha256(text.encode()).hexdigest()[:16])
+
+    def build(self) -> HelicopterProblem:
+        """Closed loop + collocation NLP (seconds; once per worker thread)."""
+        from .helicopter import HelicopterOCP
+
+        return HelicopterProblem(HelicopterOCP(self.scenario, self.options))
+
+    def check_controllers(self, controllers: Sequence[Controller]) -> None:
+        """Refuse a gain that is not 4×14 (SOLA weight counts are checked by the rollout)."""
+        for c in controllers:
+            if c.kind == "linear" and c.parameter.shape != (4, 14):
+                raise ShapeError(f"controller {c.name!r}: gain must be 4x14; got {c.parameter.shape}")
+
+
+# ------------------------------------------------------------------ worker side
+_LOCAL_CACHE: dict[tuple[str, int], Any] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def _cache() -> dict:
+    """The problem cache of this Dask worker (or of this process outside a worker)."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return _LOCAL_CACHE
+    with _CACHE_LOCK:
+        store = getattr(worker, "_symheli_problems", None)
+        if store is None:
+            store = {}
+            worker._symheli_problems = store
+    return store
+
+
+def _problem_for(builder: Any) -> Any:
+    """The built problem of ``builder`` for this thread (an IPOPT solver is not shared between threads)."""
+    store = _cache()
+    key = (builder.digest, threading.get_ident())
+    if key not in store:
+        store[key] = builder.build()
+    return store[key]
+
+
+def solve_batch(
+    builder: Any,
+    items: Sequence[tuple[int, float, Sequence[float]]],
+    controllers: Sequence[Controller],
+    estimate_error: bool = True,
+    warm_start: bool = True,
+    solve_options: dict | None = None,
+) -> list[dict]:
+    """Evaluate one batch of states; the unit of work of a sweep (runs on a worker).
+
+    Parameters
+    ----------
+    builder : ControlAffineBuilder or HelicopterBuilder
+        The problem (built on first use in this worker thread, then cached).
+    items : sequence of (index, t0, state)
+        Consecutive samples.
+    controllers : sequence of Controller
+    estimate_error : bool
+        Horizon and mesh error estimates at every state.
+    warm_start : bool
+        Start each solve from the previous successful solution of this batch
+        (the first solve of a batch, and the one after a failure, start cold).
+    solve_options : dict, optional
+        Passed to ``problem.solve`` (e.g. a tolerance).
+
+    Returns
+    -------
+    list of dict
+        One flat row per item (:func:`flat_row`).
+    """
+    problem = _problem_for(builder)
+    rows = []
+    previous = None
+    opts = {"warm_start": False, **(solve_options or {})}
+    for index, t0, state in items:
+        x = np.asarray(state, dtype=float)
+        ev = evaluate_state(
+            problem, x, float(t0), controllers=controllers, guess=previous,
+            estimate_error=estimate_error, solve_options=opts,
+        )  # fmt: skip
+        previous = ev.result if (warm_start and ev.row["success"]) else None
+        rows.append(flat_row(int(index), float(t0), x, ev.row, controllers))
+    return rows
+
+
+# ------------------------------------------------------------------ rows and the table
+def table_columns(n: int, m: int, controllers: Sequence[Controller]) -> list[str]:
+    """Column names of the sweep table, in order."""
+    cols = ["index", "t0", *[f"x_{i}" for i in range(n)], "success", "status", "message", "iterations", "W_star"]
+    cols += [f"u_star_{j}" for j in range(m)]
+    cols += ["value_error", "u0_error", "horizon_error_value", "horizon_error_u0", "mesh_error_value", "mesh_error_u0"]
+    for c in controllers:
+        cols += [f"J_{c.name}", f"ratio_{c.name}", f"eps_u_{c.name}", *[f"u_{c.name}_{j}" for j in range(m)]]
+    return cols
+
+
+def _num(x: Any) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def flat_row(index: int, t0: float, state: np.ndarray, row: dict, controllers: Sequence[Controller]) -> dict:
+    """One table row (plain scalars; None where a number does not exist) from an ``evaluate_state`` row.
+
+    No timings: the same state gives the same row on any machine and cluster."""
+    out: dict[str, Any] = {"index": index, "t0": t0}
+    out.update({f"x_{i}": float(v) for i, v in enumerate(state)})
+    ok = bool(row["success"])
+    out.update(success=ok, status=row["status"], message=row["message"], iterations=row.get("iterations"))
+    out["W_star"] = _num(row.get("W_star"))
+    m = len(row[f"u_{controllers[0].name}"]) if controllers else len(row.get("u_star") or [])
+    u_star = row.get("u_star") or [None] * m
+    out.update({f"u_star_{j}": _num(v) for j, v in enumerate(u_star)})
+    he, me = row.get("horizon_error"), row.get("mesh_error")
+    out["value_error"] = _num(he["value"] + me["value"]) if (he and me) else None
+    out["u0_error"] = _num(he["u0"] + me["u0"]) if (he and me) else None
+    out["horizon_error_value"] = _num(he["value"]) if he else None
+    out["horizon_error_u0"] = _num(he["u0"]) if he else None
+    out["mesh_error_value"] = _num(me["value"]) if me else None
+    out["mesh_error_u0"] = _num(me["u0"]) if me else None
+    for c in controllers:
+        out[f"J_{c.name}"] = _num(row[f"J_{c.name}"])
+        out[f"ratio_{c.name}"] = _num(row.get(f"ratio_{c.name}"))
+        out[f"eps_u_{c.name}"] = _num(row.get(f"eps_u_{c.name}"))
+        out.update({f"u_{c.name}_{j}": _num(v) for j, v in enumerate(row[f"u_{c.name}"])})
+    return out
+
+
+def _format(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "True" if value else "False"
+    if isinstance(value, float):
+        return repr(value)  # shortest repr: round-trips exactly
+    return str(value)
+
+
+def _parse(column: str, text: str) -> Any:
+    if column in ("status", "message"):
+        return text
+    if text == "":
+        return None
+    if column == "success":
+        if text not in ("True", "False"):
+            raise ValueError(f"success must be True or False; got {text!r}")
+        return text == "True"
+    if column in ("index", "iterations"):
+        return int(text)
+    return float(text)
+
+
+class SweepTable:
+    """The append-only CSV table of a sweep: one row per sample, written as batches finish.
+
+    Loadable in one call: ``pandas.read_csv(path, float_precision="round_trip")``
+    (empty cells are NaN: a number that does not exist, e.g. W* of a failed solve).
+    Every append is flushed and fsync'ed; a truncated last line (a killed
+    client) is dropped on reading.
+    """
+
+    def __init__(self, path: str | Path, columns: Sequence[str]) -> None:
+        self.path = Path(path)
+        self.columns = list(columns)
+
+    def read(self) -> dict[int, dict]:
+        """The complete, well-formed rows on disk, by sample index (later duplicates win)."""
+        if not self.path.exists():
+            return {}
+        rows: dict[int, dict] = {}
+        with self.path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            if header is None:
+                return {}
+            if header != self.columns:
+                raise ParameterError(
+                    f"table {str(self.path)!r} has other columns than this sweep (a different problem or controllers)"
+                )
+            for rec in reader:
+                if len(rec) != len(self.columns):
+                    continue  # a line cut short by an interruption
+                try:
+                    row = {c: _parse(c, v) for c, v in zip(self.columns, rec, strict=True)}
+                except ValueError:
+                    continue
+                rows[row["index"]] = row
+        return rows
+
+    def append(self, rows: Iterable[dict]) -> None:
+        """Append rows (creating the file with its header), flushed to disk."""
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        with self.path.open("a", newline="") as fh:
+            w = csv.writer(fh)
+            if new:
+                w.writerow(self.columns)
+            for r in rows:
+                w.writerow([_format(r.get(c)) for c in self.columns])
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def rewrite_sorted(self, rows: dict[int, dict]) -> None:
+        """Replace the file atomically by ``rows`` sorted by index (one row per index)."""
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(self.columns)
+            for k in sorted(rows):
+                w.writerow([_format(rows[k].get(c)) for c in self.columns])
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+
+
+# ------------------------------------------------------------------ driver
+def _round_trip(row: dict) -> dict:
+    """A row as it reads back from the table (so in-memory and resumed results are identical)."""
+    return {k: _parse(k, _format(v)) for k, v in row.items()}
+
+
+def run_batches(
+    builder: Any,
+    items: Sequence[tuple[int, float, Sequence[float]]],
+    controllers: Sequence[Controller],
+    *,
+    client: Any = None,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    estimate_error: bool = True,
+    warm_start: bool = True,
+    solve_options: dict | None = None,
+    table: SweepTable | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[int, dict]:
+    """Evaluate ``items`` in fixed batches, in-process or on a Dask client; rows by sample index.
+
+    Batch b holds the items of positions [b·batch_size, (b+1)·batch_size).
+    With ``table``, finished batches are appended to it; with ``resume``,
+    batches whose rows are all in the table are not recomputed. ``progress(done,
+    total)`` is called after each batch. On an interruption the finished
+    batches stay in the table.
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ParameterError(f"batch_size must be a positive integer; got {batch_size!r}")
+    builder.check_controllers(controllers)
+    items = list(items)
+    done: dict[int, dict] = {}
+    if table is not None:
+        if resume:
+            done = table.read()
+        elif table.path.exists():
+            raise ParameterError(f"table {str(table.path)!r} exists; resume=True keeps its rows")
+    batches = [items[i : i + batch_size] for i in range(0, len(items), batch_size)]
+    todo = [b for b in batches if not all(int(it[0]) in done for it in b)]
+    wanted = {int(it[0]) for it in items}
+    rows = {k: r for k, r in done.items() if k in wanted}
+    total = len(items)
+    count = sum(1 for it in items if int(it[0]) in rows)
+    if progress is not None:
+        progress(count, total)
+    args = (controllers, estimate_error, warm_start, solve_options)
+
+    def finished(batch_rows: list[dict]) -> None:
+        nonlocal count
+        batch_rows = [_round_trip(r) for r in batch_rows]
+        if table is not None:
+            table.append(batch_rows)
+        for r in batch_rows:
+            if r["index"] not in rows:
+                count += 1
+            rows[r["index"]] = r
+        if progress is not None:
+            progress(count, total)
+
+    if client is None:
+        for b in todo:
+            finished(solve_batch(builder, b, *args))
+    else:
+        from distributed import as_completed
+
+        futures = [
+            client.submit(solve_batch, builder, b, *args, key=f"symheli-sweep-{builder.digest}-{b[0][0]}", pure=False)
+            for b in todo
+        ]
+        try:
+            for fut in as_completed(futures):
+                finished(fut.result())
+        finally:
+            for fut in futures:
+                if not fut.done():
+                    fut.cancel()
+    if table is not None:
+        table.rewrite_sorted({**table.read(), **rows})
+    return rows
+
+
+# ------------------------------------------------------------------ statistics
+def _stats(values: Sequence[float]) -> dict[str, float | int | None]:
+    a = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"count": 0, "sup": None, "rms": None, "p50": None, "p90": None, "p99": None}
+    return {
+        "count": int(a.size),
+        "sup": float(np.max(a)),
+        "rms": float(np.sqrt(np.mean(a**2))),
+        "p50": float(np.percentile(a, 50)),
+        "p90": float(np.percentile(a, 90)),
+        "p99": float(np.percentile(a, 99)),
+    }
+
+
+def sweep_statistics(rows: Iterable[dict], controllers: Sequence[Controller]) -> dict:
+    """Counts and, per controller, sup/RMS/p50/p90/p99 of ε_u and of J/J* over the successful rows.
+
+    Also the fraction of successful samples with J/J* ≤ :data:`RATIO_THRESHOLD`
+    and the reference's own estimated errors. Strict-JSON ready (None, never NaN).
+    """
+    rows = list(rows)
+    good = [r for r in rows if r["success"]]
+    out: dict[str, Any] = {
+        "samples": len(rows),
+        "succeeded": len(good),
+        "failed": len(rows) - len(good),
+        "failed_status": {},
+        "reference_value_error": _stats([r["value_error"] for r in good]),
+        "reference_u0_error": _stats([r["u0_error"] for r in good]),
+        "W_star": _stats([r["W_star"] for r in good]),
+        "controllers": {},
+    }
+    for r in rows:
+        if not r["success"]:
+            out["failed_status"][r["status"]] = out["failed_status"].get(r["status"], 0) + 1
+    for c in controllers:
+        ratios = [r[f"ratio_{c.name}"] for r in good]
+        finite = [x for x in ratios if x is not None]
+        out["controllers"][c.name] = {
+            "kind": c.kind,
+            "eps_u": _stats([r[f"eps_u_{c.name}"] for r in good]),
+            "ratio": _stats(finite),
+            "fraction_ratio_within": (sum(1 for x in finite if x <= RATIO_THRESHOLD) / len(good)) if good else None,
+            "ratio_threshold": RATIO_THRESHOLD,
+            "rollout_failed": sum(1 for r in good if r[f"J_{c.name}"] is None),
+        }
+    return out
+
+
+# ------------------------------------------------------------------ public API
+@dataclass
+class SweepResult:
+    """Outcome of :func:`sweep`: one entry per state, in the order of ``states``.
+
+    Attributes
+    ----------
+    rows : list of dict
+        The table rows (:func:`table_columns`).
+    value : ndarray (K,)
+        W*(x_k) (NaN where the solve failed).
+    u0 : ndarray (K, m)
+        u*(x_k).
+    success : ndarray of bool (K,)
+    status : list of str
+    value_error, u0_error : ndarray (K,)
+        Estimated error of W* and u* (horizon + mesh; NaN if not estimated).
+    costs, ratios, eps_u : dict of name -> ndarray (K,)
+        Per controller: J_π(x_k), J_π/W*, ‖u* − π(x_k)‖.
+    controllers : tuple of Controller
+    """
+
+    rows: list[dict]
+    controllers: tuple[Controller, ...]
+    m: int
+
+    def _col(self, key: str) -> np.ndarray:
+        return np.array([np.nan if r[key] is None else r[key] for r in self.rows], dtype=float)
+
+    @property
+    def value(self) -> np.ndarray:
+        return self._col("W_star")
+
+    @property
+    def u0(self) -> np.ndarray:
+        return np.column_stack([self._col(f"u_star_{j}") for j in range(self.m)]).reshape(len(self.rows), self.m)
+
+    @property
+    def success(self) -> np.ndarray:
+        return np.array([r["success"] for r in self.rows], dtype=bool)
+
+    @property
+    def status(self) -> list[str]:
+        return [r["status"] for r in self.rows]
+
+    @property
+    def value_error(self) -> np.ndarray:
+        return self._col("value_error")
+
+    @property
+    def u0_error(self) -> np.ndarray:
+        return self._col("u0_error")
+
+    @property
+    def costs(self) -> dict[str, np.ndarray]:
+        return {c.name: self._col(f"J_{c.name}") for c in self.controllers}
+
+    @property
+    def ratios(self) -> dict[str, np.ndarray]:
+        return {c.name: self._col(f"ratio_{c.name}") for c in self.controllers}
+
+    @property
+    def eps_u(self) -> dict[str, np.ndarray]:
+        return {c.name: self._col(f"eps_u_{c.name}") for c in self.controllers}
+
+    def statistics(self) -> dict:
+        """:func:`sweep_statistics` of the rows."""
+        return sweep_statistics(self.rows, self.controllers)
+
+    def to_frame(self):
+        """The rows as a pandas DataFrame (one row per state)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rows)
+
+
+def sweep(
+    system: ControlAffine,
+    states: np.ndarray,
+    *,
+    client: Any = None,
+    options: CollocationOptions | None = None,
+    controllers: Sequence[Controller] = (),
+    basis: ca.SX | None = None,
+    estimate_error: bool = True,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    warm_start: bool = True,
+    table: str | Path | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepResult:
+    """W*, u* and the controllers' gaps at every state of an array, in-process or on Dask.
+
+    Parameters
+    ----------
+    system : symheli.ControlAffine
+        Parameter-free system with an equilibrium at 0 (see :class:`InfiniteHorizonOCP`).
+    states : array_like (K, n)
+        Initial states.
+    client : dask.distributed.Client, optional
+        Run on that cluster; default: in this process.
+    options : CollocationOptions, optional
+        Transcription of the reference problem.
+    controllers : sequence of Controller
+        E.g. ``Controller("sola", "sola", weights)`` (needs ``basis``),
+        ``Controller("lqr", "lqr")``, ``Controller("zero", "zero")``.
+    basis : casadi.SX, optional
+        Φ(x) of the SOLA critic whose weights are evaluated.
+    estimate_error : bool
+        Horizon and mesh error estimates at every state (default True).
+    batch_size : int
+        States per task (the batch layout, hence the result, does not depend on the cluster).
+    warm_start : bool
+        Warm-start within a batch.
+    table : path, optional
+        CSV file the rows are appended to as batches finish (see :class:`SweepTable`).
+    resume : bool
+        Keep the rows already in ``table`` and compute only the missing ones.
+    progress : callable, optional
+        ``progress(done, total)`` after each batch.
+
+    Returns
+    -------
+    SweepResult
+
+    Examples
+    --------
+    >>> import casadi as ca, numpy as np, symheli
+    >>> from reference_ocp import sweep, Controller
+    >>> x = ca.SX.sym("x", 1)
+    >>> sys = symheli.ControlAffine(x, -x, ca.SX(1), x**2, [[1.0]])
+    >>> res = sweep(sys, [[1.0], [2.0]], controllers=[Controller("zero", "zero")], estimate_error=False)
+    >>> np.round(res.value / (np.sqrt(2) - 1), 8).tolist()  # V = (√2 − 1) x²
+    [1.0, 4.0]
+    """
+    X = np.asarray(states, dtype=float)
+    if not isinstance(system, ControlAffine):
+        raise ShapeError(f"system must be a symheli.ControlAffine; got {type(system).__name__}")
+    if X.ndim != 2 or X.shape[1] != system.n or X.shape[0] < 1:
+        raise ShapeError(f"states must have shape (K, {system.n}) with K >= 1; got {X.shape}")
+    if not np.isfinite(X).all():
+        raise ParameterError("states must be finite")
+    controllers = tuple(controllers)
+    names = [c.name for c in controllers]
+    if len(set(names)) != len(names):
+        raise ParameterError(f"controller names must be distinct; got {names}")
+    builder = ControlAffineBuilder.from_system(system, options, basis=basis)
+    items = [(k, 0.0, X[k].tolist()) for k in range(X.shape[0])]
+    tab = SweepTable(table, table_columns(system.n, system.m, controllers)) if table is not None else None
+    rows = run_batches(
+        builder, items, controllers, client=client, batch_size=batch_size, estimate_error=estimate_error,
+        warm_start=warm_start, table=tab, resume=resume, progress=progress,
+    )  # fmt: skip
+    return SweepResult([rows[k] for k in range(X.shape[0])], controllers, system.m)
