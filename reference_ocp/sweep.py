@@ -436,7 +436,7 @@ def _parse(column: str, text: str) -> Any:
 class SweepTable:
     """The append-only CSV table of a sweep: one row per sample, written as batches finish.
 
-    Loadable in one call: ``pandas.read_csv(path, float_precision="round_trip")``
+    Loadable in one call: ``pandas.read_csv(path)``
     (empty cells are NaN: a number that does not exist, e.g. W* of a failed solve).
     Every append is flushed and fsync'ed; a truncated last line (a killed
     client) is dropped on reading.

@@ -236,7 +236,13 @@ def _register_codegen(sub: argparse._SubParsersAction, name: str) -> None:
     register_cli(sub, name)
 
 
-_EXTRA_COMMANDS: dict[str, Callable] = {"codegen": _register_codegen}
+def _register_sweep(sub: argparse._SubParsersAction, name: str) -> None:
+    from .sweep_cli import register_cli
+
+    register_cli(sub, name)
+
+
+_EXTRA_COMMANDS: dict[str, Callable] = {"codegen": _register_codegen, "sweep": _register_sweep}
 
 
 def _known_errors() -> tuple[type[BaseException], ...]:

@@ -38,6 +38,7 @@ __all__ = [
     "ReferenceSpec",
     "ReportSettings",
     "Scenario",
+    "SweepSettings",
     "available_scenarios",
     "load_scenario",
 ]
@@ -245,6 +246,94 @@ class ReportSettings:
             raise ParameterError(f"error_samples must be 'first', 'all' or 'none'; got {self.error_samples!r}")
 
 
+SWEEP_SAMPLERS = ("sobol", "lhs", "uniform")
+SWEEP_CONTROLLERS = ("sola", "feedforward", "lqr")
+STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "wx", "wy", "wz")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSettings:
+    """The set Υ of initial states of ``symheli sweep`` and what is evaluated there.
+
+    A sample is a time t along the reference (one of ``times``) and a
+    perturbation δ of the plant state x = (ρ, Θ, v, ω) from the state on the
+    reference at t, each component in [−b, b] with b the bound of its group;
+    the thrust extension (ζ, ζ̇) is the reference's at t. The reference OCP
+    (11) is solved from xa = (x_ref(t) + δ, ζ(t), ζ̇(t)) at t0 = t.
+
+    Parameters
+    ----------
+    samples : int
+        Number K ≥ 1 of samples.
+    times : tuple of float
+        Times [s] in [0, duration]; empty (default): t = k·duration/4, k = 0…3.
+    position, attitude, velocity, angular_rate : float
+        Bounds b ≥ 0 of δρ [m], δΘ [rad], δv [m/s], δω [rad/s] per component.
+    sampler : str
+        ``"sobol"`` (scrambled Sobol', scipy.stats.qmc), ``"lhs"`` (Latin
+        hypercube) or ``"uniform"`` (independent uniform); seeded by the scenario seed.
+    controllers : tuple of str
+        Among ``"sola"`` (the critic's û_e with the weights learned in the
+        scenario's flight, frozen), ``"feedforward"`` (û_e ≡ 0) and ``"lqr"``
+        (LQR of the closed loop linearised on the reference at t).
+    error_estimates : bool
+        Estimate the reference's horizon and mesh errors at every sample.
+    batch_size : int
+        Samples per Dask task (the result does not depend on it only up to
+        warm starts: resume with the same value).
+    slice : tuple of 2 str
+        Two state components (of x, y, z, phi, theta, psi, vx, vy, vz, wx, wy, wz)
+        for the heat map of ε_u over the perturbation.
+    """
+
+    samples: int = 64
+    times: tuple[float, ...] = ()
+    position: float = 0.5
+    attitude: float = 0.1
+    velocity: float = 0.5
+    angular_rate: float = 0.2
+    sampler: str = "sobol"
+    controllers: tuple[str, ...] = SWEEP_CONTROLLERS
+    error_estimates: bool = True
+    batch_size: int = 8
+    slice: tuple[str, ...] = ("x", "vx")
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "batch_size"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
+                raise ParameterError(f"{name} must be a positive integer; got {val!r}")
+        if not isinstance(self.times, tuple):
+            raise ParameterError(f"times must be a list of numbers; got {self.times!r}")
+        object.__setattr__(self, "times", tuple(v.nonnegative(f"times[{i}]", t) for i, t in enumerate(self.times)))
+        for name in ("position", "attitude", "velocity", "angular_rate"):
+            object.__setattr__(self, name, v.nonnegative(name, getattr(self, name)))
+        if self.sampler not in SWEEP_SAMPLERS:
+            raise ParameterError(f"sampler must be one of {list(SWEEP_SAMPLERS)}; got {self.sampler!r}")
+        ctl = self.controllers
+        if not isinstance(ctl, tuple) or not all(isinstance(c, str) for c in ctl):
+            raise ParameterError(f"controllers must be a list of names; got {ctl!r}")
+        bad = [c for c in ctl if c not in SWEEP_CONTROLLERS]
+        if bad or len(set(ctl)) != len(ctl):
+            raise ParameterError(
+                f"controllers must be distinct names among {list(SWEEP_CONTROLLERS)}; got {list(ctl)!r}"
+            )
+        if not isinstance(self.error_estimates, bool):
+            raise ParameterError(f"error_estimates must be true or false; got {self.error_estimates!r}")
+        sl = self.slice
+        if not (isinstance(sl, tuple) and len(sl) == 2 and all(c in STATE_NAMES for c in sl) and sl[0] != sl[1]):
+            raise ParameterError(f"slice must be two distinct names among {list(STATE_NAMES)}; got {sl!r}")
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """Per-component bound of δ ∈ R¹² (ρ, Θ, v, ω)."""
+        return np.repeat([self.position, self.attitude, self.velocity, self.angular_rate], 3)
+
+    def sample_times(self, duration: float) -> tuple[float, ...]:
+        """``times``, or k·duration/4 (k = 0…3) when empty."""
+        return self.times if self.times else tuple(k * duration / 4 for k in range(4))
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
     """One closed-loop run of the helicopter (Fig. 2).
@@ -271,6 +360,8 @@ class Scenario:
         Disturbance and noise bounds.
     report : ReportSettings
         Sampling and reference-OCP settings of the optimality-gap report.
+    sweep : SweepSettings
+        The set Υ of initial states of ``symheli sweep``.
     initial_offset : tuple of 12 float
         x(0) − x_ref(0): offset of (ρ, Θ, v, ω) from the state on the reference.
     singularity_margin : float
@@ -287,6 +378,7 @@ class Scenario:
     critic: CriticSettings = field(default_factory=CriticSettings)
     disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
     report: ReportSettings = field(default_factory=ReportSettings)
+    sweep: SweepSettings = field(default_factory=SweepSettings)
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
 
@@ -307,11 +399,15 @@ class Scenario:
             ("critic", CriticSettings),
             ("disturbance", DisturbanceSettings),
             ("report", ReportSettings),
+            ("sweep", SweepSettings),
         ):
             if not isinstance(getattr(self, name), typ):
                 raise ScenarioError(
                     f"{name} must be a {typ.__name__}; got {type(getattr(self, name)).__name__}"
                 )
+        late = [t for t in self.sweep.times if t > self.duration]
+        if late:
+            raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
         off = v.vector("initial_offset", self.initial_offset, 12)
         object.__setattr__(self, "initial_offset", tuple(float(x) for x in off))
         m = v.positive("singularity_margin", self.singularity_margin)
@@ -349,6 +445,7 @@ class Scenario:
                 f.name: getattr(self.disturbance, f.name) for f in dataclasses.fields(self.disturbance)
             },
             "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
+            "sweep": {f.name: _plain(getattr(self.sweep, f.name)) for f in dataclasses.fields(self.sweep)},
         }
 
     @classmethod
@@ -368,6 +465,7 @@ class Scenario:
             "critic": CriticSettings,
             "disturbance": DisturbanceSettings,
             "report": ReportSettings,
+            "sweep": SweepSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}

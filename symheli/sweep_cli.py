@@ -1,0 +1,484 @@
+"""``symheli sweep``: the optimality gap of the helicopter over the whole set Υ of initial states.
+
+Υ is the scenario's ``[sweep]`` table (:class:`~symheli.scenario.SweepSettings`):
+times along the reference and per-group bounds of the perturbation of the
+plant state. K samples are drawn (Sobol', Latin hypercube or uniform, seeded);
+at each, the reference OCP (11) gives W* and u_e* with its own error
+estimates, and each controller (SOLA with the weights learned in the
+scenario's flight, feedforward only, LQR) its first control and cost over the
+same horizon (:func:`reference_ocp.gap.evaluate_state`). The solves run on a
+Dask cluster (:func:`reference_ocp.sweep.run_batches`): a ``LocalCluster`` of
+``--workers`` processes, or an existing scheduler.
+
+Output folder (``--out``, default ``runs/<scenario>_sweep``):
+
+* ``table.csv`` — one row per sample, appended as batches finish (nothing
+  lost on an interruption), rewritten sorted by sample index at the end;
+* ``sweep.json`` — the sweep's definition (Υ, seed, controllers, options),
+  written first; ``--resume`` checks it and computes only the missing rows;
+* ``summary.json`` — schema-versioned statistics (strict JSON), ``report.md``
+  and figures (ECDFs, ε_u against the perturbation size, a heat map).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ParameterError
+from .scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
+
+__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register_cli", "sample_upsilon"]
+
+SUMMARY_SCHEMA_VERSION = "1.0"
+_MANIFEST = "sweep.json"
+_TABLE = "table.csv"
+
+
+def sample_upsilon(
+    scenario: Scenario, settings: SweepSettings, samples: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Draw K samples of Υ: returns (t (K,), δ (K, 12), xa (K, 14)).
+
+    The unit-cube design has 12 dimensions (δ) plus one for the time when Υ
+    has more than one; sample k depends only on (sampler, seed, k) for Sobol'
+    and uniform, on (seed, K) for the Latin hypercube.
+    """
+    from scipy.stats import qmc
+
+    from .closed_loop import ClosedLoop
+
+    times = settings.sample_times(scenario.duration)
+    d = 12 + (1 if len(times) > 1 else 0)
+    if settings.sampler == "sobol":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # balance properties need K = 2^m; any K is valid
+            U = qmc.Sobol(d, scramble=True, seed=seed).random(samples)
+    elif settings.sampler == "lhs":
+        U = qmc.LatinHypercube(d, seed=seed).random(samples)
+    else:
+        U = np.random.default_rng(seed).random((samples, d))
+    delta = settings.bounds * (2.0 * U[:, :12] - 1.0)
+    ti = np.minimum((U[:, 12] * len(times)).astype(int), len(times) - 1) if d == 13 else np.zeros(samples, int)
+    t = np.array([times[i] for i in ti], dtype=float)
+    ctl = ClosedLoop(scenario).controller
+    ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    xa = np.array([np.concatenate([ref[tk][0] + dk, ref[tk][1]]) for tk, dk in zip(t, delta, strict=True)])
+    return t, delta, xa
+
+
+def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
+    from reference_ocp.gap import Controller
+
+    out = []
+    flight = None
+    for name in settings.controllers:
+        if name == "sola":
+            from .simulation import simulate
+
+            if progress:
+                sys.stderr.write(f"symheli sweep: flying {scenario.name} ({scenario.duration:g} s) to learn Γ̂ ...\n")
+            sim = simulate(scenario)
+            flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
+                      float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
+            out.append(Controller("sola", "sola", np.asarray(sim.weights[-1], dtype=float)))
+        elif name == "feedforward":
+            out.append(Controller("feedforward", "zero"))
+        else:
+            out.append(Controller("lqr", "lqr"))
+    return tuple(out), flight
+
+
+def _connect(workers: int | None, scheduler: str | None):
+    """A Dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
+        return client, None
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
+    )
+    return Client(cluster), cluster
+
+
+def _cluster_info(client) -> dict:
+    info = client.scheduler_info()
+    ws = info.get("workers", {})
+    return {
+        "scheduler": client.scheduler.address,
+        "workers": len(ws),
+        "threads": int(sum(w.get("nthreads", 0) for w in ws.values())),
+    }
+
+
+def helicopter_sweep(
+    scenario: Scenario | str | None,
+    out: str | Path,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client: Any = None,
+    resume: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """Run (or resume) a helicopter sweep into ``out``; return the summary.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or None
+        Default: helix.
+    out : path
+        Output folder (see the module docstring).
+    samples, seed : int, optional
+        Override ``[sweep] samples`` and the scenario seed (the sampler's seed).
+    workers : int, optional
+        Processes of a new LocalCluster (default: the number of cores).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (instead of a LocalCluster).
+    client : distributed.Client, optional
+        Use this client (overrides ``workers`` and ``scheduler``).
+    resume : bool
+        Continue the sweep in ``out``: keep its rows, compute the missing ones.
+    quiet : bool
+        No progress bar.
+    """
+    from reference_ocp.helicopter import options_from_report
+    from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
+
+    from .io import check_writable, write_text
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    st = sc.sweep
+    K = st.samples if samples is None else samples
+    seed = sc.seed if seed is None else seed
+    if isinstance(K, bool) or not isinstance(K, int) or K < 1:
+        raise ParameterError(f"samples must be a positive integer; got {K!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    out = Path(out)
+    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
+    options = options_from_report(sc.report)
+    definition = {
+        "scenario": sc.to_dict(),
+        "samples": K,
+        "seed": seed,
+        "upsilon": _upsilon(sc, st),
+        "collocation": _options_dict(options),
+        "error_estimates": st.error_estimates,
+        "batch_size": st.batch_size,
+        "warm_start": True,
+    }
+    manifest = out / _MANIFEST
+    if resume:
+        if not manifest.exists():
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+        old = json.loads(manifest.read_text())
+        if old.get("definition") != json.loads(json.dumps(definition)):
+            raise ParameterError(
+                f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise ParameterError(
+            f"--out {str(out)!r} exists and is not empty; pass --resume to continue a sweep there or choose another"
+        )
+    check_writable(out, what="output directory")
+    show = not quiet
+    t, delta, xa = sample_upsilon(sc, st, K, seed)
+    controllers, flight = _controllers(sc, st, show)
+    if not resume:
+        write_text(manifest, json.dumps({
+            "definition": definition,
+            "controllers": [c.as_dict() for c in controllers],
+        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
+    else:
+        old_ctl = json.loads(manifest.read_text()).get("controllers")
+        if old_ctl != [c.as_dict() for c in controllers]:
+            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
+    table = SweepTable(out / _TABLE, table_columns(14, 4, controllers))
+    builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
+    items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
+
+    own = None
+    if client is None:
+        client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
+    bar = None
+    t_start = time.perf_counter()
+    try:
+        cluster = _cluster_info(client)
+        if show:
+            from tqdm import tqdm
+
+            bar = tqdm(total=K, unit="sample", desc=f"sweep {sc.name}", file=sys.stderr, dynamic_ncols=True)
+
+        def progress(done: int, total: int) -> None:
+            if bar is not None:
+                bar.n = done
+                bar.refresh()
+
+        rows = run_batches(
+            builder, items, controllers, client=client, batch_size=st.batch_size,
+            estimate_error=st.error_estimates, table=table, resume=resume, progress=progress,
+        )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+        if own is not None:
+            client.close()
+            own.close()
+        elif client is not None and scheduler is not None:
+            client.close()
+    wall = time.perf_counter() - t_start
+    ordered = [rows[k] for k in range(K)]
+    stats = sweep_statistics(ordered, controllers)
+    summary = {
+        "schema_version": SUMMARY_SCHEMA_VERSION,
+        "scenario": sc.name,
+        "samples": K,
+        "seed": seed,
+        "upsilon": definition["upsilon"],
+        "options": {
+            "collocation": definition["collocation"],
+            "error_estimates": st.error_estimates,
+            "batch_size": st.batch_size,
+            "warm_start": True,
+        },
+        "controllers": [{"name": c.name, "kind": c.kind} for c in controllers],
+        "flight": flight,
+        "counts": {
+            "samples": K,
+            "succeeded": stats["succeeded"],
+            "failed": stats["failed"],
+            "failed_status": stats["failed_status"],
+        },
+        "statistics": stats,
+        "cluster": cluster,
+        "wall_time_this_run": wall,
+        "resumed": resume,
+    }
+    figs = _figures(ordered, delta, st, controllers, out)
+    write_text(out / "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    write_text(out / "report.md", _markdown(summary, figs))
+    return summary
+
+
+def _upsilon(sc: Scenario, st: SweepSettings) -> dict:
+    return {
+        "times": list(st.sample_times(sc.duration)),
+        "bounds": {
+            "position": st.position,
+            "attitude": st.attitude,
+            "velocity": st.velocity,
+            "angular_rate": st.angular_rate,
+        },
+        "sampler": st.sampler,
+        "state": "xa = (x_ref(t) + delta, zeta(t), zeta_dot(t)), delta in the box of the bounds, t0 = t",
+    }
+
+
+def _options_dict(options) -> dict:
+    import dataclasses
+
+    d = {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
+    d["ipopt"] = dict(options.ipopt)
+    return d
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers, out: Path) -> dict[str, str]:
+    from .plotting import plt, save_figure
+
+    good = [r for r in rows if r["success"]]
+    figs: dict[str, str] = {}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for c in controllers:
+        for ax, key in zip(axes, ("eps_u", "ratio"), strict=True):
+            v = np.sort([r[f"{key}_{c.name}"] for r in good if r[f"{key}_{c.name}"] is not None])
+            if v.size:
+                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=c.name)
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("ε_u = ‖u_e* − û_e‖")
+    axes[1].set_xscale("log")
+    axes[1].axvline(1.05, color="k", lw=0.6, ls=":")
+    axes[1].set_xlabel("J / J*")
+    for ax in axes:
+        ax.set_ylabel("fraction of samples")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    figs["ecdf"] = save_figure(fig, out / "ecdf.png").name
+
+    size = np.max(np.abs(delta) / np.where(st.bounds > 0, st.bounds, 1.0), axis=1)
+    idx = np.array([r["index"] for r in good], dtype=int)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c in controllers:
+        e = np.array([np.nan if r[f"eps_u_{c.name}"] is None else r[f"eps_u_{c.name}"] for r in good])
+        ax.semilogy(size[idx], e + 1e-16, ".", alpha=0.6, label=c.name)
+    ax.set_xlabel("perturbation size max_i |δ_i| / b_i")
+    ax.set_ylabel("ε_u")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    figs["eps_u_size"] = save_figure(fig, out / "eps_u_vs_perturbation.png").name
+
+    i, j = (STATE_NAMES.index(s) for s in st.slice)
+    name = controllers[0].name if controllers else None
+    fig, ax = plt.subplots(figsize=(6, 5))
+    if name is not None and good:
+        e = np.array([np.nan if r[f"eps_u_{name}"] is None else r[f"eps_u_{name}"] for r in good])
+        bx = np.linspace(-st.bounds[i], st.bounds[i], 9) if st.bounds[i] > 0 else np.linspace(-1, 1, 9)
+        by = np.linspace(-st.bounds[j], st.bounds[j], 9) if st.bounds[j] > 0 else np.linspace(-1, 1, 9)
+        H = np.full((8, 8), np.nan)
+        ix = np.clip(np.digitize(delta[idx, i], bx) - 1, 0, 7)
+        iy = np.clip(np.digitize(delta[idx, j], by) - 1, 0, 7)
+        for a in range(8):
+            for b in range(8):
+                sel = (ix == a) & (iy == b) & np.isfinite(e)
+                if sel.any():
+                    H[b, a] = np.median(e[sel])
+        im = ax.pcolormesh(bx, by, np.log10(H), shading="flat", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=f"log10 median ε_u ({name})")
+    ax.set_xlabel(f"δ{st.slice[0]}")
+    ax.set_ylabel(f"δ{st.slice[1]}")
+    ax.set_title("ε_u binned over two perturbation components\n(median over the other components)", fontsize=9)
+    figs["heatmap"] = save_figure(fig, out / "heatmap.png").name
+    return figs
+
+
+def _markdown(s: dict, figs: dict[str, str]) -> str:
+    st = s["statistics"]
+    up = s["upsilon"]
+    b = up["bounds"]
+    lines = [
+        f"# Optimality-gap sweep: `{s['scenario']}`",
+        "",
+        f"Regenerate with `symheli sweep --scenario {s['scenario']} --samples {s['samples']} --seed {s['seed']}`; "
+        "`table.csv` holds one row per sample, `summary.json` every number below.",
+        "",
+        "## The set Υ",
+        "",
+        f"{s['samples']} samples ({up['sampler']}, seed {s['seed']}) at times "
+        f"{', '.join(f'{t:g}' for t in up['times'])} s "
+        f"along the reference, the plant state perturbed from the reference by δ with |δ| ≤ {b['position']:g} m "
+        f"(position), {b['attitude']:g} rad (attitude), {b['velocity']:g} m/s (velocity), {b['angular_rate']:g} rad/s "
+        "(angular rate) per component.",
+        "",
+        f"Samples: {s['counts']['succeeded']} succeeded, {s['counts']['failed']} failed "
+        f"{json.dumps(s['counts']['failed_status']) if s['counts']['failed'] else ''} (failed samples are kept in the "
+        "table with their status and out of the statistics).",
+        "",
+        "## Statistics over the successful samples",
+        "",
+        "| controller | ε_u sup | ε_u RMS | ε_u p50 | ε_u p90 | ε_u p99 | J/J* p50 | J/J* p90 | J/J* p99 | J/J* sup | "
+        "fraction J/J* ≤ 1.05 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, c in st["controllers"].items():
+        e, r = c["eps_u"], c["ratio"]
+        lines.append(
+            f"| {name} | {_fmt(e['sup'])} | {_fmt(e['rms'])} | {_fmt(e['p50'])} | {_fmt(e['p90'])} | "
+            f"{_fmt(e['p99'])} | "
+            f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {_fmt(r['p99'])} | {_fmt(r['sup'])} | "
+            f"{_fmt(c['fraction_ratio_within'], 3)} |"
+        )
+    ve, ue = st["reference_value_error"], st["reference_u0_error"]
+    lines += [
+        "",
+        f"The reference's own estimated error (horizon doubled + mesh bisected): in W* at most {_fmt(ve['sup'], 3)} "
+        f"(median {_fmt(ve['p50'], 3)}), in u_e* at most {_fmt(ue['sup'], 3)} (median {_fmt(ue['p50'], 3)}); "
+        f"W* itself ranges up to {_fmt(st['W_star']['sup'], 4)} (median {_fmt(st['W_star']['p50'], 4)}).",
+        "",
+        f"![ECDFs]({figs['ecdf']})",
+        "",
+        f"![eps_u vs perturbation]({figs['eps_u_size']}) ![heat map]({figs['heatmap']})",
+        "",
+        "## Run",
+        "",
+        f"Dask scheduler `{s['cluster']['scheduler']}`, {s['cluster']['workers']} workers, "
+        f"{s['cluster']['threads']} threads; wall time of this run {s['wall_time_this_run']:.1f} s"
+        f"{' (resumed)' if s['resumed'] else ''}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ command line
+def _positive_int(text: str) -> int:
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if val < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {val}")
+    return val
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if val < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {val}")
+    return val
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    sc = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
+    try:
+        s = helicopter_sweep(
+            sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+            resume=args.resume, quiet=args.quiet,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        table = out / _TABLE
+        sys.stderr.write(
+            f"symheli sweep: interrupted; the finished rows are kept in {table} — continue with --resume\n"
+        )
+        return 130
+    c = s["counts"]
+    parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
+    print(
+        f"{sc.name}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
+        f"{s['cluster']['workers']} workers in {s['wall_time_this_run']:.1f} s; {', '.join(parts)}; wrote {out}/"
+    )
+    return 0
+
+
+def register_cli(sub: argparse._SubParsersAction, name: str) -> None:
+    """Add the ``sweep`` sub-command to ``symheli``'s parser."""
+    s = sub.add_parser(name, help="the optimality gap over the set Υ of initial states (on Dask)")
+    s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    s.add_argument("--samples", type=_positive_int, default=None, help="number K of samples (default: [sweep] samples)")
+    s.add_argument("--seed", type=_nonneg_int, default=None, help="seed of the sampler (default: the scenario's seed)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers", type=_positive_int, default=None, help="processes of a local Dask cluster (default: cores)"
+    )
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
+    s.add_argument("--out", default=None, help="output directory (default: runs/<scenario>_sweep)")
+    s.add_argument("--resume", action="store_true", help="continue the sweep in --out, computing only missing rows")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_sweep)
