@@ -106,7 +106,7 @@ def _connect(workers: int | None, scheduler: str | None):
 
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout="5s")
         except (OSError, TimeoutError) as exc:
             raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
         return client, None
