@@ -1,0 +1,174 @@
+"""Sweep throughput on Dask: samples/s of the helix sweep with 1 and 2 worker processes, side by side.
+
+The same K samples of the helix scenario's Υ (``[sweep]`` defaults, error
+estimates on, controllers SOLA/feedforward/LQR) are evaluated on a
+``LocalCluster(n_workers=W, threads_per_worker=1, processes=True)`` for each W
+in one run. Each cluster's workers first build the OCP (timed apart, as
+``build``: once per worker and problem), then the sweep is timed from
+submission to the last row (``sweep``); throughput = K / sweep. The speed-up
+2 workers / 1 worker is the ratio of the two throughputs measured in this run.
+
+The 1000-sample estimate extrapolates linearly from the 2-worker throughput
+(plus flight, cluster start and build); ``--samples 1000 --full`` instead runs
+``symheli sweep`` end to end and reports the measured wall time.
+
+Run ``python -m benchmarks.bench_sweep [--samples K] [--full]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .machine import machine
+
+__all__ = ["bench_sweep", "main"]
+
+
+def _build(builder) -> bool:
+    from reference_ocp.sweep import _problem_for
+
+    _problem_for(builder)
+    return True
+
+
+def _rss() -> int:
+    import psutil
+
+    return int(psutil.Process().memory_info().rss)
+
+
+def _cluster_run(builder, items, controllers, workers: int, batch_size: int, estimate_error: bool) -> dict:
+    from distributed import Client, LocalCluster
+
+    from reference_ocp.sweep import run_batches
+
+    t0 = time.perf_counter()
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
+    )
+    client = Client(cluster)
+    try:
+        start = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        addrs = list(client.scheduler_info()["workers"])
+        # build the OCP on every worker, in the executor thread the sweep's tasks use (the cache is per thread)
+        client.gather([client.submit(_build, builder, workers=[a], pure=False) for a in addrs])
+        build = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        rows = run_batches(builder, items, controllers, client=client, batch_size=batch_size,
+                           estimate_error=estimate_error)  # fmt: skip
+        sweep = time.perf_counter() - t2
+        rss = client.run(_rss)
+    finally:
+        client.close()
+        cluster.close()
+    ok = sum(1 for r in rows.values() if r["success"])
+    return {
+        "workers": workers,
+        "cluster_start_s": start,
+        "build_s": build,
+        "sweep_s": sweep,
+        "samples": len(items),
+        "succeeded": ok,
+        "samples_per_s": len(items) / sweep,
+        "worker_rss_mb": sorted(v / 1e6 for v in rss.values()),
+        "rows": rows,
+    }
+
+
+def bench_sweep(
+    samples: int = 48,
+    scenario: str = "helix",
+    workers: tuple[int, ...] = (1, 2),
+    full: bool = False,
+    quick: bool = False,
+) -> dict:
+    """Throughput of the helicopter sweep with 1 and 2 workers, and the 1000-sample estimate.
+
+    Parameters
+    ----------
+    samples : int
+        Samples per throughput run (the same samples for every worker count).
+    scenario : str
+        Shipped scenario (default helix; its ``[sweep]`` table, error estimates on).
+    workers : tuple of int
+        Worker counts compared side by side.
+    full : bool
+        Also run ``symheli sweep --samples <samples>`` end to end (e.g. 1000) and time it.
+    quick : bool
+        8 samples on the 4 s ``small`` scenario (a smoke run of the benchmark itself).
+    """
+    from reference_ocp.helicopter import options_from_report
+    from reference_ocp.sweep import HelicopterBuilder
+    from symheli.scenario import SweepSettings, load_scenario
+    from symheli.simulation import simulate
+    from symheli.sweep_cli import _controllers, helicopter_sweep, sample_upsilon
+
+    if quick:
+        samples, scenario = 8, "small"
+    sc = load_scenario(scenario)
+    st = sc.sweep
+    t0 = time.perf_counter()
+    _ = simulate  # the flight runs inside _controllers
+    controllers, flight = _controllers(sc, st, progress=False)
+    flight_s = time.perf_counter() - t0
+    t, _, xa = sample_upsilon(sc, st, samples, sc.seed)
+    items = [(k, float(t[k]), xa[k].tolist()) for k in range(samples)]
+    builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options_from_report(sc.report))
+    runs = {}
+    for w in workers:
+        print(f"[sweep] {samples} samples of {scenario} on {w} worker(s) ...", flush=True)
+        runs[w] = _cluster_run(builder, items, controllers, w, st.batch_size, st.error_estimates)
+    base = runs[workers[0]]
+    same = all(r["rows"] == base["rows"] for r in runs.values())
+    out: dict = {
+        "machine": machine(),
+        "scenario": scenario,
+        "samples": samples,
+        "error_estimates": st.error_estimates,
+        "batch_size": st.batch_size,
+        "flight_s": flight_s,
+        "flight": flight,
+        "identical_rows_across_worker_counts": same,
+        "runs": {str(w): {k: v for k, v in r.items() if k != "rows"} for w, r in runs.items()},
+    }
+    if len(workers) > 1:
+        out["speedup"] = runs[workers[-1]]["samples_per_s"] / base["samples_per_s"]
+    last = runs[workers[-1]]
+    per = 1.0 / last["samples_per_s"]
+    out["estimate_1000_samples_s"] = flight_s + last["cluster_start_s"] + last["build_s"] + 1000 * per
+    out["seconds_per_sample_per_worker"] = per * workers[-1]
+    if full:
+        with tempfile.TemporaryDirectory() as tmp:
+            t1 = time.perf_counter()
+            s = helicopter_sweep(sc, Path(tmp) / "sweep", samples=samples, workers=workers[-1], quiet=True)
+            out["full_run"] = {"samples": samples, "workers": workers[-1], "wall_s": time.perf_counter() - t1,
+                               "succeeded": s["counts"]["succeeded"]}  # fmt: skip
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=48)
+    p.add_argument("--scenario", default="helix")
+    p.add_argument("--full", action="store_true", help="also time `symheli sweep --samples K` end to end")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", default=None, help="write the JSON result here")
+    a = p.parse_args(argv)
+    res = bench_sweep(samples=a.samples, scenario=a.scenario, full=a.full, quick=a.quick)
+    text = json.dumps(res, indent=2, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o))
+    if a.out:
+        Path(a.out).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
