@@ -14,9 +14,9 @@ Engine
   ``distributed.get_worker()``).
 * States go in fixed batches of ``batch_size`` consecutive sample indices.
   The layout depends only on K and ``batch_size``, never on the number of
-  workers, and every batch starts cold (then warm-starts each solve from the
-  previous successful one in the same batch): the same states give the same
-  rows, bit for bit, in-process or on any cluster.
+  workers, and every batch starts cold (with ``warm_start``, each later solve
+  starts from the previous successful one of the same batch): the same states
+  give the same rows, bit for bit, in-process or on any cluster.
 * ``client=None`` runs the batches in this process; a
   ``dask.distributed.Client`` submits them and collects them with
   ``as_completed`` (a killed worker's batch is rescheduled by Dask).
@@ -24,6 +24,8 @@ Engine
   flushed (:class:`SweepTable`); ``resume=True`` keeps the rows already there
   and computes only the missing batches; the final table is rewritten sorted
   by sample index.
+* Warm starts within a batch are available (``warm_start=True``) but off by
+  default: measured, they cost IPOPT iterations on scattered samples.
 """
 
 from __future__ import annotations
@@ -324,7 +326,7 @@ def solve_batch(
     items: Sequence[tuple[int, float, Sequence[float]]],
     controllers: Sequence[Controller],
     estimate_error: bool = True,
-    warm_start: bool = True,
+    warm_start: bool = False,
     solve_options: dict | None = None,
 ) -> list[dict]:
     """Evaluate one batch of states; the unit of work of a sweep (runs on a worker).
@@ -509,7 +511,7 @@ def run_batches(
     client: Any = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     estimate_error: bool = True,
-    warm_start: bool = True,
+    warm_start: bool = False,
     solve_options: dict | None = None,
     table: SweepTable | None = None,
     resume: bool = False,
@@ -713,7 +715,7 @@ def sweep(
     basis: ca.SX | None = None,
     estimate_error: bool = True,
     batch_size: int = DEFAULT_BATCH_SIZE,
-    warm_start: bool = True,
+    warm_start: bool = False,
     table: str | Path | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
@@ -740,7 +742,10 @@ def sweep(
     batch_size : int
         States per task (the batch layout, hence the result, does not depend on the cluster).
     warm_start : bool
-        Warm-start within a batch.
+        Warm-start each solve from the previous one in its batch. Default off:
+        on scattered samples the cold guess (the LQR trajectory) is better —
+        measured on the converse-HJB system of the tests, 3 IPOPT iterations
+        per cold solve against 3–5 warm (docs/sweep.md).
     table : path, optional
         CSV file the rows are appended to as batches finish (see :class:`SweepTable`).
     resume : bool

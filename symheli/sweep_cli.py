@@ -183,7 +183,7 @@ def helicopter_sweep(
         "collocation": _options_dict(options),
         "error_estimates": st.error_estimates,
         "batch_size": st.batch_size,
-        "warm_start": True,
+        "warm_start": False,
     }
     manifest = out / _MANIFEST
     if resume:
@@ -257,7 +257,7 @@ def helicopter_sweep(
             "collocation": definition["collocation"],
             "error_estimates": st.error_estimates,
             "batch_size": st.batch_size,
-            "warm_start": True,
+            "warm_start": False,
         },
         "controllers": [{"name": c.name, "kind": c.kind} for c in controllers],
         "flight": flight,

@@ -57,7 +57,8 @@ def converse():
 def in_process(converse):
     system, _, _ = converse
     X = ss.states(10)
-    res = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3)
+    # warm starts within batches of 3: the harder case for identical rows on a cluster
+    res = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True)
     return X, res
 
 
@@ -120,7 +121,10 @@ def test_linear_quadratic_matches_care():
 def test_cluster_rows_equal_in_process_rows(client, in_process, converse):
     system, _, _ = converse
     X, res = in_process
-    res2 = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, client=client)
+    res2 = sweep(
+        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True,
+        client=client,
+    )  # fmt: skip
     assert res2.rows == res.rows  # bit for bit
 
 
@@ -137,8 +141,8 @@ def test_killed_worker_sweep_completes(client, in_process, converse):
             killed.append(pid)
 
     res2 = sweep(
-        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, client=client,
-        progress=progress,
+        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True,
+        client=client, progress=progress,
     )  # fmt: skip
     assert killed
     assert res2.rows == res.rows  # the lost batch was recomputed elsewhere, from the same cold start
