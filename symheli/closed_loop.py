@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -144,16 +145,17 @@ class ClosedLoop:
         return 18
 
     # ------------------------------------------------------------------ symbolic
-    def probing_expr(self, t: ca.SX) -> ca.SX:
+    def probing_expr(self, t: ca.SX, amplitude: ca.SX | None = None) -> ca.SX:
         """Exploration signal added to û_e: a(t) ⊙ Σ_k sin(ω_k t + k·j)/3, a(t) = a0 e^{−t/τ}.
 
         Frequencies ω_k = (1.3, 3.1, 7.3) rad/s with per-channel phase shifts;
-        |v_j| ≤ a0_j. Zero when the critic is disabled.
+        |v_j| ≤ a0_j. Zero when the critic is disabled. ``amplitude`` (4,
+        e.g. symbolic) replaces the scenario's a0.
         """
         cs = self.scenario.critic
         if not cs.enabled:
             return ca.SX.zeros(4)
-        amp = np.asarray(cs.probing_amplitude)
+        amp = np.asarray(cs.probing_amplitude) if amplitude is None else amplitude
         decay = ca.exp(-t / cs.probing_decay)
         chans = []
         for j in range(4):
@@ -162,23 +164,37 @@ class ClosedLoop:
         return ca.vertcat(*chans)
 
     def loop_expressions(
-        self, x: ca.SX, xc: ca.SX, Gamma: ca.SX, t: ca.SX, xi: ca.SX, *, critic: bool | None = None
+        self,
+        x: ca.SX,
+        xc: ca.SX,
+        Gamma: ca.SX,
+        t: ca.SX,
+        xi: ca.SX,
+        *,
+        critic: bool | None = None,
+        controller: Any = None,
+        probing_amplitude: ca.SX | None = None,
+        probing_time: ca.SX | None = None,
     ) -> dict[str, ca.SX]:
         """Controller-side signals for true state ``x``, noise ``xi``, weights ``Gamma`` at ``t``.
 
         Returns a dict with ``e``, ``V_d``, ``u_d``, ``u_e`` (û_e + probing, or
         0), ``U``, ``Gamma_dot``, ``H_hat``, ``W_hat``, ``sigma``, ``r``,
-        ``delta1``, ``e_psi``, ``xc_dot``.
+        ``delta1``, ``e_psi``, ``xc_dot``. For generated code with runtime
+        parameters, ``controller`` (an object with ``expressions(x, xc, t)``,
+        e.g. :class:`~symheli.tracking.ParametricLaw`), ``probing_amplitude``
+        and ``probing_time`` (the probing signal's own clock) replace the
+        scenario's law, a0 and ``t``.
         """
         use_critic = self.scenario.critic.enabled if critic is None else critic
         xm = x + xi
-        ctl = self.controller.expressions(xm, xc, t)
+        ctl = (self.controller if controller is None else controller).expressions(xm, xc, t)
         V_d = ctl["V_d"]
         e = xm[6:12] - V_d
         p = ca.vertcat(xm[0:6], V_d)
         terms = self.critic.expressions(e, Gamma, p)
         if use_critic:
-            u_e = terms.u_hat + self.probing_expr(t)
+            u_e = terms.u_hat + self.probing_expr(t if probing_time is None else probing_time, probing_amplitude)
             Gamma_dot = terms.Gamma_dot
         else:
             u_e = ca.SX.zeros(4)

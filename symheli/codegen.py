@@ -1,37 +1,46 @@
-"""C code generation of the controller: portable C99, exact and verified.
+"""C code generation of the controller: portable C99, namespaced, exact and verified.
 
-:func:`generate` writes, for one scenario, C99 source and header of every
-named Function of the model, the error system, the SOLA critic, the tracking
-laws, the closed loop and the sampled-data controller (CasADi's
-``CodeGenerator``), plus
+:func:`generate` writes, for one scenario and a base name ``NAME``:
 
-* ``Makefile`` — builds ``lib<name>.a``, ``lib<name>.so`` and ``example_main``
-  with ``-std=c99 -O2 -Wall -Wextra -Werror`` (and ``-Wno-unused-parameter``,
-  see :data:`SUPPRESSED_WARNINGS`);
-* ``example_main.c`` — flies the scenario in pure C with ``controller_step``
-  and ``plant_step`` and prints the trajectory as CSV;
-* ``manifest.json`` — the Functions, their input/output names and sizes,
-  work sizes and instruction counts, the scenario and the tool versions.
+* ``NAME_casadi.c`` / ``NAME_casadi.h`` — CasADi's ``CodeGenerator`` output of
+  every named Function of the model, the error system, the SOLA critic, the
+  tracking laws, the closed loop and the sampled-data controller; every
+  external symbol carries the ``NAME_`` prefix (Functions renamed, CasADi's
+  helpers through its ``prefix`` option), so several controllers link into one
+  binary;
+* ``NAME.h`` / ``NAME.c`` — the documented embedded API (from the templates in
+  ``symheli/c_templates``): ``NAME_state``, ``NAME_params`` (runtime
+  parameters: gains, reference, probing amplitudes), ``NAME_init``,
+  ``NAME_step`` with status codes and optional saturation, the dimensions as
+  ``NAME_NX``… macros, units and layout in the comments;
+* ``Makefile`` — ``make lib`` (``libNAME.a`` only; cross-compiles with
+  ``CC``/``AR``), ``make shared`` (``libNAME.so``, the only ``-fPIC`` build),
+  ``make example``; warning flags are kept apart from the user's ``CFLAGS``;
+* ``example_main.c`` — flies the scenario in pure C on the API;
+* ``manifest.json`` — the Functions with units and element layout of every
+  input and output, the work sizes of the generated C, the runtime
+  parameters, the scenario and the tool versions.
 
-With ``build=True`` (default) the library and ``example_main`` are compiled
-right away with the strict flags, so a generation that succeeds is one whose
-code compiles warning-free. ``real="float"`` generates ``casadi_real = float``.
-
-The generated code allocates nothing: every function takes caller-provided
-pointer arrays ``arg``/``res`` and work arrays ``iw``/``w`` whose sizes come
-from ``<fn>_work`` (or the ``<fn>_SZ_*`` macros of the header). See
-docs/codegen.md for the calling conventions and the verification.
+``real="float"`` generates single precision throughout: ``casadi_real =
+float``, float literals and the float libm functions (``sinf``…), checked by
+compiling with ``-Wdouble-promotion -Werror``. Time enters the API as an
+integer tick count; the wrapper keeps the reference clock wrapped to one
+reference period, so a float controller has the same clock resolution at 10 h
+as at 0 s (docs/codegen.md).
 
 :class:`GeneratedFunction` calls a generated function of a compiled library
-through ``ctypes`` for either ``casadi_real`` (``casadi.external`` assumes
-``double`` and would misread a float library).
+through ``ctypes`` for either precision (``casadi.external`` assumes
+``double``).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import keyword
+import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -51,28 +60,65 @@ from .scenario import Scenario, load_scenario
 
 __all__ = [
     "CFLAGS",
+    "FLOAT_FLAGS",
+    "STRICT_FLAGS",
     "SUPPRESSED_WARNINGS",
     "CodegenResult",
     "GeneratedFunction",
     "codegen_functions",
     "generate",
     "register_cli",
+    "to_single_precision",
+    "validate_name",
 ]
 
 Real = Literal["double", "float"]
 
-#: Flags every generated file is compiled with (Makefile and ``build=True``).
+#: Warning flags every generated file is compiled with (kept apart from the user's CFLAGS).
 CFLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
 
-#: Warnings switched off, and why. CasADi gives every generated function the
-#: same signature ``f(arg, res, iw, w, mem)`` (and ``f_release(mem)``), and
-#: functions that need no integer/real work or memory leave those parameters
-#: unused; ``-Wextra`` reports each one. It is the only warning class the
-#: generated code triggers (double and float), and it cannot be fixed without
-#: editing CasADi's output.
+#: Added for the hand-written wrapper NAME.c / example_main.c (not for CasADi's output).
+STRICT_FLAGS: tuple[str, ...] = ("-Wpedantic", "-Wconversion", "-Wshadow")
+
+#: Added for every file of a float build: any promotion to double is an error.
+FLOAT_FLAGS: tuple[str, ...] = ("-Wdouble-promotion",)
+
+#: Warnings switched off for CasADi's output only, and why. CasADi gives every
+#: generated function the same signature ``f(arg, res, iw, w, mem)`` (and
+#: ``f_release(mem)``), and functions that need no work or memory leave those
+#: parameters unused; ``-Wextra`` reports each one.
 SUPPRESSED_WARNINGS: tuple[str, ...] = ("-Wno-unused-parameter",)
 
 _DEFAULT_NAME = "symheli_heli"
+_TEMPLATES = Path(__file__).with_name("c_templates")
+_C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if inline int long "
+    "register restrict return short signed sizeof static struct switch typedef union unsigned void volatile while "
+    "_Bool _Complex _Imaginary".split()
+)
+
+
+def validate_name(name: object, what: str = "name") -> str:
+    """``name`` if it is a usable C identifier prefix (ASCII letters, digits, _; at most 40 characters)."""
+    if (
+        not isinstance(name, str)
+        or not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,39}", name)
+        or name in _C_KEYWORDS
+        or keyword.iskeyword(name)
+        or name.startswith("casadi")
+    ):
+        raise ParameterError(
+            f"{what} must be a C identifier (a letter, then letters, digits or _, at most 40 characters, "
+            f"not a keyword or casadi*); got {name!r}"
+        )
+    return name
+
+
+def _comment_safe(text: str, limit: int = 80) -> str:
+    """``text`` made safe for a C or Makefile comment: printable ASCII without ``*/``, ``\\``, ``$``, ``#``."""
+    out = "".join(c if (c.isascii() and c.isprintable() and c not in "\\$#`\"'") else "?" for c in str(text))
+    out = out.replace("*/", "*?").replace("/*", "?*")
+    return out[:limit]
 
 
 # --------------------------------------------------------------------- Functions
@@ -84,7 +130,7 @@ class _Entry:
 
 
 def codegen_functions(loop: SampledDataLoop) -> dict[str, _Entry]:
-    """The Functions that :func:`generate` emits, by C name, with group and description."""
+    """The Functions that :func:`generate` emits, by (unprefixed) name, with group and description."""
     cl = loop.closed_loop
     assert cl is not None
     m, c, tc = cl.model, cl.critic, cl.controller.functions
@@ -109,36 +155,119 @@ def codegen_functions(loop: SampledDataLoop) -> dict[str, _Entry]:
             "sampled-data",
             "one control tick: U = u_d + u_e (+ probing), (xc, Gamma) advanced by RK4 with x_m held",
         ),
+        (
+            loop.controller_tick,
+            "sampled-data",
+            "controller_step with runtime parameters q and two clocks (t_ref, t_probe): the core of NAME_step",
+        ),
         (loop.functions["plant_step"], "sampled-data", "one RK4 step of heli_rhs with U and tau_d held"),
     ]
     return {f.name(): _Entry(f, g, d) for f, g, d in rows}
 
 
-def _io(fun: ca.Function, out: bool) -> list[dict[str, Any]]:
+def _renamed(fun: ca.Function, name: str) -> ca.Function:
+    """The same SX Function under another name (its C symbol)."""
+    ins = fun.sx_in()
+    return ca.Function(name, ins, fun.call(ins), fun.name_in(), fun.name_out())
+
+
+# ---------------------------------------------------------- units and layout
+_X12 = [
+    ("rho_N", "m"), ("rho_E", "m"), ("rho_D", "m"), ("phi", "rad"), ("theta", "rad"), ("psi", "rad"),
+    ("v_x", "m/s"), ("v_y", "m/s"), ("v_z", "m/s"), ("omega_x", "rad/s"), ("omega_y", "rad/s"), ("omega_z", "rad/s"),
+]  # fmt: skip
+_U4 = [("u", "N"), ("w1", "N*m"), ("w2", "N*m"), ("w3", "N*m")]
+_XC = [("zeta", "N"), ("zeta_dot", "N/s")]
+_V6_RATE = [(f"d{n}/dt", f"{u}/s") for n, u in _X12[6:]]
+_TAU = [("tau_fx", "N"), ("tau_fy", "N"), ("tau_fz", "N"), ("tau_mx", "N*m"), ("tau_my", "N*m"), ("tau_mz", "N*m")]
+
+
+def _rate(rows: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    return [(f"d{n}/dt", f"{u}/s") for n, u in rows]
+
+
+def _signal_layout(fname: str, name: str, size: int, L: int, q_layout: list[dict]) -> tuple[str, list]:
+    """(description, [[element, unit], …]) of a Function input/output; frames: NED inertial, body for v, ω."""
+    per = {
+        ("x", 12): ("plant state x = (rho NED, Theta ZYX Euler, v body, omega body)", _X12),
+        ("x_m", 12): ("measured plant state (layout of x)", _X12),
+        ("x_next", 12): ("plant state one tick later", _X12),
+        ("xdot", 12): ("time derivative of x", _rate(_X12)),
+        ("X", 6): ("X = (rho, Theta)", _X12[:6]),
+        ("V", 6): ("V = (v, omega), body frame", _X12[6:]),
+        ("f", 6): ("drift of Vdot (6)", _V6_RATE),
+        ("U", 4): ("total control U = (thrust u, torque inputs w)", _U4),
+        ("u_d", 4): ("feedforward u_d (29)", _U4),
+        ("u_hat", 4): ("critic control u_e_hat (22)", _U4),
+        ("tau_d", 6): ("disturbance (force body, torque body)", _TAU),
+        ("xc", 2): ("thrust dynamic extension (zeta, zeta_dot)", _XC),
+        ("xc_next", 2): ("thrust dynamic extension one tick later", _XC),
+        ("xc_dot", 2): ("time derivative of xc", _rate(_XC)),
+        ("V_d", 6): ("desired velocity V_d (9)", _X12[6:]),
+        ("v_d", 3): ("desired body velocity", _X12[6:9]),
+        ("delta1", 3): ("position error rho_d - rho (7)", _X12[:3]),
+        ("p", 12): ("exogenous parameters p = (X, V_d)", _X12[:6] + _X12[6:]),
+        ("t", 1): ("time", [("t", "s")]),
+        ("t_ref", 1): ("reference clock (wrapped to one reference period by NAME_step)", [("t_ref", "s")]),
+        ("t_probe", 1): ("probing clock (stops after the probing has decayed)", [("t_probe", "s")]),
+        ("w", 18): ("held inputs w = (tau_d, sensor noise xi)", _TAU + [(f"xi_{n}", u) for n, u in _X12]),
+        ("g", 24): ("input matrix g (6x4, column-major)", [(f"g[{i},{j}]", "1/kg or 1/(kg*m^2)*P") for j in range(4)
+                                                         for i in range(6)]),
+    }  # fmt: skip
+    if (name, size) in per:
+        return per[(name, size)]
+    if name == "x" and size == 6:
+        return "tracking error e = V_m - V_d (9)", _X12[6:]
+    if name in ("Gamma", "Gamma_next", "Gamma_dot", "beta_hat", "phi") and size == L:
+        unit = "1/s" if name == "Gamma_dot" else "-"
+        return f"critic {name} (one entry per basis function)", [(f"{name}[{i}]", unit) for i in range(L)]
+    if name == "grad_phi":
+        return "Jacobian of the basis (L x 6, column-major)", [(f"dphi[{i}]/de[{j}]", "-") for j in range(6)
+                                                              for i in range(L)]  # fmt: skip
+    if name in ("W_hat", "H_hat", "sigma"):
+        return {"W_hat": "value estimate", "H_hat": "approximate Hamiltonian", "sigma": "switch (0 or 1)"}[name], [
+            (name, "-")
+        ]
+    if name in ("s", "sdot") and size == 12 + 2 + L + 1:
+        rows = _X12 + _XC + [(f"Gamma[{i}]", "-") for i in range(L)] + [("J", "-")]
+        return ("closed-loop state s = (x, xc, Gamma, J)" if name == "s" else "time derivative of s"), (
+            rows if name == "s" else _rate(rows)
+        )
+    if name == "q":
+        return "runtime parameters", [(r["name"], r["unit"]) for r in q_layout]
+    raise KeyError(f"{fname}: no layout for {name!r} of size {size}")
+
+
+def _io(fname: str, fun: ca.Function, out: bool, L: int, q_layout: list[dict]) -> list[dict[str, Any]]:
     n = fun.n_out() if out else fun.n_in()
     res = []
     for i in range(n):
         sp = fun.sparsity_out(i) if out else fun.sparsity_in(i)
+        nm = fun.name_out(i) if out else fun.name_in(i)
+        desc, rows = _signal_layout(fname, nm, sp.numel(), L, q_layout)
         res.append(
             {
-                "name": fun.name_out(i) if out else fun.name_in(i),
+                "name": nm,
                 "shape": [sp.size1(), sp.size2()],
                 "nnz": sp.nnz(),
+                "description": desc,
+                "layout": [{"element": e, "unit": u} for e, u in rows],
             }
         )
     return res
 
 
-def _function_info(name: str, e: _Entry) -> dict[str, Any]:
+def _function_info(name: str, prefix: str, e: _Entry, work: dict[str, int], L: int, q_layout: list) -> dict[str, Any]:
     f = e.fun
     return {
         "name": name,
+        "symbol": f"{prefix}_{name}",
         "group": e.group,
         "description": e.description,
-        "inputs": _io(f, False),
-        "outputs": _io(f, True),
+        "inputs": _io(name, f, False, L, q_layout),
+        "outputs": _io(name, f, True, L, q_layout),
         "n_instructions": f.n_instructions(),
-        "work": {"sz_arg": f.sz_arg(), "sz_res": f.sz_res(), "sz_iw": f.sz_iw(), "sz_w": f.sz_w()},
+        "work": work,
     }
 
 
@@ -152,15 +281,16 @@ class CodegenResult:
     out_dir : Path
         The output folder.
     name : str
-        Base name: ``<name>.c``, ``<name>.h``, ``lib<name>.a``, ``lib<name>.so``.
+        Base name and symbol prefix: ``NAME.h``/``NAME.c`` (API),
+        ``NAME_casadi.c``/``.h`` (generated Functions), ``libNAME.a``, ``libNAME.so``.
     real : {"double", "float"}
-        ``casadi_real`` of the generated code.
+        Precision of the generated code.
     manifest : dict
         Contents of ``manifest.json``.
     files : tuple of Path
         Files written (sources, Makefile, manifest and, if built, binaries).
     built : bool
-        True if the library and ``example_main`` were compiled.
+        True if the libraries and ``example_main`` were compiled.
     compiler : str or None
         Compiler used when built.
     """
@@ -175,17 +305,32 @@ class CodegenResult:
 
     @property
     def source(self) -> Path:
-        """The generated C file."""
-        return self.out_dir / f"{self.name}.c"
+        """The generated CasADi C file ``NAME_casadi.c``."""
+        return self.out_dir / f"{self.name}_casadi.c"
+
+    @property
+    def casadi_header(self) -> Path:
+        """The generated CasADi header ``NAME_casadi.h`` (internal to the library)."""
+        return self.out_dir / f"{self.name}_casadi.h"
 
     @property
     def header(self) -> Path:
-        """The generated header."""
+        """The API header ``NAME.h``."""
         return self.out_dir / f"{self.name}.h"
 
     @property
+    def api_source(self) -> Path:
+        """The API implementation ``NAME.c``."""
+        return self.out_dir / f"{self.name}.c"
+
+    @property
+    def static_library(self) -> Path:
+        """``libNAME.a`` (exists once built)."""
+        return self.out_dir / f"lib{self.name}.a"
+
+    @property
     def shared_library(self) -> Path:
-        """``lib<name>.so`` (exists once built, by ``build=True`` or ``make``)."""
+        """``libNAME.so`` (exists once built, by ``build=True`` or ``make shared``)."""
         return self.out_dir / f"lib{self.name}.so"
 
     @property
@@ -195,11 +340,15 @@ class CodegenResult:
 
     @property
     def function_names(self) -> list[str]:
-        """Names (C symbols) of the generated Functions."""
+        """Names of the generated Functions (without the prefix)."""
         return [f["name"] for f in self.manifest["functions"]]
 
+    def symbol(self, fun: str) -> str:
+        """C symbol of a generated Function: ``NAME_<fun>``."""
+        return f"{self.name}_{fun}"
+
     def load(self, fun: str) -> ca.Function | GeneratedFunction:
-        """Load a generated Function from the shared library.
+        """Load a generated Function (unprefixed name) from the shared library.
 
         ``casadi.external`` for double code; a :class:`GeneratedFunction`
         (ctypes) for float code, which ``casadi.external`` cannot call.
@@ -207,10 +356,10 @@ class CodegenResult:
         if fun not in self.function_names:
             raise ParameterError(f"no generated Function named {fun!r}; available: {self.function_names}")
         if not self.shared_library.exists():
-            raise OutputError(f"{str(self.shared_library)!r} does not exist; build first (make, or build=True)")
+            raise OutputError(f"{str(self.shared_library)!r} does not exist; build first (make shared, or build=True)")
         if self.real == "double":
-            return ca.external(fun, str(self.shared_library))
-        return GeneratedFunction(self.shared_library, fun, real=self.real)
+            return ca.external(self.symbol(fun), str(self.shared_library))
+        return GeneratedFunction(self.shared_library, self.symbol(fun), real=self.real)
 
 
 # ---------------------------------------------------------------------- generate
@@ -233,14 +382,16 @@ def generate(
         replaced (each atomically); other files are left alone.
     scenario : Scenario, str or Path, optional
         Scenario (or shipped name / TOML path); default ``"helix"``. It fixes
-        the parameters, gains, reference, critic settings and the tick ``dt``.
+        the model, critic settings, the tick ``dt`` and the defaults of the
+        runtime parameters (gains, reference, probing amplitudes).
     real : {"double", "float"}
-        ``casadi_real`` of the generated code (CodeGenerator option).
+        Precision of the generated code (float: single precision throughout).
     name : str
-        Base name of the C file, header and libraries (a C identifier).
+        Base name of the files and prefix ``NAME_`` of every external symbol
+        (a C identifier, see :func:`validate_name`).
     build : bool
-        Compile ``lib<name>.so``, ``lib<name>.a`` and ``example_main`` now
-        with :data:`CFLAGS` + :data:`SUPPRESSED_WARNINGS`.
+        Compile ``libNAME.a``, ``libNAME.so`` and ``example_main`` now, with
+        the Makefile's warning flags.
     cc : str, optional
         C compiler for ``build`` (default ``$CC``, else gcc/clang/cc).
     loop : SampledDataLoop, optional
@@ -261,8 +412,7 @@ def generate(
     """
     if real not in ("double", "float"):
         raise ParameterError(f"real must be 'double' or 'float'; got {real!r}")
-    if not isinstance(name, str) or not name.isidentifier() or not name.isascii():
-        raise ParameterError(f"name must be a C identifier; got {name!r}")
+    validate_name(name)
     compiler = _resolve_compiler(cc) if build else None
     out = check_writable(out_dir)
     if not isinstance(scenario, Scenario):
@@ -270,62 +420,131 @@ def generate(
     lp = loop if loop is not None else SampledDataLoop(scenario)
     entries = codegen_functions(lp)
 
-    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": real})
-    for e in entries.values():
-        cg.add(e.fun)
+    base = f"{name}_casadi"
+    cg = ca.CodeGenerator(f"{base}.c", {"with_header": True, "casadi_real": real, "prefix": name})
+    for key, e in entries.items():
+        cg.add(_renamed(e.fun, f"{name}_{key}"))
     written: list[Path] = []
     with tempfile.TemporaryDirectory(dir=out, prefix=".codegen-") as tmp:
         cg.generate(tmp + os.sep)
-        for fname in (f"{name}.c", f"{name}.h"):
-            written.append(write_text(out / fname, (Path(tmp) / fname).read_text()))
-    written.append(write_text(out / "example_main.c", _example_main(lp, name, real)))
-    written.append(write_text(out / "Makefile", _makefile(name, scenario.name)))
+        csrc = (Path(tmp) / f"{base}.c").read_text()
+        chdr = (Path(tmp) / f"{base}.h").read_text()
+    if real == "float":
+        csrc = to_single_precision(csrc)
+    chdr = _guard(chdr, f"{name}_casadi")
+    written.append(write_text(out / f"{base}.c", csrc))
+    written.append(write_text(out / f"{base}.h", chdr))
+    works = {key: _parse_work(csrc, f"{name}_{key}") for key in entries}
+    subst = _substitutions(lp, name, real, works["controller_tick"])
+    for tmpl, fname in (("api.h.in", f"{name}.h"), ("api.c.in", f"{name}.c"), ("example_main.c.in", "example_main.c")):
+        text = Template((_TEMPLATES / tmpl).read_text()).substitute(subst)
+        written.append(write_text(out / fname, text))
+    written.append(write_text(out / "Makefile", _makefile(name, scenario.name, real)))
 
     from . import __version__
 
+    q_layout = lp.parameters.layout()
+    z0 = lp.initial_state()
     manifest: dict[str, Any] = {
         "generator": f"symheli {__version__}",
         "casadi_version": ca.__version__,
         "real": real,
         "name": name,
+        "prefix": f"{name}_",
         "files": {
-            "source": f"{name}.c",
-            "header": f"{name}.h",
+            "api_header": f"{name}.h",
+            "api_source": f"{name}.c",
+            "source": f"{base}.c",
+            "header": f"{base}.h",
             "example": "example_main.c",
             "makefile": "Makefile",
             "static_library": f"lib{name}.a",
             "shared_library": f"lib{name}.so",
         },
-        "cflags": [*CFLAGS, *SUPPRESSED_WARNINGS],
+        "cflags": _flags(real, strict=False),
+        "cflags_api": _flags(real, strict=True),
         "scenario": scenario.to_dict(),
         "dt": scenario.dt,
         "n_weights": lp.L,
-        "initial_state": {
-            "x": lp.initial_state()[0:12],
-            "xc": lp.initial_state()[12:14],
-            "Gamma": lp.initial_state()[14:],
-        },
-        "functions": [_function_info(k, e) for k, e in entries.items()],
+        "probing_end_ticks": lp.probing_end_ticks,
+        "attitude_limit": math.pi / 2 - scenario.singularity_margin,
+        "parameters": q_layout,
+        "status_codes": {k: c for k, c, _ in _STATUS},
+        "initial_state": {"x": z0[0:12], "xc": z0[12:14], "Gamma": z0[14:]},
+        "functions": [_function_info(k, name, e, works[k], lp.L, q_layout) for k, e in entries.items()],
     }
-    built = False
     for path in written:
         _chmod_public(path)
+    built = False
     if build:
         assert compiler is not None
-        written += _build(out, name, compiler)
+        written += _build(out, name, real, compiler)
         built = True
         manifest["built_with"] = compiler
     written.append(write_json(out / "manifest.json", manifest))
     _chmod_public(written[-1])
     return CodegenResult(
-        out_dir=out,
-        name=name,
-        real=real,
-        manifest=manifest,
-        files=tuple(written),
-        built=built,
-        compiler=compiler,
+        out_dir=out, name=name, real=real, manifest=manifest, files=tuple(written), built=built, compiler=compiler
     )
+
+
+_STATUS = (
+    ("OK", 0, "command computed, controller state committed"),
+    ("ERR_INPUT", 1, "non-finite measurement or invalid parameter: nothing computed, state unchanged"),
+    ("ERR_OUTPUT", 2, "non-finite command or next state: not committed (weights unchanged)"),
+    ("ERR_ATTITUDE", 3, "|roll| or |pitch| >= pi/2 - margin: nothing computed, state unchanged"),
+    ("ERR_INTERNAL", 4, "a generated function returned an error (not expected)"),
+)
+
+_MATH = (
+    "acos asin atan atan2 ceil cos cosh erf exp expm1 fabs floor fmax fmin fmod hypot log log1p log10 pow "
+    "round sin sinh sqrt tan tanh trunc copysign"
+).split()
+_CALL_RE = re.compile(r"(?<![\w.])(" + "|".join(_MATH) + r")\s*\(")
+_LITERAL_RE = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+
+
+def to_single_precision(source: str) -> str:
+    """CasADi's float output (``casadi_real = float``) made single precision throughout.
+
+    Every floating literal gets the ``f`` suffix and every libm call its float
+    version (``sin`` → ``sinf``, …); comments and preprocessor lines are left
+    as they are. Whether anything double is left is checked by the build with
+    ``-Wdouble-promotion -Werror`` and by ``nm -u`` in the tests.
+    """
+    out = []
+    for line in source.splitlines(keepends=True):
+        stripped = line.lstrip()
+        if stripped.startswith(("#", "/*", "*", "//")):
+            out.append(line)
+            continue
+        line = _CALL_RE.sub(lambda m: m.group(1) + "f(", line)
+        line = _LITERAL_RE.sub(lambda m: m.group(1) + "f", line)
+        out.append(line)
+    return "".join(out)
+
+
+def _guard(header: str, stem: str) -> str:
+    g = f"{stem.upper()}_H_"
+    return f"#ifndef {g}\n#define {g}\n{header}#endif /* {g} */\n"
+
+
+_WORK_RE = r"int {sym}_work\(casadi_int \*sz_arg, casadi_int\* sz_res, casadi_int \*sz_iw, casadi_int \*sz_w\) \{{\s*" \
+    r"if \(sz_arg\) \*sz_arg = (\d+);\s*if \(sz_res\) \*sz_res = (\d+);\s*if \(sz_iw\) \*sz_iw = (\d+);\s*" \
+    r"if \(sz_w\) \*sz_w = (\d+);"  # fmt: skip
+
+
+def _parse_work(source: str, symbol: str) -> dict[str, int]:
+    """Work sizes the generated ``<symbol>_work`` reports (read from the C; tests compare with a call)."""
+    m = re.search(_WORK_RE.format(sym=re.escape(symbol)), source)
+    if m is None:
+        raise RuntimeError(f"cannot find {symbol}_work in the generated code (CasADi {ca.__version__})")
+    return dict(zip(("sz_arg", "sz_res", "sz_iw", "sz_w"), (int(g) for g in m.groups()), strict=True))
+
+
+def _flags(real: str, *, strict: bool) -> list[str]:
+    fl = [*CFLAGS, *(FLOAT_FLAGS if real == "float" else ())]
+    return fl + (list(STRICT_FLAGS) if strict else list(SUPPRESSED_WARNINGS))
 
 
 def _chmod_public(path: Path) -> None:
@@ -359,268 +578,167 @@ def _run(cmd: list[str], cwd: Path, what: str) -> None:
         )
 
 
-def _build(out: Path, name: str, compiler: str) -> list[Path]:
-    """Compile as the Makefile does (without needing make)."""
-    flags = [*CFLAGS, *SUPPRESSED_WARNINGS]
-    obj, so, ex = f"{name}.o", f"lib{name}.so", "example_main"
-    _run([compiler, *flags, "-fPIC", "-c", f"{name}.c", "-o", obj], out, f"{name}.c")
-    _run([compiler, "-shared", "-o", so, obj, "-lm"], out, so)
-    _run([compiler, *flags, "-c", "example_main.c", "-o", "example_main.o"], out, "example_main.c")
-    _run([compiler, "-o", ex, "example_main.o", obj, "-lm"], out, ex)
-    files = [out / obj, out / so, out / "example_main.o", out / ex]
-    ar = shutil.which("ar")
-    if ar:
-        (out / f"lib{name}.a").unlink(missing_ok=True)
-        _run([ar, "rcs", f"lib{name}.a", obj], out, f"lib{name}.a")
-        files.append(out / f"lib{name}.a")
-    return files
+def _build(out: Path, name: str, real: str, compiler: str) -> list[Path]:
+    """Compile as the Makefile does (without needing make): static and shared library, example."""
+    gen, api = _flags(real, strict=False), _flags(real, strict=True)
+    files = []
+    for src, fl in ((f"{name}_casadi", gen), (name, api)):
+        _run([compiler, *fl, "-c", f"{src}.c", "-o", f"{src}.o"], out, f"{src}.c")
+        _run([compiler, *fl, "-fPIC", "-c", f"{src}.c", "-o", f"{src}.pic.o"], out, f"{src}.c (PIC)")
+        files += [out / f"{src}.o", out / f"{src}.pic.o"]
+    so = f"lib{name}.so"
+    _run([compiler, "-shared", "-o", so, f"{name}_casadi.pic.o", f"{name}.pic.o", "-lm"], out, so)
+    ar = shutil.which(os.environ.get("AR") or "ar") or shutil.which("ar")
+    if ar is None:
+        raise CompilerUnavailableError("no 'ar' found to build the static library; install binutils or set AR")
+    (out / f"lib{name}.a").unlink(missing_ok=True)
+    _run([ar, "rcs", f"lib{name}.a", f"{name}_casadi.o", f"{name}.o"], out, f"lib{name}.a")
+    _run([compiler, *api, "-c", "example_main.c", "-o", "example_main.o"], out, "example_main.c")
+    _run([compiler, "-o", "example_main", "example_main.o", f"lib{name}.a", "-lm"], out, "example_main")
+    return [*files, out / so, out / f"lib{name}.a", out / "example_main.o", out / "example_main"]
 
 
 # --------------------------------------------------------------------- templates
-def _c_array(values: np.ndarray) -> str:
-    vals = [f"{float(x):.17g}" for x in np.asarray(values, dtype=float).ravel()]
-    lines, line = [], []
-    for val in vals:
-        line.append(val)
-        if len(line) == 4:
-            lines.append(", ".join(line))
-            line = []
-    if line:
-        lines.append(", ".join(line))
+def _c_num(x: float, real: str) -> str:
+    txt = repr(float(x))
+    if "e" not in txt and "." not in txt and "inf" not in txt and "nan" not in txt:
+        txt += ".0"
+    return txt + ("f" if real == "float" else "")
+
+
+def _c_array(values: np.ndarray, real: str) -> str:
+    vals = [_c_num(x, real) for x in np.asarray(values, dtype=float).ravel()]
+    lines = [", ".join(vals[i : i + 4]) for i in range(0, len(vals), 4)]
     return "{\n  " + ",\n  ".join(lines) + "\n}"
+
+
+def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, int]) -> dict[str, str]:
+    from . import __version__
+
+    sc = lp.scenario
+    rp = lp.parameters
+    up = name.upper()
+    z0 = lp.initial_state()
+    m = lp.closed_loop.model.params.mass * lp.closed_loop.model.params.gravity
+    pidx = "\n".join(
+        f"#define {up}_P_{n.upper():<14} {i:>2}  /* {g:<9} [{u}] default {d:.6g} */"
+        for i, (n, u, g, d) in enumerate(zip(rp.names, rp.units, rp.groups, rp.defaults, strict=True))
+    )
+    ref = rp.reference
+    status = "\n".join(f"#define {up}_{k:<12} {c}  /* {d} */" for k, c, d in _STATUS)
+    return {
+        "version": __version__,
+        "casadi": ca.__version__,
+        "scenario": _comment_safe(sc.name),
+        "reference_kind": _comment_safe(ref.kind),
+        "name": name,
+        "NAME": up,
+        "real": real,
+        "L": str(lp.L),
+        "NP": str(rp.size),
+        "dt": _c_num(sc.dt, "double"),
+        "dt_us": str(round(sc.dt * 1e6)),
+        "rate_hz": f"{1.0 / sc.dt:.6g}",
+        "duration": _c_num(sc.duration, "double"),
+        "margin": _c_num(sc.singularity_margin, "double"),
+        "att_limit": _c_num(math.pi / 2 - sc.singularity_margin, real),
+        "probe_end": str(lp.probing_end_ticks),
+        "periodic": "1" if ref.period is not None else "0",
+        "period_idx": f"{up}_P_{ref.period.upper()}" if ref.period else "0",
+        "climb": "1" if ref.climb is not None else "0",
+        "climb_idx": f"{up}_P_{ref.climb.upper()}" if ref.climb else "0",
+        "cz_idx": f"{up}_P_CENTER_Z" if ref.climb else "0",
+        "param_index": pidx,
+        "status_codes": status,
+        "sz_arg": str(max(work["sz_arg"], 1)),
+        "sz_res": str(max(work["sz_res"], 1)),
+        "sz_iw": str(max(work["sz_iw"], 1)),
+        "sz_w": str(max(work["sz_w"], 1)),
+        "x0": _c_array(z0[0:12], real),
+        "xc0": _c_array(z0[12:14], real),
+        "gamma0": _c_array(z0[14:], real),
+        "q0": _c_array(rp.defaults, real),
+        "u_min": _c_array([0.0, -5.0, -5.0, -5.0], real),
+        "u_max": _c_array([3.0 * m, 5.0, 5.0, 5.0], real),
+        "ctype": real,
+    }
 
 
 _MAKEFILE = Template(
     """\
-# Generated by symheli $version (CasADi $casadi) for scenario "$scenario".
-#   make          builds lib$$(NAME).a, lib$$(NAME).so and example_main
-#   make run      flies the scenario in C; CSV (t, x0..x11, U0..U3) on stdout
-#   make CC=clang CFLAGS="..."   to override
-NAME   = $name
+# Generated by symheli $version (CasADi $casadi), scenario: $scenario
+#   make lib       libNAME.a only (the firmware target; cross-compiles:
+#                  make CC=arm-none-eabi-gcc AR=arm-none-eabi-ar CFLAGS="-O2 -mcpu=cortex-m4 ..." lib)
+#   make shared    libNAME.so (the only -fPIC build)
+#   make example   example_main (hosted); make run flies the scenario, CSV on stdout
+#   make           all three (hosted)
+# CFLAGS/CPPFLAGS/LDFLAGS are yours; the warning flags below are always added.
+NAME    = $name
 ifeq ($$(origin CC),default)
-CC     = gcc
+CC      = gcc
 endif
-AR    ?= ar
-# CasADi gives every generated function the signature f(arg, res, iw, w, mem);
-# functions without work arrays or memory leave those parameters unused, which
-# -Wextra reports. It is the only warning the generated code triggers.
-WNO    = $wno
-CFLAGS = $cflags $$(WNO)
-LDLIBS = -lm
+ifeq ($$(origin AR),default)
+AR      = ar
+endif
+CFLAGS ?= -O2
+# warnings for every file; -Wno-unused-parameter for CasADi's output only
+# (its functions share the signature f(arg, res, iw, w, mem) and leave unused ones)
+WARN    = $warn
+WARN_GEN = -Wno-unused-parameter
+WARN_API = $strict
+LDLIBS  = -lm
+OBJ     = $$(NAME)_casadi.o $$(NAME).o
+PICOBJ  = $$(NAME)_casadi.pic.o $$(NAME).pic.o
 
-all: lib$$(NAME).a lib$$(NAME).so example_main
+all: lib shared example
+lib: lib$$(NAME).a
+shared: lib$$(NAME).so
+example: example_main
 
-$$(NAME).o: $$(NAME).c $$(NAME).h
-\t$$(CC) $$(CFLAGS) -fPIC -c $$< -o $$@
+$$(NAME)_casadi.o: $$(NAME)_casadi.c $$(NAME)_casadi.h
+\t$$(CC) $$(CPPFLAGS) $$(CFLAGS) $$(WARN) $$(WARN_GEN) -c $$< -o $$@
+$$(NAME).o: $$(NAME).c $$(NAME).h $$(NAME)_casadi.h
+\t$$(CC) $$(CPPFLAGS) $$(CFLAGS) $$(WARN) $$(WARN_API) -c $$< -o $$@
+$$(NAME)_casadi.pic.o: $$(NAME)_casadi.c $$(NAME)_casadi.h
+\t$$(CC) $$(CPPFLAGS) $$(CFLAGS) $$(WARN) $$(WARN_GEN) -fPIC -c $$< -o $$@
+$$(NAME).pic.o: $$(NAME).c $$(NAME).h $$(NAME)_casadi.h
+\t$$(CC) $$(CPPFLAGS) $$(CFLAGS) $$(WARN) $$(WARN_API) -fPIC -c $$< -o $$@
 
-lib$$(NAME).a: $$(NAME).o
+lib$$(NAME).a: $$(OBJ)
 \trm -f $$@
 \t$$(AR) rcs $$@ $$^
 
-lib$$(NAME).so: $$(NAME).o
-\t$$(CC) -shared -o $$@ $$^ $$(LDLIBS)
+lib$$(NAME).so: $$(PICOBJ)
+\t$$(CC) $$(LDFLAGS) -shared -o $$@ $$^ $$(LDLIBS)
 
 example_main.o: example_main.c $$(NAME).h
-\t$$(CC) $$(CFLAGS) -c $$< -o $$@
+\t$$(CC) $$(CPPFLAGS) $$(CFLAGS) $$(WARN) $$(WARN_API) -c $$< -o $$@
 
 example_main: example_main.o lib$$(NAME).a
-\t$$(CC) -o $$@ example_main.o lib$$(NAME).a $$(LDLIBS)
+\t$$(CC) $$(LDFLAGS) -o $$@ example_main.o lib$$(NAME).a $$(LDLIBS)
 
 run: example_main
 \t./example_main
 
 clean:
-\trm -f $$(NAME).o example_main.o lib$$(NAME).a lib$$(NAME).so example_main
+\trm -f $$(OBJ) $$(PICOBJ) example_main.o lib$$(NAME).a lib$$(NAME).so example_main
 
-.PHONY: all run clean
+.PHONY: all lib shared example run clean
 """
 )
 
 
-def _makefile(name: str, scenario_name: str) -> str:
+def _makefile(name: str, scenario_name: str, real: str) -> str:
     from . import __version__
 
+    warn = [*CFLAGS[:1], *CFLAGS[2:], *(FLOAT_FLAGS if real == "float" else ())]  # no -O2: that is CFLAGS'
     return _MAKEFILE.substitute(
         version=__version__,
         casadi=ca.__version__,
-        scenario=scenario_name,
-        name=name,
-        wno=" ".join(SUPPRESSED_WARNINGS),
-        cflags=" ".join(CFLAGS),
-    )
-
-
-_EXAMPLE_MAIN = Template(
-    r"""/* example_main.c -- generated by symheli $version (CasADi $casadi).
- *
- * Flies scenario "$scenario" in pure C as a sampled-data loop with tick
- * DT = $dt s. At tick k (t_k = k DT):
- *   controller_step(x_m = x_k, t_k, xc_k, Gamma_k) -> (U_k, xc_{k+1}, Gamma_{k+1})
- *   plant_step(x_k, U_k, tau_d = 0)                 -> x_{k+1}
- * (U held over the tick; no disturbance, no sensor noise.)
- *
- * Usage: example_main [duration_s [stride]]
- * Prints CSV on stdout: t, x0..x11, U0..U3, one row per `stride` ticks and the
- * last tick, with %.17g (every digit of a double).
- *
- * No dynamic allocation: the work arrays are static, sized by the
- * <fn>_SZ_* macros of the generated header, and checked against <fn>_work().
- */
-#include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
-#include "$name.h"
-
-#define NX 12
-#define NXC 2
-#define NG $L
-#define NU 4
-#define NTAU 6
-
-#define MAX2(a, b) ((a) > (b) ? (a) : (b))
-#define SZ_ARG MAX2(controller_step_SZ_ARG, plant_step_SZ_ARG)
-#define SZ_RES MAX2(controller_step_SZ_RES, plant_step_SZ_RES)
-#define SZ_IW MAX2(controller_step_SZ_IW, plant_step_SZ_IW)
-#define SZ_W MAX2(controller_step_SZ_W, plant_step_SZ_W)
-
-static const double DT = $dt;
-static const double DURATION = $duration;
-static const double X0[NX] = $x0;
-static const double XC0[NXC] = $xc0;
-static const double GAMMA0[NG] = $gamma0;
-
-static const casadi_real* arg[SZ_ARG];
-static casadi_real* res[SZ_RES];
-static casadi_int iw[MAX2(SZ_IW, 1)];
-static casadi_real w[MAX2(SZ_W, 1)];
-
-static int work_fits(const char* fn, int (*work)(casadi_int*, casadi_int*, casadi_int*, casadi_int*)) {
-  casadi_int n_arg, n_res, n_iw, n_w;
-  if (work(&n_arg, &n_res, &n_iw, &n_w)) return 0;
-  if (n_arg > SZ_ARG || n_res > SZ_RES || n_iw > MAX2(SZ_IW, 1) || n_w > MAX2(SZ_W, 1)) {
-    fprintf(stderr, "example_main: work arrays too small for %s\n", fn);
-    return 0;
-  }
-  return 1;
-}
-
-static void print_row(double t, const casadi_real* x, const casadi_real* u) {
-  int i;
-  printf("%.17g", t);
-  for (i = 0; i < NX; ++i) printf(",%.17g", (double)x[i]);
-  for (i = 0; i < NU; ++i) printf(",%.17g", (double)u[i]);
-  printf("\n");
-}
-
-int main(int argc, char** argv) {
-  double duration = DURATION;
-  long stride = 1, n, k;
-  int i, mem_c, mem_p, status = 0;
-  casadi_real x[NX], x_next[NX], xc[NXC], xc_next[NXC], G[NG], G_next[NG], U[NU];
-  casadi_real tau_d[NTAU] = {0, 0, 0, 0, 0, 0};
-  casadi_real t_k;
-
-  if (argc > 1) {
-    char* end;
-    duration = strtod(argv[1], &end);
-    if (*end != '\0' || !(duration > 0)) {
-      fprintf(stderr, "example_main: duration must be a positive number of seconds; got '%s'\n", argv[1]);
-      return 2;
-    }
-  }
-  if (argc > 2) {
-    char* end;
-    stride = strtol(argv[2], &end, 10);
-    if (*end != '\0' || stride < 1) {
-      fprintf(stderr, "example_main: stride must be a positive integer; got '%s'\n", argv[2]);
-      return 2;
-    }
-  }
-  n = lround(duration / DT);
-  if (!work_fits("controller_step", controller_step_work) || !work_fits("plant_step", plant_step_work)) return 1;
-
-  for (i = 0; i < NX; ++i) x[i] = (casadi_real)X0[i];
-  for (i = 0; i < NXC; ++i) xc[i] = (casadi_real)XC0[i];
-  for (i = 0; i < NG; ++i) G[i] = (casadi_real)GAMMA0[i];
-
-  controller_step_incref();
-  plant_step_incref();
-  mem_c = controller_step_checkout();
-  mem_p = plant_step_checkout();
-
-  printf("t");
-  for (i = 0; i < NX; ++i) printf(",x%d", i);
-  for (i = 0; i < NU; ++i) printf(",U%d", i);
-  printf("\n");
-
-  for (k = 0;; ++k) {
-    double t = DT * (double)k;
-    t_k = (casadi_real)t;
-    /* controller tick: inputs (x_m, t, xc, Gamma), outputs (U, xc_next, Gamma_next) */
-    arg[0] = x;
-    arg[1] = &t_k;
-    arg[2] = xc;
-    arg[3] = G;
-    res[0] = U;
-    res[1] = xc_next;
-    res[2] = G_next;
-    if (controller_step(arg, res, iw, w, mem_c)) {
-      fprintf(stderr, "example_main: controller_step failed at t=%g\n", t);
-      status = 1;
-      break;
-    }
-    if (k % stride == 0 || k == n) print_row(t, x, U);
-    if (k == n) break;
-    /* plant: RK4 over one tick with U and tau_d held */
-    arg[0] = x;
-    arg[1] = U;
-    arg[2] = tau_d;
-    res[0] = x_next;
-    if (plant_step(arg, res, iw, w, mem_p)) {
-      fprintf(stderr, "example_main: plant_step failed at t=%g\n", t);
-      status = 1;
-      break;
-    }
-    memcpy(x, x_next, sizeof x);
-    memcpy(xc, xc_next, sizeof xc);
-    memcpy(G, G_next, sizeof G);
-    for (i = 0; i < NX; ++i) {
-      if (!isfinite(x[i])) {
-        fprintf(stderr, "example_main: non-finite state at t=%.6g; stopped\n", t + DT);
-        status = 1;
-        break;
-      }
-    }
-    if (status) break;
-  }
-
-  controller_step_release(mem_c);
-  plant_step_release(mem_p);
-  controller_step_decref();
-  plant_step_decref();
-  return status;
-}
-"""
-)
-
-
-def _example_main(lp: SampledDataLoop, name: str, real: str) -> str:
-    from . import __version__
-
-    z0 = lp.initial_state()
-    return _EXAMPLE_MAIN.substitute(
-        version=__version__,
-        casadi=ca.__version__,
-        scenario=lp.scenario.name,
-        name=name,
-        L=lp.L,
-        dt=f"{lp.scenario.dt:.17g}",
-        duration=f"{lp.scenario.duration:.17g}",
-        x0=_c_array(z0[0:12]),
-        xc0=_c_array(z0[12:14]),
-        gamma0=_c_array(z0[14:]),
+        scenario=_comment_safe(scenario_name),
+        name=validate_name(name),
+        warn=" ".join(warn),
+        strict=" ".join(STRICT_FLAGS),
     )
 
 
@@ -763,19 +881,24 @@ def _decode_sparsity(sp: Any) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
 def register_cli(subparsers: Any, name: str = "codegen") -> argparse.ArgumentParser:
     """Add the ``codegen`` subcommand to an ``argparse`` subparsers object.
 
-    ``symheli codegen --out DIR [--scenario FILE|NAME] [--float] [--no-build] [--cc CC]``
+    ``symheli codegen --out DIR [--scenario FILE|NAME] [--float] [--name NAME] [--no-build] [--cc CC]``
     """
     p = subparsers.add_parser(
         name,
         help="generate (and build) the controller's C code",
         description="Write C99 code of the model, critic, tracking laws, closed loop and the "
-        "sampled-data controller_step, with a Makefile, example_main.c and manifest.json; "
-        "then build the libraries and example_main with strict warnings.",
+        "sampled-data controller (every symbol prefixed NAME_), the documented API NAME.h/NAME.c, "
+        "a Makefile, example_main.c and manifest.json; then build the libraries and example_main "
+        "with strict warnings.",
     )
     p.add_argument("--out", required=True, help="output directory (created if needed)")
     p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
-    p.add_argument("--float", dest="use_float", action="store_true", help="generate casadi_real = float")
-    p.add_argument("--name", default=_DEFAULT_NAME, help=f"base name of the C files (default {_DEFAULT_NAME})")
+    p.add_argument("--float", dest="use_float", action="store_true", help="single precision throughout")
+    p.add_argument(
+        "--name",
+        default=_DEFAULT_NAME,
+        help=f"base name of the C files and prefix NAME_ of every symbol (a C identifier; default {_DEFAULT_NAME})",
+    )
     p.add_argument("--no-build", action="store_true", help="only write the sources (no compiler needed)")
     p.add_argument("--cc", default=None, help="C compiler for the build (default $CC, else gcc)")
     p.set_defaults(func=_cmd_codegen)
@@ -783,6 +906,7 @@ def register_cli(subparsers: Any, name: str = "codegen") -> argparse.ArgumentPar
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
+    validate_name(args.name, "--name")
     res = generate(
         args.out,
         args.scenario,
@@ -792,9 +916,9 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
         cc=args.cc,
     )
     sc = res.manifest["scenario"]["name"]
-    built = f"built lib{res.name}.a, lib{res.name}.so, example_main" if res.built else "not built (make)"
-    print(
-        f"{sc}: {len(res.function_names)} Functions ({res.real}) written to {res.out_dir}/; {built}; "
-        f"fly it: {res.out_dir}/example_main > trajectory.csv"
-    )
+    head = f"{sc}: {len(res.function_names)} Functions ({res.real}, prefix {res.name}_) written to {res.out_dir}/"
+    if res.built:
+        print(f"{head}; built lib{res.name}.a, lib{res.name}.so, example_main; fly it: {res.example} > trajectory.csv")
+    else:
+        print(f"{head}; not built: make -C {res.out_dir} (or make lib for the library only)")
     return 0

@@ -28,7 +28,9 @@ time loop in CasADi (``mapaccum`` through
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import casadi as ca
@@ -39,14 +41,24 @@ from .closed_loop import ClosedLoop
 from .errors import ParameterError
 from .integrators import Backend, FixedStepSimulator
 from .model import HelicopterModel
+from .reference import ParametricReference, parametric_reference
 from .scenario import Scenario, load_scenario
 from .simulation import pitch_singularity_stop
+from .tracking import GAIN_NAMES, GAIN_UNITS
+
+#: The probing signal's clock stops at t = PROBING_END_DECAYS · τ (τ the probing
+#: decay time): a0 e^{-110} is below the smallest float and ~1e-48 a0 in double.
+PROBING_END_DECAYS = 110.0
 
 __all__ = [
+    "PROBING_END_DECAYS",
+    "RuntimeParameters",
     "SampledDataLoop",
     "SampledResult",
     "controller_step_function",
+    "controller_tick_function",
     "plant_step_function",
+    "runtime_parameters",
     "simulate_sampled",
 ]
 
@@ -96,6 +108,115 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
         [x_m, t, xc, G],
         [U, xc_next, G_next],
         ["x_m", "t", "xc", "Gamma"],
+        ["U", "xc_next", "Gamma_next"],
+    )
+
+
+@dataclass(frozen=True)
+class RuntimeParameters:
+    """Layout of the runtime parameter vector q of the generated controller.
+
+    q = (gains of :data:`~symheli.tracking.GAIN_NAMES`, the reference
+    parameters of the scenario's reference kind, the 4 probing amplitudes a0).
+
+    Attributes
+    ----------
+    names, units, groups : tuple of str
+        Per element: name, unit, group (``gain``, ``reference``, ``probing``).
+    defaults : ndarray
+        The scenario's values (generating with them reproduces the scenario).
+    reference : ParametricReference
+        The symbolic reference (period and climb-rate parameter names).
+    """
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    groups: tuple[str, ...]
+    defaults: np.ndarray
+    reference: ParametricReference = field(repr=False, compare=False)
+
+    @property
+    def size(self) -> int:
+        """Number of parameters."""
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """Position of parameter ``name`` in q."""
+        if name not in self.names:
+            raise ParameterError(f"no runtime parameter named {name!r}; available: {list(self.names)}")
+        return self.names.index(name)
+
+    def layout(self) -> list[dict]:
+        """JSON rows ``{index, name, unit, group, default}``."""
+        return [
+            {"index": i, "name": n, "unit": u, "group": g, "default": float(d)}
+            for i, (n, u, g, d) in enumerate(zip(self.names, self.units, self.groups, self.defaults, strict=True))
+        ]
+
+
+def runtime_parameters(closed_loop: ClosedLoop) -> RuntimeParameters:
+    """The runtime parameter layout and defaults of a scenario's closed loop."""
+    ref = parametric_reference(closed_loop.reference)
+    sc = closed_loop.scenario
+    probe = ("probe_thrust", "probe_w1", "probe_w2", "probe_w3")
+    return RuntimeParameters(
+        names=(*GAIN_NAMES, *ref.names, *probe),
+        units=(*GAIN_UNITS, *ref.units, "N", "N*m", "N*m", "N*m"),
+        groups=("gain",) * len(GAIN_NAMES) + ("reference",) * len(ref.names) + ("probing",) * 4,
+        defaults=np.concatenate([sc.gains.vector(), ref.defaults, np.asarray(sc.critic.probing_amplitude)]),
+        reference=ref,
+    )
+
+
+def controller_tick_function(
+    closed_loop: ClosedLoop, dt: float, params: RuntimeParameters | None = None, *, name: str = "controller_tick"
+) -> ca.Function:
+    """One tick of the sampled-data controller with runtime parameters (the generated C's core).
+
+    ``controller_tick(x_m[12], t_ref, t_probe, xc[2], Gamma[L], q[nq]) -> (U[4], xc_next[2], Gamma_next[L])``
+
+    As :func:`controller_step_function` with two clocks and the parameters as
+    inputs: the reference is evaluated at ``t_ref`` (which the C wrapper keeps
+    wrapped to one reference period) and the probing signal at ``t_probe``
+    (which stops at :data:`PROBING_END_DECAYS` decay times); with
+    ``t_ref = t_probe = t`` and ``q`` = the defaults it is ``controller_step``.
+    Both clocks advance by dt/2 and dt in the RK4 stages.
+    """
+    h = v.positive("dt", dt)
+    rp = params if params is not None else runtime_parameters(closed_loop)
+    L = closed_loop.L
+    x_m = ca.SX.sym("x_m", 12)
+    t_ref = ca.SX.sym("t_ref")
+    t_probe = ca.SX.sym("t_probe")
+    xc = ca.SX.sym("xc", 2)
+    G = ca.SX.sym("Gamma", L)
+    q = ca.SX.sym("q", rp.size)
+    ng, nr = len(GAIN_NAMES), len(rp.reference.names)
+    q_ref = q[ng : ng + nr]
+    law = closed_loop.controller.parametric(q[0:ng], lambda t_: rp.reference(t_, q_ref), q)
+    zero = ca.SX.zeros(12)
+
+    def signals(xc_: ca.SX, G_: ca.SX, s: float) -> dict[str, ca.SX]:
+        return closed_loop.loop_expressions(
+            x_m, xc_, G_, t_ref + s, zero, controller=law, probing_amplitude=q[ng + nr :], probing_time=t_probe + s
+        )
+
+    def rate(xc_: ca.SX, G_: ca.SX, s: float) -> tuple[ca.SX, ca.SX]:
+        ex = signals(xc_, G_, s)
+        return ex["xc_dot"], ex["Gamma_dot"]
+
+    U = signals(xc, G, 0.0)["U"]
+    a1, b1 = rate(xc, G, 0.0)
+    a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, h / 2)
+    a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, h / 2)
+    a4, b4 = rate(xc + h * a3, G + h * b3, h)
+    xc_next = xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    return ca.Function(
+        name,
+        [x_m, t_ref, t_probe, xc, G, q],
+        [U, xc_next, G_next],
+        ["x_m", "t_ref", "t_probe", "xc", "Gamma", "q"],
         ["U", "xc_next", "Gamma_next"],
     )
 
@@ -167,6 +288,21 @@ class SampledDataLoop:
     def L(self) -> int:
         """Number of critic weights."""
         return self.closed_loop.L  # type: ignore[union-attr]
+
+    @cached_property
+    def parameters(self) -> RuntimeParameters:
+        """Layout and defaults of the runtime parameters of :attr:`controller_tick`."""
+        return runtime_parameters(self.closed_loop)  # type: ignore[arg-type]
+
+    @cached_property
+    def controller_tick(self) -> ca.Function:
+        """``controller_tick`` (:func:`controller_tick_function`), built on first use."""
+        return controller_tick_function(self.closed_loop, self.scenario.dt, self.parameters)  # type: ignore[arg-type]
+
+    @property
+    def probing_end_ticks(self) -> int:
+        """Tick at which the probing clock of the C wrapper stops (:data:`PROBING_END_DECAYS`)."""
+        return math.ceil(PROBING_END_DECAYS * self.scenario.critic.probing_decay / self.scenario.dt)
 
     def initial_state(self) -> np.ndarray:
         """z(0) = (x(0), xc(0), Γ̂(0)) of the scenario (as :meth:`ClosedLoop.initial_state`)."""

@@ -31,12 +31,14 @@ from . import _validation as v
 from .errors import ParameterError, SingularAttitudeError
 
 __all__ = [
+    "ParametricReference",
     "Reference",
     "circle",
     "custom",
     "figure_eight",
     "helix",
     "hover",
+    "parametric_reference",
     "parse_expression",
 ]
 
@@ -384,3 +386,124 @@ def custom(
 
         spec_psi = text
     return Reference(name, rho_fn, psi_fn, {"kind": "custom", "rho": spec_rho, "psi": spec_psi})
+
+
+# ------------------------------------------------------------- runtime parameters
+@dataclass(frozen=True)
+class ParametricReference:
+    """A reference whose numeric parameters are symbolic inputs (for generated code).
+
+    Attributes
+    ----------
+    kind : str
+        The scenario's reference kind.
+    names, units : tuple of str
+        Parameter names (``center`` split into ``center_x/y/z``) and units.
+    defaults : ndarray
+        The values of the reference it was built from.
+    function : casadi.Function
+        ``reference_p(t, q) -> REFERENCE_OUTPUTS``, equal to
+        :attr:`Reference.function` at ``q = defaults`` (same expressions, the
+        numbers replaced by symbols; derivatives by CasADi).
+    period : str or None
+        Name of the parameter that is the reference's period (ρ_d, ψ_d mod 2π
+        repeat after it), None if the reference is not periodic.
+    climb : str or None
+        Name of the climb rate c of a helix: ρ_d(t + P) = ρ_d(t) − c·P·e3.
+    """
+
+    kind: str
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    defaults: np.ndarray
+    function: ca.Function = field(repr=False, compare=False)
+    period: str | None = None
+    climb: str | None = None
+
+    def __call__(self, t: ca.SX, q: ca.SX) -> list[ca.SX]:
+        """The outputs at time ``t`` for parameters ``q`` (expressions)."""
+        return self.function(t, q)
+
+
+def parametric_reference(reference: Reference) -> ParametricReference:
+    """The built-in ``reference`` with its numeric parameters as symbolic inputs.
+
+    Hover: position (3), heading; circle: radius, period, center (3); helix:
+    radius, period, climb_rate, center (3); figure_eight: size, period, center
+    (3), vertical, heading. ``custom`` references have no parameters (their
+    expressions stay literal). The expressions are those of :func:`hover`,
+    :func:`helix` and :func:`figure_eight`.
+    """
+    spec = reference.spec
+    kind = spec.get("kind", "custom")
+    center = ("center_x", "center_y", "center_z")
+    if kind == "hover":
+        names, units = ("position_x", "position_y", "position_z", "heading"), ("m", "m", "m", "rad")
+        defaults = [*spec["position"], spec["heading"]]
+    elif kind in ("circle", "helix"):
+        names = ("radius", "period", *(("climb_rate",) if kind == "helix" else ()), *center)
+        units = ("m", "s", *(("m/s",) if kind == "helix" else ()), "m", "m", "m")
+        defaults = [spec["radius"], spec["period"], *([spec["climb_rate"]] if kind == "helix" else []), *spec["center"]]
+    elif kind == "figure_eight":
+        names = ("size", "period", *center, "vertical", "heading")
+        units = ("m", "s", "m", "m", "m", "m", "rad")
+        defaults = [spec["size"], spec["period"], *spec["center"], spec["vertical"], spec["heading"]]
+    else:
+        names, units, defaults = (), (), []
+    q = ca.SX.sym("q", len(names))
+    par = dict(zip(names, ca.vertsplit(q), strict=True)) if names else {}
+    if kind == "hover":
+
+        def rho(t: ca.SX) -> ca.SX:
+            return ca.vertcat(par["position_x"], par["position_y"], par["position_z"]) + 0 * t
+
+        def psi(t: ca.SX) -> ca.SX:
+            return par["heading"] + 0 * t
+
+    elif kind in ("circle", "helix"):
+        c = par["climb_rate"] if kind == "helix" else 0.0
+        tangent = spec["heading"] == "tangent"
+
+        def rho(t: ca.SX) -> ca.SX:
+            w = 2 * math.pi / par["period"]
+            r = par["radius"]
+            return ca.vertcat(
+                par["center_x"] + r * ca.cos(w * t), par["center_y"] + r * ca.sin(w * t), par["center_z"] - c * t
+            )
+
+        def psi(t: ca.SX) -> ca.SX:
+            return (2 * math.pi / par["period"] * t + math.pi / 2) if tangent else 0 * t
+
+    elif kind == "figure_eight":
+
+        def rho(t: ca.SX) -> ca.SX:
+            w = 2 * math.pi / par["period"]
+            a = par["size"]
+            return ca.vertcat(
+                par["center_x"] + a * ca.sin(w * t),
+                par["center_y"] + 0.5 * a * ca.sin(2 * w * t),
+                par["center_z"] + par["vertical"] * ca.sin(2 * w * t),
+            )
+
+        def psi(t: ca.SX) -> ca.SX:
+            return par["heading"] + 0 * t
+
+    else:
+        rho, psi = reference.rho, reference.psi
+    t = ca.SX.sym("t")
+    derivs = [ca.reshape(ca.SX(rho(t)), 3, 1)]
+    for _ in range(4):
+        derivs.append(ca.jacobian(derivs[-1], t))
+    s = ca.SX(psi(t))
+    s1 = ca.jacobian(s, t)
+    s2 = ca.jacobian(s1, t)
+    fun = ca.Function("reference_p", [t, q], [*derivs, s, s1, s2], ["t", "q"], list(REFERENCE_OUTPUTS))
+    return ParametricReference(
+        kind=kind,
+        names=tuple(names),
+        units=tuple(units),
+        defaults=np.asarray(defaults, dtype=float),
+        function=fun,
+        period="period" if "period" in names else None,
+        climb="climb_rate" if kind == "helix" else None,
+    )

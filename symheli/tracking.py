@@ -27,6 +27,7 @@ a Hurwitz chain driven by an exponentially decaying input.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -38,7 +39,7 @@ from .model import HelicopterModel
 from .reference import Reference
 from .rotations import euler_rate_matrix, rotation_matrix
 
-__all__ = ["TrackingController", "TrackingGains"]
+__all__ = ["GAIN_NAMES", "GAIN_UNITS", "ParametricLaw", "TrackingController", "TrackingGains"]
 
 E3 = ca.DM([0.0, 0.0, 1.0])
 _LAW_OUTPUTS = (
@@ -53,6 +54,11 @@ _LAW_OUTPUTS = (
     "xc_dot",
     "e_psi",
 )
+
+
+GAIN_NAMES = ("pole1", "pole2", "pole3", "k_v", "k_z", "k_psi", "k_r")
+"""The gains as runtime parameters, in order (position poles λ1..λ3, k_v, K_z, k_ψ, k_r)."""
+GAIN_UNITS = ("1/s",) * 7
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,6 +99,10 @@ class TrackingGains:
         """(a2, a1, a0) of Π(s + λ_i) = s³ + a2 s² + a1 s + a0."""
         c = np.poly([-lam for lam in self.position_poles])
         return float(c[1]), float(c[2]), float(c[3])
+
+    def vector(self) -> np.ndarray:
+        """The gains in the order of :data:`GAIN_NAMES`."""
+        return np.array([*self.position_poles, self.kinematic, self.attitude_rate, self.heading, self.yaw_rate])
 
     def to_dict(self) -> dict:
         """JSON-serialisable representation."""
@@ -162,15 +172,32 @@ class TrackingController:
         outs = self._law(x, xc, t)
         return dict(zip(_LAW_OUTPUTS, outs, strict=True))
 
-    def _symbolic_law(self, x: ca.SX, xc: ca.SX, t: ca.SX) -> dict[str, ca.SX]:
-        """The law on pure symbols (needed for the exact time derivatives)."""
+    def _symbolic_law(
+        self,
+        x: ca.SX,
+        xc: ca.SX,
+        t: ca.SX,
+        gains: ca.SX | None = None,
+        reference: Callable[[ca.SX], Sequence[ca.SX]] | None = None,
+    ) -> dict[str, ca.SX]:
+        """The law on pure symbols (needed for the exact time derivatives).
+
+        ``gains`` (7, in the order of :data:`GAIN_NAMES`) and ``reference``
+        (``t -> REFERENCE_OUTPUTS``) replace the numeric gains and reference
+        when given (symbolic runtime parameters, :meth:`parametric`).
+        """
         p = self.model.params
         m, g0 = p.mass, p.gravity
         J = ca.DM(p.J)
-        a2, a1, a0 = self.gains.chain_coefficients
-        kv, kz = self.gains.kinematic, self.gains.attitude_rate
-        kpsi, kr = self.gains.heading, self.gains.yaw_rate
-        ref = self.reference.function(t)
+        reference_fn = self.reference.function if reference is None else reference
+        if gains is None:
+            a2, a1, a0 = self.gains.chain_coefficients
+            kv, kz = self.gains.kinematic, self.gains.attitude_rate
+            kpsi, kr = self.gains.heading, self.gains.yaw_rate
+        else:
+            l1, l2, l3, kv, kz, kpsi, kr = ca.vertsplit(gains)
+            a2, a1, a0 = l1 + l2 + l3, l1 * l2 + l1 * l3 + l2 * l3, l1 * l2 * l3
+        ref = reference_fn(t)
         rd, rd1 = ref[0], ref[1]
         psid, psid1 = ref[5], ref[6]
 
@@ -180,7 +207,7 @@ class TrackingController:
         def jerk_target(rho_: ca.SX, Theta_: ca.SX, vel_: ca.SX, zeta_: ca.SX, t_: ca.SX) -> ca.SX:
             """z_des = (ω1d, ω2d, ζ̇_des) as a function of (ρ, Θ, v, ζ, t)."""
             R_ = rotation_matrix(Theta_)
-            r_ = self.reference.function(t_)
+            r_ = reference_fn(t_)
             d1 = r_[0] - rho_
             d1_dot = r_[1] - R_ @ vel_
             acc = g0 * E3 - (zeta_ / m) * (R_ @ E3)
@@ -258,6 +285,31 @@ class TrackingController:
             ),
         }
 
+    def parametric(self, gains: ca.SX, reference: Callable[[ca.SX], Sequence[ca.SX]], q: ca.SX) -> ParametricLaw:
+        """The same law with symbolic gains and reference (runtime parameters of generated code).
+
+        Parameters
+        ----------
+        gains : casadi.SX
+            7 expressions of ``q`` in the order of :data:`GAIN_NAMES`.
+        reference : callable
+            ``t -> REFERENCE_OUTPUTS`` as expressions of ``t`` and ``q`` (e.g.
+            :class:`~symheli.reference.ParametricReference` bound to ``q``).
+        q : casadi.SX
+            The parameter symbols (a column of pure symbols).
+
+        Returns
+        -------
+        ParametricLaw
+            ``.expressions(x, xc, t)`` as :meth:`expressions`, in terms of ``q``.
+        """
+        x = ca.SX.sym("x", 12)
+        xc = ca.SX.sym("xc", 2)
+        t = ca.SX.sym("t")
+        sym = self._symbolic_law(x, xc, t, gains=gains, reference=reference)
+        law = ca.Function("tracking_law_p", [x, xc, t, q], [sym[k] for k in _LAW_OUTPUTS])
+        return ParametricLaw(law, q)
+
     # ----------------------------------------------------------------- numeric
     def initial_extension(self, t0: float) -> np.ndarray:
         """Thrust extension (ζ, ζ̇) at t0 matching the reference's thrust and its rate.
@@ -289,6 +341,18 @@ class TrackingController:
             Vd = np.array(self.functions["feedforward"](x, xc, t0)[0]).reshape(-1)
             x[9:12] = Vd[3:6]
         return x
+
+
+@dataclass(frozen=True)
+class ParametricLaw:
+    """The tracking law as a Function of the runtime parameters ``q`` (see :meth:`TrackingController.parametric`)."""
+
+    law: ca.Function
+    q: ca.SX
+
+    def expressions(self, x: ca.SX, xc: ca.SX, t: ca.SX) -> dict[str, ca.SX]:
+        """As :meth:`TrackingController.expressions`, with the gains and reference of ``q``."""
+        return dict(zip(_LAW_OUTPUTS, self.law(x, xc, t, self.q), strict=True))
 
 
 _THETA = ca.SX.sym("Theta", 3)

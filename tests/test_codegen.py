@@ -1,7 +1,8 @@
 """C code generation round trip (symheli.codegen, symheli.controller_step).
 
 Every generated Function is compiled with ``-std=c99 -O2 -Wall -Wextra
--Werror`` (``make`` for double, ``build=True`` for float), loaded back
+-Werror`` (and ``-Wdouble-promotion`` for float; ``make`` for double,
+``build=True`` for float), loaded back
 (``casadi.external`` for double, ctypes for float, which ``casadi.external``
 cannot call) and compared with the symbolic Function on random inputs; the C
 ``example_main`` is compared with the Python sampled-data loop.
@@ -83,8 +84,10 @@ def _sample(rng: np.random.Generator, name: str, size: int, n: int) -> np.ndarra
         return np.column_stack([_plant_states(rng, n)[:, :6], rng.uniform(-2, 2, (n, 6))])
     if name == "Gamma":
         return rng.uniform(-1, 1, (n, size))
-    if name == "t":
+    if name in ("t", "t_ref", "t_probe"):
         return rng.uniform(0, 20, (n, 1))
+    if name == "q":  # runtime parameters: the scenario's values ±20 %
+        return Q0[None, :] * rng.uniform(0.8, 1.2, (n, size))
     if name == "xc":  # thrust ζ around hover (80 N), ζ̇
         return np.column_stack([rng.uniform(60, 100, n), rng.uniform(-5, 5, n)])
     if name == "U":
@@ -148,7 +151,9 @@ def _sensitivity_scale(fun: ca.Function, ins: list[np.ndarray]) -> list[np.ndarr
     return [m + np.abs(o) for m, o in zip(res, _eval_many(fun, ins), strict=True)]
 
 
-NAMES = list(codegen_functions(SampledDataLoop(load_scenario(SCENARIO))))
+_LOOP = SampledDataLoop(load_scenario(SCENARIO))
+NAMES = list(codegen_functions(_LOOP))
+Q0 = _LOOP.parameters.defaults
 
 
 # ----------------------------------------------------------------------- tests
@@ -158,7 +163,8 @@ def test_every_required_function_is_generated(loop):
         "heli_f", "heli_g", "heli_rhs", "heli_error_f",
         "heli_sola_phi", "heli_sola_grad_phi", "heli_sola_H_hat", "heli_sola_u_hat",
         "heli_sola_beta_hat", "heli_sola_sigma", "heli_sola_Gamma_dot",
-        "kinematic_controller", "feedforward", "closed_loop_rhs", "controller_step", "plant_step",
+        "kinematic_controller", "feedforward", "closed_loop_rhs", "controller_step", "controller_tick",
+        "plant_step",
     }  # fmt: skip
     assert required <= names
 
@@ -178,8 +184,15 @@ def test_manifest(gen_double, loop):
         assert [tuple(i["shape"]) for i in info["inputs"]] == [f.size_in(k) for k in range(f.n_in())]
         assert [tuple(o["shape"]) for o in info["outputs"]] == [f.size_out(k) for k in range(f.n_out())]
         assert info["n_instructions"] == f.n_instructions()
-        assert info["work"]["sz_w"] == f.sz_w()
+        assert info["symbol"] == f"{res.name}_{info['name']}"
+        # work sizes are those the compiled <symbol>_work reports
+        assert info["work"] == GeneratedFunction(res.shared_library, info["symbol"]).work, info["name"]
+        for io in info["inputs"] + info["outputs"]:
+            assert len(io["layout"]) == io["shape"][0] * io["shape"][1], (info["name"], io["name"])
+            assert all(row["unit"] for row in io["layout"])
     assert data["cflags"][: len(CFLAGS)] == list(CFLAGS)
+    assert [r["name"] for r in data["parameters"]] == list(loop.parameters.names)
+    np.testing.assert_array_equal([r["default"] for r in data["parameters"]], loop.parameters.defaults)
     np.testing.assert_array_equal(
         np.concatenate([data["initial_state"][k] for k in ("x", "xc", "Gamma")]), loop.initial_state()
     )
@@ -231,7 +244,7 @@ def test_ctypes_double_matches_external_bitwise(gen_double, loop):
     res, _ = gen_double
     for name in ("controller_step", "heli_sola_grad_phi", "heli_g"):
         fun = codegen_functions(loop)[name].fun
-        gf = GeneratedFunction(res.shared_library, name)
+        gf = GeneratedFunction(res.shared_library, res.symbol(name))
         ext = res.load(name)
         ins = [a[0] for a in _inputs(fun, seed=7)]
         for a, b in zip(gf(*ins), ext.call([ca.DM(x) for x in ins]), strict=True):
@@ -241,7 +254,7 @@ def test_ctypes_double_matches_external_bitwise(gen_double, loop):
 def test_ctypes_refuses_wrong_real(gen_double):
     res, _ = gen_double
     with pytest.raises(ParameterError, match="casadi_real"):
-        GeneratedFunction(res.shared_library, "heli_f", real="float")
+        GeneratedFunction(res.shared_library, res.symbol("heli_f"), real="float")
 
 
 def _run_example(res, duration: float) -> np.ndarray:
@@ -269,7 +282,7 @@ def test_float_example_main_stays_close(gen_float, loop):
     rows = _run_example(gen_float, 10.0)
     py = simulate_sampled(loop.scenario, 10.0, disturbances=False, loop=loop)
     err = np.abs(rows[-1, 1:13] - py.x[-1]).max()
-    assert err < 5e-4, err  # measured 5.9e-5 (docs/codegen.md)
+    assert err < 5e-4, err  # measured 1.5e-5 (docs/codegen.md)
 
 
 def test_sampled_loop_converges_to_continuous_loop_at_first_order(loop):
@@ -363,7 +376,44 @@ def test_cli_no_build(tmp_path, capsys):
     assert _cli(["codegen", "--out", str(tmp_path / "c"), "--scenario", SCENARIO, "--no-build", "--float"]) == 0
     line = capsys.readouterr().out
     assert line.count("\n") == 1 and "float" in line
-    assert "#define casadi_real float" in (tmp_path / "c" / "symheli_heli.h").read_text()
+    assert "#define casadi_real float" in (tmp_path / "c" / "symheli_heli_casadi.h").read_text()
+    assert "typedef float symheli_heli_real;" in (tmp_path / "c" / "symheli_heli.h").read_text()
+    assert "make -C" in line and "example_main >" not in line  # nothing built, no path to a binary
+
+
+def test_controller_tick_is_controller_step_at_the_defaults(loop):
+    """controller_tick(x, t, t, xc, Γ̂, q0) = controller_step(x, t, xc, Γ̂); other q = regenerated scenario."""
+    import dataclasses
+
+    rng = np.random.default_rng(5)
+    z0 = loop.initial_state()
+    x, xc, G = z0[:12] + rng.uniform(-0.05, 0.05, 12), z0[12:14], rng.uniform(-0.5, 0.5, loop.L)
+    for t in (0.0, 0.41, 13.7):
+        a = loop.functions["controller_step"](x, t, xc, G)
+        b = loop.controller_tick(x, t, t, xc, G, loop.parameters.defaults)
+        for u, w in zip(a, b, strict=True):
+            np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-14, atol=1e-14)
+    sc = loop.scenario
+    new = sc.replace(gains=dataclasses.replace(sc.gains, kinematic=1.7, position_poles=(1.1, 1.4, 2.2)))
+    other = SampledDataLoop(new)
+    q = loop.parameters.defaults.copy()
+    q[loop.parameters.index("k_v")] = 1.7
+    q[[loop.parameters.index(f"pole{i}") for i in (1, 2, 3)]] = (1.1, 1.4, 2.2)
+    a = other.functions["controller_step"](x, 0.41, xc, G)
+    b = loop.controller_tick(x, 0.41, 0.41, xc, G, q)
+    for u, w in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-12, atol=1e-12)
+
+
+def test_cli_bad_name_is_one_line(tmp_path, capsys):
+    from symheli import cli
+
+    if "codegen" not in cli._EXTRA_COMMANDS:
+        pytest.skip("codegen not registered in symheli.cli")
+    assert cli.main(["codegen", "--out", str(tmp_path / "x"), "--no-build", "--name", "a b*/"]) != 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--name" in err and "a b*/" in err
+    assert not (tmp_path / "x").exists()
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
