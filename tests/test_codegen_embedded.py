@@ -1,0 +1,480 @@
+"""The embedded API of the generated C: namespacing, single precision, status codes, runtime parameters.
+
+Each controller is generated and compiled once per module (fixtures); the C
+programs that fly it are compiled against the static libraries, the status
+checks call ``NAME_step`` through ctypes on the shared library. Truth is the
+Python sampled-data loop (:func:`symheli.controller_step.simulate_sampled`) of
+the scenario, regenerated with the changed values where parameters change.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from symheli.codegen import FLOAT_FLAGS, STRICT_FLAGS, generate
+from symheli.controller_step import SampledDataLoop, simulate_sampled
+from symheli.scenario import ReferenceSpec, load_scenario
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+
+DOUBLE_LIBM = {"sin", "cos", "tan", "atan2", "exp", "tanh", "sqrt", "pow", "fabs", "log", "sincos", "atan", "fmax"}
+
+
+@pytest.fixture(scope="module")
+def hover_loop():
+    return SampledDataLoop(load_scenario("hover"))
+
+
+@pytest.fixture(scope="module")
+def helix_loop():
+    return SampledDataLoop(load_scenario("helix"))
+
+
+@pytest.fixture(scope="module")
+def hov(tmp_path_factory, hover_loop):
+    return generate(tmp_path_factory.mktemp("hov"), hover_loop.scenario, name="hov", loop=hover_loop)
+
+
+@pytest.fixture(scope="module")
+def hel(tmp_path_factory, helix_loop):
+    return generate(tmp_path_factory.mktemp("hel"), helix_loop.scenario, name="hel", loop=helix_loop)
+
+
+@pytest.fixture(scope="module")
+def helf(tmp_path_factory, helix_loop):
+    return generate(tmp_path_factory.mktemp("helf"), helix_loop.scenario, name="helf", real="float", loop=helix_loop)
+
+
+# ------------------------------------------------------------------ C programs
+_FLY = r"""
+/* fly controller {name} on its own plant: config file -> CSV of every `stride`-th tick */
+static int fly_{name}(const char* cfg, const char* out) {{
+  {name}_state s;
+  {name}_params p;
+  {name}_real x[{NAME}_NX], xn[{NAME}_NX], u[{NAME}_NU];
+  const {name}_real tau[{NAME}_NTAU] = {{0, 0, 0, 0, 0, 0}};
+  long n, stride, k;
+  int i, st;
+  double v;
+  FILE* f = fopen(cfg, "r");
+  FILE* o = fopen(out, "w");
+  if (!f || !o || fscanf(f, "%ld %ld", &n, &stride) != 2) return 10;
+  {name}_init(&s);
+  {name}_params_default(&p);
+  for (i = 0; i < {NAME}_NX; ++i) {{ if (fscanf(f, "%lf", &v) != 1) return 11; x[i] = ({name}_real)v; }}
+  for (i = 0; i < {NAME}_NXC; ++i) {{ if (fscanf(f, "%lf", &v) != 1) return 12; s.xc[i] = ({name}_real)v; }}
+  for (i = 0; i < {NAME}_NP; ++i) {{ if (fscanf(f, "%lf", &v) != 1) return 13; p.q[i] = ({name}_real)v; }}
+  fclose(f);
+  for (k = 0; k <= n; ++k) {{
+    st = {name}_step(&s, x, &p, u);
+    if (st != {NAME}_OK) return 20 + st;
+    if (k % stride == 0 || k == n) {{
+      fprintf(o, "%.17g", {NAME}_DT * (double)k);
+      for (i = 0; i < {NAME}_NX; ++i) fprintf(o, " %.17g", (double)x[i]);
+      for (i = 0; i < {NAME}_NU; ++i) fprintf(o, " %.17g", (double)u[i]);
+      fprintf(o, "\n");
+    }}
+    if ({name}_plant(x, u, tau, xn) != 0) return 30;
+    for (i = 0; i < {NAME}_NX; ++i) x[i] = xn[i];
+  }}
+  fclose(o);
+  return 0;
+}}
+"""
+
+
+def _fly_program(tmp: Path, gens, order=None) -> Path:
+    """A C program flying each controller of ``gens`` (argv: cfg out per controller), linked in ``order``."""
+    src = "#include <stdio.h>\n" + "".join(f'#include "{g.name}.h"\n' for g in gens)
+    src += "".join(_FLY.format(name=g.name, NAME=g.name.upper()) for g in gens)
+    src += "int main(int argc, char** argv) {\n  int rc;\n  (void)argc;\n"
+    for i, g in enumerate(gens):
+        src += f"  if ((rc = fly_{g.name}(argv[{2 * i + 1}], argv[{2 * i + 2}])) != 0) return rc;\n"
+    src += "  return 0;\n}\n"
+    tag = "_".join(g.name for g in (order or gens))
+    (tmp / f"fly_{tag}.c").write_text(src)
+    exe = tmp / f"fly_{tag}"
+    cmd = ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", *(f"-I{g.out_dir}" for g in gens)]
+    cmd += [str(tmp / f"fly_{tag}.c"), *(str(g.static_library) for g in (order or gens)), "-lm", "-o", str(exe)]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return exe
+
+
+def _config(path: Path, n: int, stride: int, x0, xc0, q) -> Path:
+    vals = [f"{n} {stride}", *(f"{float(v):.17g}" for v in (*x0, *xc0, *q))]
+    path.write_text("\n".join(vals) + "\n")
+    return path
+
+
+def _fly(tmp: Path, exe: Path, runs) -> list[np.ndarray]:
+    """runs: list of (n, stride, x0, xc0, q) per controller, in the program's order."""
+    argv = [str(exe)]
+    for i, (n, stride, x0, xc0, q) in enumerate(runs):
+        argv += [str(_config(tmp / f"cfg{i}.txt", n, stride, x0, xc0, q)), str(tmp / f"out{i}.txt")]
+    proc = subprocess.run(argv, capture_output=True, text=True)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    return [np.loadtxt(tmp / f"out{i}.txt", ndmin=2) for i in range(len(runs))]
+
+
+def _defaults(loop: SampledDataLoop, q=None):
+    z0 = loop.initial_state()
+    return z0[:12], z0[12:14], loop.parameters.defaults if q is None else q
+
+
+# ------------------------------------------------------------------ namespacing
+def test_only_prefixed_symbols_are_exported(hov, helf):
+    for g in (hov, helf):
+        out = subprocess.run(["nm", "-g", "--defined-only", str(g.static_library)], capture_output=True, text=True)
+        syms = [ln.split()[-1] for ln in out.stdout.splitlines() if len(ln.split()) == 3]
+        assert syms and all(s.startswith(f"{g.name}_") for s in syms), [s for s in syms if not s.startswith(g.name)]
+        assert f"{g.name}_step" in syms and f"{g.name}_controller_tick" in syms
+
+
+@pytest.mark.parametrize("order", ["hov_first", "hel_first"])
+def test_two_controllers_in_one_binary_fly_their_own_scenarios(tmp_path, hov, hel, hover_loop, helix_loop, order):
+    gens = [hov, hel]
+    exe = _fly_program(tmp_path, gens, order=gens if order == "hov_first" else gens[::-1])
+    duration, stride = 5.0, 500
+    n = round(duration / hover_loop.scenario.dt)
+    got = _fly(tmp_path, exe, [(n, stride, *_defaults(hover_loop)), (n, stride, *_defaults(helix_loop))])
+    for rows, loop in zip(got, (hover_loop, helix_loop), strict=True):
+        py = simulate_sampled(loop.scenario, duration, disturbances=False, loop=loop)
+        idx = np.arange(0, n + 1, stride)
+        np.testing.assert_allclose(rows[:, 0], py.t[idx], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rows[:, 1:13], py.x[idx], rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(rows[:, 13:17], py.U[idx], rtol=1e-10, atol=1e-10)
+    # the two really are different controllers
+    assert np.abs(got[0][-1, 1:4] - got[1][-1, 1:4]).max() > 1.0
+
+
+def test_runtime_parameters_equal_regeneration(tmp_path, hel, helix_loop):
+    """Helix radius 2 m, period 4 s (the reference clock wraps twice), climb 0.2 m/s, k_v 1.5, K_z 6 in C
+    = the regenerated Python scenario with those values."""
+    sc = helix_loop.scenario
+    opts = {**sc.reference.options, "radius": 2.0, "period": 4.0, "climb_rate": 0.2}
+    new = sc.replace(
+        reference=ReferenceSpec("helix", opts), gains=dataclasses.replace(sc.gains, kinematic=1.5, attitude_rate=6.0)
+    )
+    lp = SampledDataLoop(new)
+    rp = helix_loop.parameters
+    q = rp.defaults.copy()
+    for k, val in (("radius", 2.0), ("period", 4.0), ("climb_rate", 0.2), ("k_v", 1.5), ("k_z", 6.0)):
+        q[rp.index(k)] = val
+    duration, stride = 10.0, 250
+    n = round(duration / sc.dt)
+    exe = _fly_program(tmp_path, [hel])
+    (rows,) = _fly(tmp_path, exe, [(n, stride, *_defaults(lp, q))])
+    py = simulate_sampled(new, duration, disturbances=False, loop=lp)
+    idx = np.arange(0, n + 1, stride)
+    # before the first wrap (t < 4 s) to rounding; after it, cos(w (t - P)) and cos(w t) differ in the last
+    # bit and the critic's switch amplifies that to ~3e-9 (measured) -- a wrong value is off by > 1
+    early = rows[:, 0] < 4.0
+    np.testing.assert_allclose(rows[early, 1:17], np.column_stack([py.x, py.U])[idx][early], rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(rows[:, 1:13], py.x[idx], rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(rows[:, 13:17], py.U[idx], rtol=1e-7, atol=1e-7)
+    # and it is not the default helix
+    base = simulate_sampled(sc, duration, disturbances=False, loop=helix_loop)
+    assert np.abs(base.x[idx, :3] - rows[:, 1:4]).max() > 1.0
+
+
+# ------------------------------------------------------------------ ctypes API
+class _Api:
+    """NAME_init / NAME_params_default / NAME_step / NAME_set_tick of a built controller, through ctypes."""
+
+    def __init__(self, gen):
+        self.lib = ctypes.CDLL(str(gen.shared_library))
+        real = ctypes.c_double if gen.real == "double" else ctypes.c_float
+        self.dtype = np.float64 if gen.real == "double" else np.float32
+        L, NP = gen.manifest["n_weights"], len(gen.manifest["parameters"])
+
+        class State(ctypes.Structure):
+            _fields_ = [("xc", real * 2), ("gamma", real * L), ("u_last", real * 4), ("tick", ctypes.c_uint32),
+                        ("ref_tick", ctypes.c_uint32), ("ref_wraps", ctypes.c_uint32)]  # fmt: skip
+
+        class Params(ctypes.Structure):
+            _fields_ = [("q", real * NP), ("saturate", ctypes.c_int), ("u_min", real * 4), ("u_max", real * 4)]
+
+        self.real, self.state, self.params = real, State(), Params()
+        self.name = gen.name
+        getattr(self.lib, f"{gen.name}_init")(ctypes.byref(self.state))
+        getattr(self.lib, f"{gen.name}_params_default")(ctypes.byref(self.params))
+        self._step = getattr(self.lib, f"{gen.name}_step")
+        self._step.restype = ctypes.c_int
+        self.status = {k: v for k, v in gen.manifest["status_codes"].items()}
+
+    def set_tick(self, tick: int) -> None:
+        f = getattr(self.lib, f"{self.name}_set_tick")
+        f.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_void_p]
+        f(ctypes.byref(self.state), tick, ctypes.byref(self.params))
+
+    def step(self, x_m) -> tuple[int, np.ndarray]:
+        xm = (self.real * 12)(*[float(v) for v in x_m])
+        u = (self.real * 4)()
+        st = self._step(ctypes.byref(self.state), xm, ctypes.byref(self.params), u)
+        return st, np.array(u[:], dtype=float)
+
+    def weights(self) -> np.ndarray:
+        return np.array(self.state.gamma[:], dtype=float)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_measurement_is_refused_and_weights_kept(hov, hover_loop, bad):
+    api = _Api(hov)
+    x0 = hover_loop.initial_state()[:12]
+    st, u_ok = api.step(x0)
+    assert st == api.status["OK"]
+    for i in range(12):
+        x = x0.copy()
+        x[i] = bad
+        G, xc, tick = api.weights(), np.array(api.state.xc[:]), api.state.tick
+        st, u = api.step(x)
+        assert st == api.status["ERR_INPUT"], i
+        np.testing.assert_array_equal(api.weights(), G)
+        np.testing.assert_array_equal(np.array(api.state.xc[:]), xc)
+        np.testing.assert_array_equal(u, u_ok)  # the last good command, held
+        assert api.state.tick == tick + 1  # the clock still runs
+    assert api.step(x0)[0] == api.status["OK"]
+
+
+def test_non_finite_parameter_is_refused(hov, hover_loop):
+    api = _Api(hov)
+    api.params.q[3] = math.nan
+    G = api.weights()
+    assert api.step(hover_loop.initial_state()[:12])[0] == api.status["ERR_INPUT"]
+    np.testing.assert_array_equal(api.weights(), G)
+
+
+def test_non_finite_output_is_not_committed(hov, hover_loop):
+    api = _Api(hov)
+    for i in range(hover_loop.L):
+        api.state.gamma[i] = 1e200  # Γ̂ᵀ∇Φ... overflows: û_e and Γ̂̇ are inf / nan
+    G = api.weights()
+    st, u = api.step(hover_loop.initial_state()[:12])
+    assert st == api.status["ERR_OUTPUT"]
+    np.testing.assert_array_equal(api.weights(), G)
+    assert np.all(np.isfinite(u))
+
+
+@pytest.mark.parametrize("axis", [3, 4])
+def test_attitude_at_the_margin(hov, hover_loop, axis):
+    api = _Api(hov)
+    limit = hov.manifest["attitude_limit"]
+    x = hover_loop.initial_state()[:12]
+    for sign in (1, -1):
+        x[axis] = sign * limit
+        G = api.weights()
+        assert api.step(x)[0] == api.status["ERR_ATTITUDE"]
+        np.testing.assert_array_equal(api.weights(), G)
+    x[axis] = 0.99 * limit
+    assert api.step(x)[0] == api.status["OK"]
+
+
+def test_saturation(hov, hover_loop):
+    api = _Api(hov)
+    x = hover_loop.initial_state()[:12]
+    st, u = api.step(x)
+    api2 = _Api(hov)
+    api2.params.saturate = 1
+    api2.params.u_max[0] = u[0] - 1.0
+    api2.params.u_min[1] = u[1] + 0.01
+    st2, u2 = api2.step(x)
+    assert st == st2 == api.status["OK"]
+    assert u2[0] == pytest.approx(u[0] - 1.0) and u2[1] == pytest.approx(u[1] + 0.01)
+    assert u2[2:] == pytest.approx(u[2:])
+    np.testing.assert_array_equal(api.weights(), api2.weights())  # saturation acts on the output only
+    api2.params.u_min[0] = api2.params.u_max[0] + 1  # inconsistent bounds: refused
+    assert api2.step(x)[0] == api.status["ERR_INPUT"]
+
+
+# ------------------------------------------------------------------ float
+def test_float_library_calls_no_double_libm(helf):
+    out = subprocess.run(["nm", "-u", str(helf.static_library)], capture_output=True, text=True, check=True)
+    undefined = {ln.split()[-1] for ln in out.stdout.splitlines() if ln.strip().startswith("U")}
+    assert not (undefined & DOUBLE_LIBM), undefined & DOUBLE_LIBM
+    assert {"sinf", "cosf"} <= undefined
+    assert "-Wdouble-promotion" in helf.manifest["cflags"]
+
+
+def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
+    """At t = 10 h + 0.123 s the float controller's command equals the double law at that exact time.
+
+    Climb rate 0 (a circle, so the position stays representable); the reference clock wraps every
+    20 s. Evaluating the law at float32(t) instead — what a float time input would do — is off by
+    orders of magnitude more.
+    """
+    api = _Api(helf)
+    rp = helix_loop.parameters
+    api.params.q[rp.index("climb_rate")] = 0.0
+    q = np.array(api.params.q[:], dtype=float)
+    k = 36_000_123
+    t = k * helix_loop.scenario.dt
+    api.set_tick(k)
+    assert (api.state.tick, api.state.ref_tick, api.state.ref_wraps) == (k, k % 20000, k // 20000)
+    sc = helix_loop.scenario.replace(reference=ReferenceSpec("circle", {"radius": 5.0, "period": 20.0}))
+    lp = SampledDataLoop(sc)
+    x = lp.closed_loop.controller.state_on_reference(t) + np.array([0.3, -0.2, 0.1, 0, 0, 0.05, 0, 0, 0, 0, 0, 0])
+    x[5] = math.remainder(x[5], 2 * math.pi)  # yaw as an attitude estimator reports it, in (-pi, pi]
+    x = x.astype(np.float32).astype(float)
+    xc = np.array(api.state.xc[:], dtype=float)
+    G = api.weights()
+    t_probe = helix_loop.probing_end_ticks * helix_loop.scenario.dt
+    st, u = api.step(x)
+    assert st == api.status["OK"]
+    law = helix_loop.controller_tick
+    exact = np.array(law(x, t, t_probe, xc, G, q)[0]).ravel()
+    naive = np.array(law(x, float(np.float32(t)), t_probe, xc, G, q)[0]).ravel()
+    err = np.abs(u - exact)
+    assert err.max() / np.abs(exact).max() < 1e-5, err
+    # the torque commands carry the phase: a float clock is off by far more than the float controller
+    assert np.abs(naive - exact)[1:].max() > 30 * err[1:].max(), (err, np.abs(naive - exact))
+    assert api.state.tick == k + 1
+
+
+_LOCKSTEP = r"""
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "helf.h"
+#include "hel.h"
+/* float controller on the double plant vs the double controller on the double plant */
+int main(int argc, char** argv) {
+  long n = atol(argv[1]), k;
+  int i;
+  helf_state sf; helf_params pf; hel_state sd; hel_params pd;
+  double xf[HEL_NX], xd[HEL_NX], xn[HEL_NX], ud[HEL_NU], uf_d[HEL_NU], ex = 0, ea = 0, eu = 0, ew = 0;
+  float xm[HEL_NX], uf[HEL_NU];
+  const double tau[HEL_NTAU] = {0, 0, 0, 0, 0, 0};
+  helf_init(&sf); helf_params_default(&pf); hel_init(&sd); hel_params_default(&pd);
+  for (i = 0; i < HEL_NX; ++i) xf[i] = xd[i] = hel_X0[i];
+  for (k = 0; k < n; ++k) {
+    for (i = 0; i < HEL_NX; ++i) xm[i] = (float)xf[i];
+    if (helf_step(&sf, xm, &pf, uf) != HELF_OK) return 2;
+    if (hel_step(&sd, xd, &pd, ud) != HEL_OK) return 3;
+    for (i = 0; i < HEL_NU; ++i) {
+      uf_d[i] = (double)uf[i];
+      if (fabs(uf_d[i] - ud[i]) > eu) eu = fabs(uf_d[i] - ud[i]);
+    }
+    for (i = 0; i < HEL_NW; ++i) {
+      if (fabs((double)sf.gamma[i] - sd.gamma[i]) > ew) ew = fabs((double)sf.gamma[i] - sd.gamma[i]);
+    }
+    hel_plant(xf, uf_d, tau, xn); for (i = 0; i < HEL_NX; ++i) xf[i] = xn[i];
+    hel_plant(xd, ud, tau, xn); for (i = 0; i < HEL_NX; ++i) xd[i] = xn[i];
+    for (i = 0; i < 3; ++i) if (fabs(xf[i] - xd[i]) > ex) ex = fabs(xf[i] - xd[i]);
+    for (i = 3; i < 6; ++i) if (fabs(xf[i] - xd[i]) > ea) ea = fabs(xf[i] - xd[i]);
+  }
+  printf("%.6g %.6g %.6g %.6g %.17g %.17g\n", ex, ea, eu, ew, xd[0], xd[2]);
+  return 0;
+}
+"""
+
+#: Measured (600 s helix, float controller on the double plant vs double controller; docs/codegen.md):
+#: position 2.2e-4 m, attitude 6.0e-5 rad, command 1.6e-3, weights 1.1e-4. Bounds with margin:
+FLOAT_BOUNDS = {"position_m": 2e-3, "attitude_rad": 5e-4, "command": 1e-2, "weights": 1e-3}
+
+
+def _lockstep(tmp_path, helf, hel, seconds: float) -> dict[str, float]:
+    (tmp_path / "lockstep.c").write_text(_LOCKSTEP)
+    exe = tmp_path / "lockstep"
+    subprocess.run(
+        ["gcc", "-std=c99", "-O2", "-Wall", "-Werror", f"-I{helf.out_dir}", f"-I{hel.out_dir}",
+         str(tmp_path / "lockstep.c"), str(helf.static_library), str(hel.static_library), "-lm", "-o", str(exe)],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    n = round(seconds / hel.manifest["dt"])
+    out = subprocess.run([str(exe), str(n)], capture_output=True, text=True, check=True).stdout.split()
+    keys = ("position_m", "attitude_rad", "command", "weights", "x_end", "z_end")
+    return dict(zip(keys, map(float, out), strict=True))
+
+
+def test_float_controller_tracks_double_controller_30s(tmp_path, helf, hel):
+    e = _lockstep(tmp_path, helf, hel, 30.0)
+    for k, bound in FLOAT_BOUNDS.items():
+        assert e[k] < bound, (k, e[k])
+
+
+@pytest.mark.slow
+def test_float_controller_tracks_double_controller_600s(tmp_path, helf, hel):
+    """600 s (30 wraps of the reference clock): float controller on the double plant within the stated bounds."""
+    e = _lockstep(tmp_path, helf, hel, 600.0)
+    for k, bound in FLOAT_BOUNDS.items():
+        assert e[k] < bound, (k, e[k])
+    assert e["z_end"] == pytest.approx(-10 - 0.5 * 600, abs=0.1)  # it did climb 300 m
+
+
+# ------------------------------------------------------------------ build
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+def test_strict_build_of_the_api(tmp_path, hov, helf, cc):
+    if shutil.which(cc) is None:
+        pytest.skip(f"{cc} not installed")
+    for g in (hov, helf):
+        base = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", *(FLOAT_FLAGS if g.real == "float" else ())]
+        for src in (g.api_source, g.out_dir / "example_main.c"):
+            proc = subprocess.run(
+                [cc, *base, *STRICT_FLAGS, f"-I{g.out_dir}", "-c", str(src), "-o", str(tmp_path / "a.o")],
+                capture_output=True, text=True,
+            )  # fmt: skip
+            assert proc.returncode == 0, (cc, src.name, proc.stderr)
+        proc = subprocess.run(
+            [cc, *base, "-Wno-unused-parameter", "-c", str(g.source), "-o", str(tmp_path / "b.o")],
+            capture_output=True, text=True,
+        )  # fmt: skip
+        assert proc.returncode == 0, (cc, g.source.name, proc.stderr)
+
+
+def _copy_sources(g, dest: Path) -> Path:
+    dest.mkdir()
+    for f in (g.source, g.casadi_header, g.header, g.api_source, g.out_dir / "example_main.c", g.out_dir / "Makefile"):
+        shutil.copy(f, dest / f.name)
+    return dest
+
+
+@pytest.mark.parametrize("cross", ["arm-none-eabi-gcc", "clang"])
+def test_make_lib_cross_compiles_library_only(tmp_path, helf, cross):
+    if shutil.which(cross) is None:
+        pytest.skip(f"{cross} not installed")
+    d = _copy_sources(helf, tmp_path / "src")
+    args = [f"CC={cross}"]
+    if cross.startswith("arm-"):
+        args += ["AR=arm-none-eabi-ar", "CFLAGS=-O2 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16"]
+    else:
+        args += ["CFLAGS=-O1"]
+    proc = subprocess.run(["make", *args, "lib"], cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (d / "libhelf.a").is_file() and not (d / "example_main").exists() and not (d / "libhelf.so").exists()
+    assert "-fPIC" not in proc.stdout and "-Werror" in proc.stdout and "-Wdouble-promotion" in proc.stdout
+    if cross.startswith("arm-"):
+        nm = subprocess.run(["arm-none-eabi-nm", "-u", "libhelf.a"], cwd=d, capture_output=True, text=True)
+        undefined = {ln.split()[-1] for ln in nm.stdout.splitlines() if ln.strip().startswith("U")}
+        # single-precision FPU: no soft-double helper, no double libm
+        assert not [s for s in undefined if s.startswith("__aeabi_d")], undefined
+        assert not (undefined & DOUBLE_LIBM), undefined
+    else:
+        assert "-O1" in proc.stdout and "-O2" not in proc.stdout
+
+
+def test_make_shared_is_pic(tmp_path, hov):
+    d = _copy_sources(hov, tmp_path / "src")
+    proc = subprocess.run(["make", "shared"], cwd=d, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (d / "libhov.so").is_file() and "-fPIC" in proc.stdout and not (d / "libhov.a").exists()
+
+
+def test_scenario_name_is_escaped_in_generated_files(tmp_path, hover_loop):
+    evil = 'evil * $(shell touch PWNED) # \\\n"x'
+    sc = hover_loop.scenario.replace(name=evil)
+    g = generate(tmp_path / "g", sc, name="ev", build=False, loop=SampledDataLoop(sc))
+    for f in (g.header, g.api_source, g.out_dir / "example_main.c", g.out_dir / "Makefile"):
+        text = f.read_text()
+        assert "$(shell" not in text and '\n"x' not in text, f.name
+        assert "evil * ?(shell touch PWNED) ? ???x" in text, f.name  # kept readable, neutralised
+    proc = subprocess.run(["make", "lib"], cwd=g.out_dir, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert not (g.out_dir / "PWNED").exists() and (g.out_dir / "libev.a").is_file()
