@@ -1,4 +1,4 @@
-"""Benchmark of the generated C: ns per call of ``closed_loop_rhs`` and ``controller_step``.
+"""Benchmark of the generated C: ns per call, stack usage and code size.
 
 For each Function, side by side:
 
@@ -13,6 +13,11 @@ For each Function, side by side:
 Each figure is the median of several runs; the Function's instruction count
 (``n_instructions()``) and the machine (CPU model, cores, gcc version) are
 reported. Code generation and compilation are not timed.
+
+For every generated Function and the API's ``NAME_step``, the resources a
+firmware engineer budgets: stack bytes (gcc ``-fstack-usage`` of the function
+that does the work, at ``-O2`` on this host) and code bytes (``nm -S`` sizes
+of its text symbols in the ``-O2`` object).
 
 Run ``python -m benchmarks.bench_codegen`` (``--quick`` for a smoke test).
 """
@@ -42,7 +47,7 @@ __all__ = ["bench_codegen", "machine", "main"]
 _HARNESS = r"""
 #include <stdio.h>
 #include <time.h>
-#include "symheli_heli.h"
+#include "symheli_heli_casadi.h"
 
 #define MAX2(a, b) ((a) > (b) ? (a) : (b))
 static double now(void) {
@@ -92,9 +97,11 @@ int main(int argc, char** argv) {
       }
     }
     if (fn == 0)
-      printf("closed_loop_rhs %.6g\n", bench(closed_loop_rhs, closed_loop_rhs_n_in, closed_loop_rhs_n_out, n));
+      printf("closed_loop_rhs %.6g\n", bench(symheli_heli_closed_loop_rhs, symheli_heli_closed_loop_rhs_n_in,
+                                             symheli_heli_closed_loop_rhs_n_out, n));
     else
-      printf("controller_step %.6g\n", bench(controller_step, controller_step_n_in, controller_step_n_out, n));
+      printf("controller_step %.6g\n", bench(symheli_heli_controller_step, symheli_heli_controller_step_n_in,
+                                             symheli_heli_controller_step_n_out, n));
   }
   fclose(fin);
   return 0;
@@ -146,6 +153,7 @@ def bench_codegen(
         (d / "inputs.txt").write_text("\n".join(lines) + "\n")
         (d / "harness.c").write_text(_HARNESS)
         cc = gen.compiler or find_compiler()
+        resources = _resources(d, gen.name, list(gen.function_names), cc)
         subprocess.run(
             [cc, "-std=c99", "-O2", "-D_POSIX_C_SOURCE=199309L", "-include", "stdlib.h", "-o", "harness",
              "harness.c", f"lib{gen.name}.a", "-lm"],
@@ -186,7 +194,72 @@ def bench_codegen(
             "sx_vm_runs_ns": vm_runs,
             "python_call_runs_ns": py_runs,
         }
-    return {"machine": machine(), "scenario": loop.scenario.name, "repeats": repeats, "functions": out}
+    return {
+        "machine": machine(),
+        "scenario": loop.scenario.name,
+        "repeats": repeats,
+        "functions": out,
+        "resources": resources,
+    }
+
+
+def _resources(d: Path, name: str, functions: list[str], cc: str) -> dict[str, dict[str, int | None]]:
+    """Stack bytes (-fstack-usage) and code bytes (nm -S) per generated Function and for NAME_step.
+
+    The exported ``NAME_fn`` forwards to a static ``NAME_fK`` that does the
+    work (CasADi's layout); both are counted. ``NAME_step`` also counts the
+    ``NAME_controller_tick`` it calls (stack: the sum, the call is nested).
+    """
+    import re
+
+    src = (d / f"{name}_casadi.c").read_text()
+    target = {
+        fn: m.group(1)
+        for fn in functions
+        if (m := re.search(rf"int {name}_{fn}\(const casadi_real\*\* arg[^{{]*\){{\s*return (casadi_f\d+)\(", src))
+    }
+    su: dict[str, int] = {}
+    sizes: dict[str, int] = {}
+    for stem in (f"{name}_casadi", name):
+        obj = d / f"{stem}.su.o"
+        subprocess.run([cc, "-std=c99", "-O2", "-fstack-usage", "-c", f"{stem}.c", "-o", obj.name], cwd=d, check=True,
+                       capture_output=True, text=True)  # fmt: skip
+        for line in (d / f"{stem}.su.su").read_text().splitlines() if (d / f"{stem}.su.su").exists() else []:
+            loc, nbytes, _kind = line.split("\t")
+            base = loc.rsplit(":", 1)[-1].split(".")[0]  # gcc clones: NAME_f16.constprop
+            su[base] = max(su.get(base, 0), int(nbytes))
+        nm = subprocess.run(["nm", "-S", "--defined-only", obj.name], cwd=d, capture_output=True, text=True, check=True)
+        for ln in nm.stdout.splitlines():
+            parts = ln.split()
+            if len(parts) == 4 and parts[2] in "tT":
+                base = parts[3].split(".")[0]
+                sizes[base] = sizes.get(base, 0) + int(parts[1], 16)
+    out: dict[str, dict[str, int | None]] = {}
+    for fn in functions:
+        sym = f"{name}_{fn}"
+        inner = f"{name}_{target[fn][len('casadi_'):]}" if fn in target else None
+        # an inner function missing from the .su file was inlined into the wrapper
+        stack = [su.get(sym), su.get(inner, 0) if inner else 0]
+        out[fn] = {
+            "stack_bytes": None if stack[0] is None else int(sum(stack)),  # type: ignore[arg-type]
+            "code_bytes": sizes.get(sym, 0) + (sizes.get(inner, 0) if inner else 0),
+        }
+    tick = out.get("controller_tick", {})
+    step_stack = su.get(f"{name}_step")
+    tick_stack = tick.get("stack_bytes")
+    out["NAME_step (API)"] = {
+        "stack_bytes": None if step_stack is None or tick_stack is None else step_stack + tick_stack,
+        "code_bytes": sizes.get(f"{name}_step", 0) + int(tick.get("code_bytes") or 0),
+    }
+    return out
+
+
+def _resource_table(res: dict[str, object]) -> str:
+    rows = ["| Function | stack [bytes] | code [bytes] |", "|---|---:|---:|"]
+    for name, r in res["resources"].items():  # type: ignore[union-attr]
+        st = "n/a" if r["stack_bytes"] is None else str(r["stack_bytes"])
+        rows.append(f"| `{name}` | {st} | {r['code_bytes']} |")
+    return "\n".join(rows)
 
 
 def _table(res: dict[str, object]) -> str:
@@ -212,9 +285,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     kw = dict(n_c=2000, n_map=200, n_py=50, repeats=3) if args.quick else {}
     res = bench_codegen(args.scenario, **kw)
     m = res["machine"]
-    print(f"machine: {m['cpu']}, {m['cores']} cores, {m['compiler']}, CasADi {m['casadi']}, Python {m['python']}")
+    print(f"machine: {m['cpu']}, {m['cores']} cores, {m['gcc']}, CasADi {m['casadi']}, Python {m['python']}")
     print(f"scenario: {res['scenario']}; medians of {res['repeats']} runs")
     print(_table(res))
+    print()
+    print("stack usage (gcc -fstack-usage, -O2, this host) and code size (nm -S, -O2 object):")
+    print(_resource_table(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     return 0

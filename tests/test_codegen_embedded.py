@@ -376,7 +376,7 @@ int main(int argc, char** argv) {
 """
 
 #: Measured (600 s helix, float controller on the double plant vs double controller; docs/codegen.md):
-#: position 2.2e-4 m, attitude 6.0e-5 rad, command 1.6e-3, weights 1.1e-4. Bounds with margin:
+#: position 2.4e-4 m, attitude 3.6e-5 rad, command 3.2e-3 (N, thrust), weights 2.1e-4. Bounds with margin:
 FLOAT_BOUNDS = {"position_m": 2e-3, "attitude_rad": 5e-4, "command": 1e-2, "weights": 1e-3}
 
 
