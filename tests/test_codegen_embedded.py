@@ -197,7 +197,8 @@ class _Api:
 
         class State(ctypes.Structure):
             _fields_ = [("xc", real * 2), ("gamma", real * L), ("u_last", real * 4), ("tick", ctypes.c_uint32),
-                        ("ref_tick", ctypes.c_uint32), ("ref_wraps", ctypes.c_uint32)]  # fmt: skip
+                        ("ref_tick", ctypes.c_uint32), ("ref_wraps", ctypes.c_uint32),
+                        ("probe_tick", ctypes.c_uint32)]  # fmt: skip
 
         class Params(ctypes.Structure):
             _fields_ = [("q", real * NP), ("saturate", ctypes.c_int), ("u_min", real * 4), ("u_max", real * 4)]
@@ -318,6 +319,7 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     t = k * helix_loop.scenario.dt
     api.set_tick(k)
     assert (api.state.tick, api.state.ref_tick, api.state.ref_wraps) == (k, k % 20000, k // 20000)
+    assert api.state.probe_tick == helix_loop.probing_end_ticks
     sc = helix_loop.scenario.replace(reference=ReferenceSpec("circle", {"radius": 5.0, "period": 20.0}))
     lp = SampledDataLoop(sc)
     x = lp.closed_loop.controller.state_on_reference(t) + np.array([0.3, -0.2, 0.1, 0, 0, 0.05, 0, 0, 0, 0, 0, 0])
@@ -335,7 +337,11 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     assert err.max() / np.abs(exact).max() < 1e-5, err
     # the torque commands carry the phase: a float clock is off by far more than the float controller
     assert np.abs(naive - exact)[1:].max() > 30 * err[1:].max(), (err, np.abs(naive - exact))
-    assert api.state.tick == k + 1
+    assert api.state.tick == k + 1 and api.state.probe_tick == helix_loop.probing_end_ticks
+    # the 32-bit tick counter wraps at 2^32 (49.7 days at 1 kHz): the probing clock stays stopped
+    api.set_tick(2**32 - 1)
+    api.step(x)
+    assert api.state.tick == 0 and api.state.probe_tick == helix_loop.probing_end_ticks
 
 
 _LOCKSTEP = r"""
@@ -478,3 +484,46 @@ def test_scenario_name_is_escaped_in_generated_files(tmp_path, hover_loop):
     proc = subprocess.run(["make", "lib"], cwd=g.out_dir, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert not (g.out_dir / "PWNED").exists() and (g.out_dir / "libev.a").is_file()
+
+
+# ------------------------------------------------------------------ pieces
+@pytest.mark.parametrize("kind", ["hover", "circle", "helix", "figure_eight", "custom"])
+def test_parametric_reference_at_its_defaults_is_the_reference(kind):
+    from symheli import reference as refmod
+
+    ref = {
+        "hover": lambda: refmod.hover((1.0, -2.0, -7.0), 0.3),
+        "circle": lambda: refmod.circle(3.0, 17.0, (1.0, 2.0, -8.0)),
+        "helix": lambda: refmod.helix(4.0, 25.0, 0.3, (0.5, 0.0, -9.0), heading="fixed"),
+        "figure_eight": lambda: refmod.figure_eight(5.0, 28.0, (0.0, 1.0, -10.0), 0.4, 0.2),
+        "custom": lambda: refmod.custom(["cos(t)", "sin(2*t)", "-10 - 0.1*t"], "0.1*t"),
+    }[kind]()
+    par = refmod.parametric_reference(ref)
+    assert len(par.names) == len(par.defaults) == len(par.units) and len(set(par.names)) == len(par.names)
+    t = np.linspace(0.0, 60.0, 41)
+    a = ref.function.map(len(t))(t[None, :])
+    b = par.function.map(len(t))(t[None, :], np.tile(par.defaults.reshape(-1, 1), (1, len(t))))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.array(y), np.array(x), rtol=1e-14, atol=1e-13)
+    if par.period is not None:  # periodic in its period parameter (up to the helix climb)
+        P = par.defaults[par.names.index("period")]
+        b2 = par.function.map(len(t))(t[None, :] + P, np.tile(par.defaults.reshape(-1, 1), (1, len(t))))
+        shift = np.zeros((3, 1))
+        if par.climb:
+            shift[2] = -par.defaults[par.names.index("climb_rate")] * P
+        np.testing.assert_allclose(np.array(b2[0]), np.array(b[0]) + shift, atol=1e-12)
+
+
+def test_to_single_precision_rewrites_code_not_comments():
+    from symheli.codegen import to_single_precision
+
+    src = (
+        "/* CasADi 3.8.2: sin(x) 2.5 */\n#define casadi_real float\n"
+        "  a0=2.5000000000000000e+00;\n  a1=sin(a0)*3.+fabs(a12)+1e-05+.5;\n"
+        "  a2=casadi_fabs(a1); a3=atan2(a1,a2); a4=pow(a3,2.); int i=10;\n"
+    )
+    out = to_single_precision(src)
+    assert out.splitlines()[:2] == src.splitlines()[:2]
+    assert "a0=2.5000000000000000e+00f;" in out
+    assert "a1=sinf(a0)*3.f+fabsf(a12)+1e-05f+.5f;" in out
+    assert "casadi_fabs(a1)" in out and "atan2f(a1,a2)" in out and "powf(a3,2.f)" in out and "int i=10;" in out
