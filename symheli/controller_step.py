@@ -16,6 +16,13 @@ and
 U_k is applied to the plant by a zero-order hold over [t_k, t_k + dt]. The
 plant one-step is RK4 of ``heli_rhs`` with U_k and the disturbance τ_d held.
 
+For generated code, :func:`controller_tick_function` builds the same tick
+with the runtime parameters q (gains, reference parameters, probing
+amplitudes; layout :class:`RuntimeParameters`) and two clocks (the reference
+clock, which the C wrapper keeps wrapped to one reference period, and the
+probing clock) as symbolic inputs; at the scenario's q and equal clocks it is
+``controller_step``.
+
 This is a different (sampled-data) system from the continuous closed loop
 integrated by :func:`symheli.simulation.simulate`, where the controller sees
 the RK4 stage states of the plant; the two agree to O(dt) (see

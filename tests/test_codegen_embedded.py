@@ -136,6 +136,9 @@ def test_only_prefixed_symbols_are_exported(hov, helf):
         syms = [ln.split()[-1] for ln in out.stdout.splitlines() if len(ln.split()) == 3]
         assert syms and all(s.startswith(f"{g.name}_") for s in syms), [s for s in syms if not s.startswith(g.name)]
         assert f"{g.name}_step" in syms and f"{g.name}_controller_tick" in syms
+        dyn = subprocess.run(["nm", "-D", "--defined-only", str(g.shared_library)], capture_output=True, text=True)
+        exported = [ln.split()[-1] for ln in dyn.stdout.splitlines() if ln.split()[1:2] == ["T"]]
+        assert exported and all(s.startswith(f"{g.name}_") for s in exported), exported
 
 
 @pytest.mark.parametrize("order", ["hov_first", "hel_first"])
