@@ -216,8 +216,13 @@ class HelicopterOCP:
         res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
         he = me = None
+        _refuse_non_finite(res, "the solution")
         if estimate_error and res.success:
             he, me = self._estimate_error(res)
+            for label, est in (("horizon", he), ("mesh", me)):
+                if res.success and not (est.success and np.isfinite(est.value) and np.isfinite(est.u0)):
+                    res["success"], res["status"] = False, "ErrorEstimateFailed"
+                    res["message"] = f"the {label} error estimate failed ({est.status}); {res['message']}"
         res["horizon_error"], res["mesh_error"] = he, me
         res["value_error"] = (
             he.value + me.value if (he is not None and me is not None) else float("nan")
@@ -467,3 +472,10 @@ class HelicopterOCP:
         P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
         K = np.linalg.solve(R, B_d.T @ P)
         return K, P
+
+
+def _refuse_non_finite(res: CollocationResult, what: str) -> None:
+    """A "successful" solve with a non-finite value or u0 is a failed result (never a NaN published)."""
+    if res.success and not (np.isfinite(res.value) and np.all(np.isfinite(np.asarray(res.u0, dtype=float)))):
+        res["success"], res["status"] = False, "NonFinite_Result"
+        res["message"] = f"{what} has a non-finite value or control; {res['message']}"

@@ -5,7 +5,16 @@ controller), ``ocp`` (reference optimal-control problem), ``report`` (the
 optimality-gap report, the main job), ``scenarios`` (list shipped scenarios).
 
 Every command validates its arguments first; on bad input it prints one line
-(``symheli: error: …``) to stderr and exits with status 2, without a traceback.
+(``symheli <command>: error: …``) to stderr and exits with status 2, without a
+traceback. Failures while working (file-system errors such as no space or a
+read-only disk, memory exhaustion) also print one line and exit with status 1.
+Ctrl-C stops any command promptly with status 130; the previous output is left
+as it was (see docs/reliability.md). ``SYMHELI_DEBUG=1`` shows tracebacks.
+
+Commands are registered in one place, :data:`_EXTRA_COMMANDS` (name →
+``register(subparsers, name)``, which adds a sub-parser with
+``set_defaults(func=…)``); :func:`main` runs every command inside the one
+error and interrupt handler, so a new command gets both for free.
 """
 
 from __future__ import annotations
@@ -65,16 +74,22 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _out_dir(args: argparse.Namespace, default: Path) -> Path:
+    """``--out`` if given (never empty: refused by :func:`main`), else ``default``."""
+    return Path(args.out) if args.out is not None else default
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .io import atomic_directory
+    from .io import check_output_target, output_directory
     from .plotting import save_simulation_figures
     from .scenario import load_scenario
     from .simulation import simulate
 
     sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("runs") / sc.name
-    with atomic_directory(out) as tmp:
-        res = simulate(sc, critic=False if args.no_critic else None)
+    out = _out_dir(args, Path("runs") / sc.name)
+    check_output_target(out, what="--out")
+    res = simulate(sc, critic=False if args.no_critic else None)
+    with output_directory(out, what="--out") as tmp:
         res.save(tmp / f"simulation.{args.format}")
         if not args.no_plots:
             save_simulation_figures(res, tmp)
@@ -88,6 +103,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _progress(k: int, total: int, message: str) -> None:
+    from .interrupt import check_interrupt
+
+    check_interrupt()  # stop at the next sample if CasADi swallowed a Ctrl-C
     width = 30
     filled = round(width * k / total)
     sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {k}/{total} {message:<40}")
@@ -99,13 +117,18 @@ def _progress(k: int, total: int, message: str) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
+    from .io import check_output_target
     from .report import write_report
     from .scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     default_dir = "default" if args.scenario is None else sc.name
-    out = Path(args.out) if args.out else Path("reports") / default_dir
+    out = _out_dir(args, Path("reports") / default_dir)
+    check_output_target(out, what="--out")
     t0 = time.perf_counter()
+    if not args.quiet:
+        sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
+        sys.stderr.flush()
     path = write_report(
         sc, out, samples=args.samples, seed=args.seed, progress=None if args.quiet else _progress
     )
@@ -120,7 +143,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
 
     from reference_ocp.helicopter import HelicopterOCP
 
-    from .io import atomic_directory, write_json
+    from .io import check_output_target, output_directory, write_json
     from .plotting import plt, save_figure
     from .scenario import load_scenario
     from .simulation import simulate
@@ -130,20 +153,24 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--time must be within the scenario's duration [0, {sc.duration:g}] s; got {args.time:g}"
         )
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_ocp"
-    from .io import check_writable
-
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
-    ocp = HelicopterOCP(sc)
+    out = _out_dir(args, Path("runs") / f"{sc.name}_ocp")
+    check_output_target(out, what="--out")
     if args.time > 0:
-        sim = simulate(sc.replace(duration=max(args.time, sc.dt)))
+        steps = max(1, round(args.time / sc.dt))
+        sim = simulate(sc.replace(duration=steps * sc.dt))
+        if len(sim.t) - 1 < steps:  # the flight stopped early: there is no state at --time
+            raise UsageError(
+                f"--time {args.time:g} s is past the end of the flight, which stopped at t = {sim.t[-1]:g} s "
+                f"({sim.status}: {sim.message}); choose --time <= {sim.t[-1]:g}"
+            )
         xa0 = np.concatenate([sim.x[-1], sim.xc[-1]])
         t0 = float(sim.t[-1])
-    else:
+    ocp = HelicopterOCP(sc)
+    if args.time <= 0:
         xa0, t0 = ocp.closed_loop.initial_state()[:14], 0.0
     res = ocp.solve(xa0, t0, estimate_error=True)
     tt = np.linspace(t0, t0 + ocp.horizon, 1001)
-    with atomic_directory(out) as tmp:
+    with output_directory(out, what="--out") as tmp:
         data = {
             "scenario": sc.to_dict(),
             "t0": t0,
@@ -152,7 +179,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             "status": str(res.status),
             "message": str(res.message),
             "iterations": int(res.iterations),
-            "value": float(res.value),
+            "value": float(res.value) if res.success else None,
             "u0": np.asarray(res.u0),
             "e0": res.e0,
             "horizon_error": res.horizon_error.as_dict() if res.horizon_error else None,
@@ -178,12 +205,18 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
                 ax.grid(True, alpha=0.3)
             save_figure(fig, tmp / "ocp.png")
     err = data["horizon_error"], data["mesh_error"]
-    print(
-        f"{sc.name} OCP from t={t0:g} s: {res.status}, W* = {res.value:.10g}, u_e*(t0) = "
-        f"{np.array2string(np.asarray(res.u0), precision=6)}, {res.iterations} iterations; "
-        f"error estimates: horizon {err[0]['value'] if err[0] else float('nan'):.2g}, "
-        f"mesh {err[1]['value'] if err[1] else float('nan'):.2g}; wrote {out}/"
-    )
+
+    def _est(e: dict | None) -> str:
+        return f"{e['value']:.2g}" if e and e.get("value") is not None and np.isfinite(e["value"]) else "not available"
+
+    if res.success:
+        print(
+            f"{sc.name} OCP from t={t0:g} s: {res.status}, W* = {res.value:.10g}, u_e*(t0) = "
+            f"{np.array2string(np.asarray(res.u0), precision=6)}, {res.iterations} iterations; "
+            f"error estimates: horizon {_est(err[0])}, mesh {_est(err[1])}; wrote {out}/"
+        )
+    else:
+        print(f"{sc.name} OCP from t={t0:g} s: failed, {res.status} ({res.message}); wrote {out}/")
     return 0 if res.success else 1
 
 
@@ -239,8 +272,9 @@ def _register_codegen(sub: argparse._SubParsersAction, name: str) -> None:
 _EXTRA_COMMANDS: dict[str, Callable] = {"codegen": _register_codegen}
 
 
-def _known_errors() -> tuple[type[BaseException], ...]:
-    from .compiled import CompilerUnavailableError
+def _usage_errors() -> tuple[type[BaseException], ...]:
+    """Bad input: one line, exit 2."""
+    from .compiled import CacheError, CompilerUnavailableError
     from .errors import IllPosedProblemError, ParameterError, ScenarioError, ShapeError, SingularAttitudeError
     from .io import OutputError
 
@@ -252,10 +286,63 @@ def _known_errors() -> tuple[type[BaseException], ...]:
         IllPosedProblemError,
         OutputError,
         CompilerUnavailableError,
-        FileNotFoundError,
-        PermissionError,
+        CacheError,
         UsageError,
     )
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for a file-system error, naming the file and the reason (ENOSPC, EROFS, …)."""
+    reason = exc.strerror or _first_line(exc)
+    name = exc.filename if exc.filename is not None else None
+    if name is not None:
+        extra = f" -> {exc.filename2!r}" if exc.filename2 is not None else ""
+        return f"{reason}: {str(name)!r}{extra}"
+    return reason
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Run one command inside the one error and interrupt handler; return the exit status."""
+    import os
+    import warnings
+
+    from .interrupt import check_interrupt, handling_interrupts
+
+    def fail(message: str, code: int) -> int:
+        sys.stderr.write(f"symheli {args.command}: error: {' '.join(message.split())}\n")
+        return code
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+        sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
+
+    with handling_interrupts(), warnings.catch_warnings():
+        warnings.showwarning = one_line_warning
+        try:
+            rc = int(args.func(args))
+            check_interrupt()  # an interrupt CasADi swallowed at the very end
+            return rc
+        except KeyboardInterrupt:
+            sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+            return 130
+        except _usage_errors() as exc:
+            return fail(_first_line(exc), 2)
+        except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
+            return fail(_os_error_line(exc), 2)
+        except OSError as exc:  # ENOSPC, EROFS, ENAMETOOLONG, EBUSY, … while working
+            return fail(_os_error_line(exc), 1)
+        except MemoryError:
+            return fail("out of memory; reduce the problem size (see docs/reliability.md for the limits)", 1)
+        except RecursionError:
+            return fail("an expression is nested too deeply", 2)
+        except Exception as exc:  # anything else: one line, not a traceback (SYMHELI_DEBUG=1 shows it)
+            if os.environ.get("SYMHELI_DEBUG"):
+                raise
+            return fail(f"{type(exc).__name__}: {_first_line(exc)} (set SYMHELI_DEBUG=1 for the traceback)", 1)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -265,18 +352,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    except KeyboardInterrupt:
+        return 130
     if args.command is None:
         parser.print_help()
         return 0
-    try:
-        return int(args.func(args))
-    except _known_errors() as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        sys.stderr.write(f"symheli {args.command}: error: {msg}\n")
+    if getattr(args, "out", None) == "":
+        sys.stderr.write(f"symheli {args.command}: error: --out must not be empty; got ''\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"symheli {args.command}: interrupted; no partial output was kept\n")
-        return 130
+    return _run(args)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,36 +1,109 @@
 """Compile a CasADi Function to native code and load it back (``ca.external``).
 
 Used to run the fixed-step time loops (``mapaccum``) at C speed. Generated
-libraries are cached on disk, keyed by a hash of the generated C source and
-the compiler flags, so that a Function is compiled once per machine.
+libraries are cached on disk, so that a Function is compiled once per machine.
 
 The cache directory is ``$SYMHELI_CACHE`` if set, else ``~/.cache/symheli``.
+
+How the cache protects itself (docs/reliability.md):
+
+* **Key.** An artefact's name carries the SHA-256 of the generated C source,
+  the compiler flags, the compiler path and the CasADi version; a different
+  Function can never be looked up under the same name by accident.
+* **Digest.** After a successful build, a sidecar ``<name>.json`` records that
+  key and the SHA-256 of the ``.so`` bytes (written atomically, after the
+  library). Before loading, both are checked; a missing or mismatched sidecar
+  (a truncated library, a library copied over from another Function, a build
+  killed half-way) means *rebuild*, never load. A library that fails to load
+  is rebuilt once.
+* **Atomic builds.** The compiler writes to a unique temporary name in the
+  cache directory, which is renamed into place; concurrent builders never see
+  a partial library.
+* **Trust.** The directory must belong to the user and must not be group- or
+  world-writable (else anyone could plant code that runs); libraries must be
+  regular files owned by the user, not writable by others. Otherwise
+  :class:`CacheError` is raised (one line naming the directory), and callers
+  using the ``"auto"`` backend fall back to CasADi's virtual machine with a
+  warning. A read-only cache is used for verified artefacts and otherwise
+  falls back the same way.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["CompilerUnavailableError", "cache_dir", "compile_function", "find_compiler"]
+__all__ = [
+    "CacheError",
+    "CacheWarning",
+    "CompilerUnavailableError",
+    "cache_dir",
+    "check_cache_dir",
+    "compile_function",
+    "find_compiler",
+]
+
+_SIDECAR_FORMAT = "symheli-cache/1"
 
 
 class CompilerUnavailableError(RuntimeError):
     """No working C compiler was found (or it failed on generated code)."""
 
 
+class CacheError(CompilerUnavailableError):
+    """The compile cache cannot be trusted or written (callers on ``"auto"`` fall back to the VM)."""
+
+
+class CacheWarning(UserWarning):
+    """The compile cache was refused; the uncompiled (VM) backend is used instead."""
+
+
 def cache_dir() -> Path:
-    """Directory where compiled Functions are cached."""
+    """Directory where compiled Functions are cached (created with mode 0700 if missing)."""
     root = os.environ.get("SYMHELI_CACHE")
     path = Path(root) if root else Path.home() / ".cache" / "symheli"
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    except OSError:
+        pass  # reported by check_cache_dir
     return path
+
+
+def check_cache_dir(directory: Path) -> bool:
+    """Check that ``directory`` can be trusted; return whether it is writable.
+
+    Raises
+    ------
+    CacheError
+        If it is missing, not a directory, not owned by the user, or group-
+        or world-writable (one line naming the directory and the reason).
+    """
+    try:
+        st = os.stat(directory)
+    except OSError as exc:
+        raise CacheError(f"compile cache {str(directory)!r} is unusable: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise CacheError(f"compile cache {str(directory)!r} is not a directory")
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        raise CacheError(
+            f"compile cache {str(directory)!r} belongs to uid {st.st_uid}, not to you (uid {os.getuid()}); "
+            "refusing to load code from it (set SYMHELI_CACHE to a folder of yours)"
+        )
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise CacheError(
+            f"compile cache {str(directory)!r} is group- or world-writable (mode {stat.S_IMODE(st.st_mode):o}); "
+            "refusing to load code others could have planted (chmod go-w it, or set SYMHELI_CACHE)"
+        )
+    return os.access(directory, os.W_OK | os.X_OK)
 
 
 def find_compiler(cc: str | None = None) -> str:
@@ -50,6 +123,86 @@ def find_compiler(cc: str | None = None) -> str:
     )
 
 
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _verified(lib: Path, sidecar: Path, key: str) -> bool:
+    """True if ``lib`` is a regular file of the user's, unchanged since symheli built it for ``key``."""
+    try:
+        st = os.lstat(lib)
+        meta = json.loads(sidecar.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    if not stat.S_ISREG(st.st_mode) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return False
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return False
+    if not isinstance(meta, dict) or meta.get("format") != _SIDECAR_FORMAT or meta.get("key") != key:
+        return False
+    if meta.get("size") != st.st_size:
+        return False
+    return meta.get("sha256") == _sha256_file(lib)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _build(source: str, name: str, compiler: str, flags: tuple[str, ...], lib: Path, sidecar: Path, key: str) -> None:
+    """Compile ``source`` to ``lib`` (temporary name, then rename) and write its sidecar digest."""
+    sidecar.unlink(missing_ok=True)  # from now on the old library is not trusted
+    with tempfile.TemporaryDirectory(prefix="symheli-cc-") as private:
+        src = Path(private) / f"{name}.c"
+        src.write_text(source)
+        fd, tmp_name = tempfile.mkstemp(dir=lib.parent, prefix=f".{lib.stem}.", suffix=".tmp.so")
+        os.close(fd)
+        tmp_lib = Path(tmp_name)
+        try:
+            cmd = [compiler, "-shared", "-fPIC", *flags, "-o", str(tmp_lib), str(src), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise CompilerUnavailableError(
+                    f"compiling {name} failed ({' '.join(cmd)}): {proc.stderr.strip()[:2000]}"
+                )
+            os.chmod(tmp_lib, 0o755 & ~_umask_bits())
+            digest = _sha256_file(tmp_lib)
+            size = tmp_lib.stat().st_size
+            os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial .so
+        finally:
+            tmp_lib.unlink(missing_ok=True)
+    _atomic_write(sidecar, json.dumps({"format": _SIDECAR_FORMAT, "key": key, "sha256": digest, "size": size}) + "\n")
+
+
+def _umask_bits() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask | 0o022  # never group/world-writable
+
+
+_WARNED: set[str] = set()
+
+
+def _refuse(exc: CacheError) -> CacheError:
+    """Warn once per directory and reason, then return the error for the caller to raise."""
+    msg = str(exc)
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        warnings.warn(f"{msg}; using the uncompiled (slower) backend", CacheWarning, stacklevel=3)
+    return exc
+
+
 def compile_function(
     fun: ca.Function,
     *,
@@ -57,7 +210,7 @@ def compile_function(
     cc: str | None = None,
     directory: Path | None = None,
 ) -> ca.Function:
-    """Generate C for ``fun``, compile it to a shared library and load it.
+    """Generate C for ``fun``, compile it to a shared library (cached, verified) and load it.
 
     Parameters
     ----------
@@ -74,9 +227,22 @@ def compile_function(
     -------
     casadi.Function
         An external Function with the same name, inputs and outputs.
+
+    Raises
+    ------
+    CompilerUnavailableError
+        No compiler, or compilation failed.
+    CacheError
+        (a subclass) The cache directory is not trustworthy, or it is
+        read-only and holds no verified artefact; a :class:`CacheWarning`
+        is issued once.
     """
     compiler = find_compiler(cc)
-    directory = directory or cache_dir()
+    directory = Path(directory) if directory is not None else cache_dir()
+    try:
+        writable = check_cache_dir(directory)
+    except CacheError as exc:
+        raise _refuse(exc) from None
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         cg.add(fun)
@@ -84,17 +250,25 @@ def compile_function(
         source = src_path.read_text()
     key = hashlib.sha256(
         (source + "\0" + " ".join(flags) + "\0" + compiler + "\0" + ca.__version__).encode()
-    ).hexdigest()[:20]
-    lib = directory / f"{fun.name()}_{key}.so"
-    if not lib.exists():
-        src = directory / f"{fun.name()}_{key}.c"
-        src.write_text(source)
-        tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp.so")
-        cmd = [compiler, "-shared", "-fPIC", *flags, "-o", str(tmp_lib), str(src), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise CompilerUnavailableError(
-                f"compiling {fun.name()} failed ({' '.join(cmd)}): {proc.stderr.strip()[:2000]}"
-            )
-        os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial .so
-    return ca.external(fun.name(), str(lib))
+    ).hexdigest()
+    lib = directory / f"{fun.name()}_{key[:20]}.so"
+    sidecar = directory / f"{fun.name()}_{key[:20]}.json"
+    for attempt in range(2):
+        if not _verified(lib, sidecar, key):
+            if not writable:
+                msg = f"compile cache {str(directory)!r} is read-only and has no verified {lib.name}"
+                raise _refuse(CacheError(msg))
+            try:
+                _build(source, fun.name(), compiler, flags, lib, sidecar, key)
+            except OSError as exc:  # no space, read-only file system, …
+                raise _refuse(
+                    CacheError(f"cannot write the compile cache {str(directory)!r}: {exc.strerror or exc}")
+                ) from None
+        try:
+            return ca.external(fun.name(), str(lib))
+        except RuntimeError as exc:
+            sidecar.unlink(missing_ok=True)  # verified but unloadable: rebuild once
+            if attempt == 1 or not writable:
+                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "load failed"
+                raise CompilerUnavailableError(f"cannot load the compiled {lib.name}: {reason}") from None
+    raise AssertionError("unreachable")

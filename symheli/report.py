@@ -6,7 +6,8 @@ atomically (the folder appears only when complete), to ``reports/<scenario>/``:
 * ``report.md`` — scenario, settings, tables, figures, the reference's own
   error bars and a plain statement of what the numbers mean;
 * ``data.json`` — every number of the tables (schema version inside, no timings);
-* ``timings.json`` — wall times (kept apart so that data.json is reproducible);
+* ``timings.json`` — wall times (kept apart so that data.json and report.md are
+  reproducible; the only file of the folder that changes between identical runs);
 * PNG figures: path, tracking errors, weights Γ̂(t), û_e vs u_e* per channel,
   ε_u(t_k), W* vs Ŵ, cost comparison.
 """
@@ -23,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__
-from .io import atomic_directory, check_writable, json_default, write_json, write_text
+from .io import check_output_target, dumps_json, output_directory, write_json, write_text
 from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
 from .scenario import Scenario, load_scenario
 
@@ -82,6 +83,17 @@ def _fmt(x: object, digits: int = 4) -> str:
             return "—"
         return f"{x:.{digits}g}"
     return str(x)
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and bool(np.isfinite(x))
+
+
+def _sum_finite(*xs: object) -> float | None:
+    """Sum of the values, or None if any is missing or non-finite (never a NaN in prose)."""
+    if not all(_finite(x) for x in xs):
+        return None
+    return float(sum(xs))  # type: ignore[arg-type]
 
 
 def _figures(gap, out: Path) -> dict[str, str]:
@@ -296,10 +308,8 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         "## Timings",
         "",
-        f"Flight {timings['flight']:.2f} s, OCP build {timings['ocp_build']:.2f} s, OCP solves "
-        f"{timings['ocp_solves']:.2f} s, total {timings['total']:.1f} s "
-        f"({platform.processor() or platform.machine()}, Python {sys.version.split()[0]}). "
-        "Timings live in `timings.json`, not in `data.json`.",
+        "Wall times (flight, OCP build, each solve) are in `timings.json`, the only file of this folder that "
+        "differs between two runs of the same scenario and seed.",
         "",
     ]
     _ = good
@@ -313,43 +323,44 @@ def _interpretation(data: dict) -> list[str]:
     eps = st["eps_u"]
     if eps["count"] == 0:
         return ["No reference solve succeeded, so no gap can be stated."]
-    errs = [
-        (e["horizon_u0"] or 0.0) + (e["mesh_u0"] or 0.0)
-        for e in ro["error_estimates"]
-        if e["mesh_u0"] is not None
-    ]
-    verr = [
-        (e["horizon_value"] or 0.0) + (e["mesh_value"] or 0.0)
-        for e in ro["error_estimates"]
-        if e["mesh_value"] is not None
-    ]
-    if errs:
+    errs = [_sum_finite(e["horizon_u0"], e["mesh_u0"]) for e in ro["error_estimates"]]
+    verr = [_sum_finite(e["horizon_value"], e["mesh_value"]) for e in ro["error_estimates"]]
+    errs = [x for x in errs if x is not None]
+    verr = [x for x in verr if x is not None]
+    if errs and verr and _finite(eps["p50"]):
         ratio = eps["p50"] / max(max(errs), 1e-300)
-        out.append(
-            f"- The ground truth is trustworthy here: its estimated error in u_e* is at most {max(errs):.2g} and "
-            f"in W* at most {max(verr):.2g}, about {ratio:.1e} times smaller than the median gap ε_u = "
-            f"{eps['p50']:.3g}. The gaps below are properties of the controllers, not of the reference."
+        verdict = (
+            "The ground truth is trustworthy here"
+            if ratio > 10
+            else "The ground truth is NOT clearly more accurate than the gaps here"
         )
+        out.append(
+            f"- {verdict}: its estimated error in u_e* is at most {_fmt(max(errs), 2)} and "
+            f"in W* at most {_fmt(max(verr), 2)}, about {ratio:.1e} times smaller than the median gap ε_u = "
+            f"{_fmt(eps['p50'], 3)}. The gaps below are properties of the controllers, not of the reference."
+        )
+    elif ro["error_estimates"]:
+        out.append("- The reference's own error could not be estimated at any successful sample.")
     else:
         out.append("- The reference's own error was not estimated in this run (error_samples = 'none').")
     out.append(
-        f"- Near-optimality bound of Theorem 3: the learned feedback term is within ε_u ≤ {eps['sup']:.3g} "
-        f"(sup over the samples; RMS {eps['rms']:.3g}) of the optimal u_e*. For scale, the feedforward-only "
-        f"controller (û_e ≡ 0) is {st['eps_u_feedforward']['sup']:.3g} away (sup), and an LQR on the "
-        f"linearised closed loop {st['eps_u_lqr']['sup']:.3g}."
+        f"- Near-optimality bound of Theorem 3: the learned feedback term is within ε_u ≤ {_fmt(eps['sup'], 3)} "
+        f"(sup over the samples; RMS {_fmt(eps['rms'], 3)}) of the optimal u_e*. For scale, the feedforward-only "
+        f"controller (û_e ≡ 0) is {_fmt(st['eps_u_feedforward']['sup'], 3)} away (sup), and an LQR on the "
+        f"linearised closed loop {_fmt(st['eps_u_lqr']['sup'], 3)}."
     )
     rs, rf, rl = st["ratio_sola"], st["ratio_feedforward"], st["ratio_lqr"]
     if rs["count"]:
-        verdict = "better than" if rs["p50"] < rf["p50"] else "worse than"
+        verdict = "better than" if _finite(rs["p50"]) and _finite(rf["p50"]) and rs["p50"] < rf["p50"] else "worse than"
         out.append(
-            f"- In cost, the learned controller with its weights frozen at t_k costs a median {rs['p50']:.3g}× the "
-            f"optimum from the same state ({verdict} feedforward only, {rf['p50']:.3g}×; LQR {rl['p50']:.3g}×). "
+            f"- In cost, the learned controller with its weights frozen at t_k costs a median {_fmt(rs['p50'], 3)}× the "
+            f"optimum from the same state ({verdict} feedforward only, {_fmt(rf['p50'], 3)}×; LQR {_fmt(rl['p50'], 3)}×). "
             "A ratio of 1 is optimal."
         )
     b = st["u_hat_bias_norm"]
-    if b["count"] and b["sup"] is not None and b["sup"] > 1e-12:
+    if b["count"] and _finite(b["sup"]) and b["sup"] > 1e-12:
         out.append(
-            f"- The learned law is biased: û_e(e = 0) ≠ 0 (up to {b['sup']:.3g}, median {b['p50']:.3g}). The paper's "
+            f"- The learned law is biased: û_e(e = 0) ≠ 0 (up to {_fmt(b['sup'], 3)}, median {_fmt(b['p50'], 3)}). The paper's "
             "basis contains e, sin e, tanh e, …, whose gradients do not vanish at e = 0, so any weights that do not "
             "cancel exactly give a constant control at zero error, which cost (11) integrates over the whole horizon. "
             "A basis with ∇Φ(0) = 0 (e.g. `basis = \"quadratic\"`) has no bias."
@@ -360,8 +371,8 @@ def _interpretation(data: dict) -> list[str]:
         "equation (14) has no solution to converge to; the optimum here is taken on the true closed loop."
     )
     out.append(
-        f"- The HJB residual |Ĥ| that the tuning law (24) drives down is {st['hjb_residual_abs_last_half']['rms']:.3g} "
-        f"(RMS over the last half of the flight) versus {st['hjb_residual_abs']['sup']:.3g} at its worst: a small Ĥ "
+        f"- The HJB residual |Ĥ| that the tuning law (24) drives down is {_fmt(st['hjb_residual_abs_last_half']['rms'], 3)} "
+        f"(RMS over the last half of the flight) versus {_fmt(st['hjb_residual_abs']['sup'], 3)} at its worst: a small Ĥ "
         "along the visited states does not by itself make û_e optimal."
     )
     return out
@@ -380,18 +391,23 @@ def write_report(
     Raises
     ------
     ScenarioError, OutputError
-        For a bad scenario or an unwritable output location (checked before any work).
+        For a bad scenario, or an output location that is unwritable or not
+        symheli's to replace (checked before any work; see :mod:`symheli.io`).
     """
     from reference_ocp.gap import compute_gap
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
+    check_output_target(out)
     gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
-    validate_data(json.loads(json.dumps(gap.data, default=json_default)))
-    with atomic_directory(out) as tmp:
+    validate_data(json.loads(dumps_json(gap.data)))
+    with output_directory(out) as tmp:
         figs = _figures(gap, tmp)
         write_json(tmp / "data.json", gap.data)
-        write_json(tmp / "timings.json", gap.timings)
+        write_json(tmp / "timings.json", {**gap.timings, "machine": _machine()})
         write_text(tmp / "report.md", _markdown(gap.data, figs, gap.timings))
     return out
+
+
+def _machine() -> str:
+    return f"{platform.processor() or platform.machine()}, Python {sys.version.split()[0]}"

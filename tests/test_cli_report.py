@@ -104,7 +104,7 @@ def test_ocp_writes_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert "W* =" in cap.out and str(out) in cap.out
-    assert sorted(p.name for p in out.iterdir()) == ["ocp.json", "ocp.png", "trajectory.npz"]
+    assert sorted(p.name for p in out.iterdir()) == [".symheli-output.json", "ocp.json", "ocp.png", "trajectory.npz"]
     d = json.loads((out / "ocp.json").read_text())
     assert d["success"] and d["value"] > 0 and len(d["u0"]) == 4 and len(d["xa0"]) == 14
     assert d["horizon_error"]["value"] < 1e-6 and d["mesh_error"]["value"] < 1e-6

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from symheli.cli import main
+from symheli.io import MARKER
 from symheli.simulation import SimulationResult
 
 SHORT = (
@@ -46,7 +47,7 @@ def test_simulate_writes_data_and_figures(short_toml, tmp_path, capsys) -> None:
     for name in FIGURES:
         data = (out / name).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 5000, name
-    assert sorted(p.name for p in out.iterdir()) == sorted(["simulation.npz", *FIGURES])
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "simulation.npz", *FIGURES])
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial folders left
 
 
@@ -66,18 +67,23 @@ def test_simulate_json_no_plots_no_critic(short_toml, tmp_path, capsys) -> None:
         ]
     )
     assert rc == 0, capsys.readouterr().err
-    assert [p.name for p in out.iterdir()] == ["simulation.json"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "simulation.json"]
     res = SimulationResult.load(out / "simulation.json")
     assert not res.scenario.critic.enabled
     np.testing.assert_array_equal(res.u_e, 0.0)
 
 
-def test_rerun_replaces_the_output_folder(short_toml, tmp_path) -> None:
+def test_rerun_replaces_the_output_folder_but_never_a_foreign_file(short_toml, tmp_path, capsys) -> None:
     out = tmp_path / "run"
     assert main(["simulate", "--scenario", str(short_toml), "--out", str(out), "--no-plots"]) == 0
-    (out / "stale.txt").write_text("old")
+    first = (out / "simulation.npz").stat().st_ino
     assert main(["simulate", "--scenario", str(short_toml), "--out", str(out), "--no-plots"]) == 0
-    assert [p.name for p in out.iterdir()] == ["simulation.npz"]
+    assert (out / "simulation.npz").stat().st_ino != first  # replaced: symheli wrote it
+    capsys.readouterr()
+    (out / "notes.txt").write_text("mine")  # a file symheli did not write: the folder is no longer replaced
+    assert main(["simulate", "--scenario", str(short_toml), "--out", str(out), "--no-plots"]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "notes.txt", "simulation.npz"]
 
 
 def test_bad_scenario_file_one_line_no_traceback(bad_toml, tmp_path, capsys) -> None:

@@ -18,6 +18,7 @@ import pytest
 import reference_ocp.gap as gap_mod
 from reference_ocp.helicopter import HelicopterOCP
 from symheli import report as report_mod
+from symheli.io import MARKER, output_directory
 from symheli.report import validate_data, write_report
 from symheli.scenario import load_scenario
 
@@ -49,7 +50,8 @@ def test_report_files_exist(report_dir):
     names = {p.name for p in report_dir.iterdir()}
     assert {"report.md", "data.json", "timings.json"} <= names
     assert {f"{f}.png" for f in FIGURES} <= names
-    assert not any(n.startswith(".") for n in names)  # no temporaries left
+    assert not any(n.startswith(".") for n in names - {MARKER})  # no temporaries left
+    assert (report_dir / MARKER).is_file()  # marked as symheli's: a rerun may replace it
     md = (report_dir / "report.md").read_text()
     for f in FIGURES:
         assert f"({f}.png)" in md
@@ -172,11 +174,11 @@ def test_report_written_atomically(tmp_path, monkeypatch, cheap_gap):
     assert list(tmp_path.iterdir()) == []  # no partial folder left behind
 
     existing = tmp_path / "old"
-    existing.mkdir()
-    (existing / "report.md").write_text("previous report")
+    with output_directory(existing) as tmp:  # a previous symheli output
+        (tmp / "report.md").write_text("previous report")
     with pytest.raises(OSError, match="injected"):
         write_report(_scenario(), existing)
-    assert [p.name for p in existing.iterdir()] == ["report.md"]
+    assert sorted(p.name for p in existing.iterdir()) == [MARKER, "report.md"]
     assert (existing / "report.md").read_text() == "previous report"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
 
