@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from . import __version__
+from .limits import MAX_SAMPLES
 
 __all__ = ["main"]
 
@@ -47,6 +48,19 @@ def _integer_at_least(lo: int, what: str) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
         if val < lo:
             raise argparse.ArgumentTypeError(f"expected {what}, got {val}")
+        return val
+
+    return parse
+
+
+def _integer_in(lo: int, hi: int, what: str) -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi], refused as "expected <what>, got …"."""
+    base = _integer_at_least(lo, what)
+
+    def parse(text: str) -> int:
+        val = base(text)
+        if val > hi:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {val} (the documented limit is {hi})")
         return val
 
     return parse
@@ -81,6 +95,7 @@ def _out_dir(args: argparse.Namespace, default: Path) -> Path:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .io import check_output_target, output_directory
+    from .limits import check_memory
     from .plotting import save_simulation_figures
     from .scenario import load_scenario
     from .simulation import simulate
@@ -88,6 +103,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = _out_dir(args, Path("runs") / sc.name)
     check_output_target(out, what="--out")
+    check_memory(sc, ocp=False)
     res = simulate(sc, critic=False if args.no_critic else None)
     with output_directory(out, what="--out") as tmp:
         res.save(tmp / f"simulation.{args.format}")
@@ -118,6 +134,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
     from .io import check_output_target
+    from .limits import check_memory
     from .report import write_report
     from .scenario import load_scenario
 
@@ -125,6 +142,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     default_dir = "default" if args.scenario is None else sc.name
     out = _out_dir(args, Path("reports") / default_dir)
     check_output_target(out, what="--out")
+    check_memory(sc, samples=args.samples)
     t0 = time.perf_counter()
     if not args.quiet:
         sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
@@ -144,6 +162,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
     from reference_ocp.helicopter import HelicopterOCP
 
     from .io import check_output_target, output_directory, write_json
+    from .limits import check_memory
     from .plotting import plt, save_figure
     from .scenario import load_scenario
     from .simulation import simulate
@@ -155,6 +174,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         )
     out = _out_dir(args, Path("runs") / f"{sc.name}_ocp")
     check_output_target(out, what="--out")
+    check_memory(sc, samples=1)
     if args.time > 0:
         steps = max(1, round(args.time / sc.dt))
         sim = simulate(sc.replace(duration=steps * sc.dt))
@@ -247,7 +267,12 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("report", help="the optimality-gap report (main job)")
     s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
     s.add_argument("--out", default=None, help="output directory (default: reports/default, or reports/<scenario>)")
-    s.add_argument("--samples", type=_positive_int, default=None, help="number K of sample times")
+    s.add_argument(
+        "--samples",
+        type=_integer_in(1, MAX_SAMPLES, f"an integer in [1, {MAX_SAMPLES}]"),
+        default=None,
+        help=f"number K of sample times (1 … {MAX_SAMPLES})",
+    )
     s.add_argument("--seed", type=_nonneg_int, default=None, help="seed of noise and disturbances")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_report)
@@ -277,6 +302,7 @@ def _usage_errors() -> tuple[type[BaseException], ...]:
     from .compiled import CacheError, CompilerUnavailableError
     from .errors import IllPosedProblemError, ParameterError, ScenarioError, ShapeError, SingularAttitudeError
     from .io import OutputError
+    from .limits import MemoryLimitError
 
     return (
         ScenarioError,
@@ -287,6 +313,7 @@ def _usage_errors() -> tuple[type[BaseException], ...]:
         OutputError,
         CompilerUnavailableError,
         CacheError,
+        MemoryLimitError,
         UsageError,
     )
 

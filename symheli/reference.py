@@ -29,6 +29,7 @@ import numpy as np
 
 from . import _validation as v
 from .errors import ParameterError, SingularAttitudeError
+from .limits import MAX_EXPRESSION_DEPTH, MAX_EXPRESSION_LENGTH
 
 __all__ = [
     "Reference",
@@ -67,6 +68,15 @@ _FUNCS: dict[str, Callable] = {
     "abs": ca.fabs,
 }
 _CONSTS = {"pi": math.pi, "e": math.e}
+_ARITY = {"atan2": 2}
+_BINOPS: dict[type, Callable] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+
 
 
 def parse_expression(text: str, t: ca.SX, *, name: str = "expression") -> ca.SX:
@@ -78,56 +88,91 @@ def parse_expression(text: str, t: ca.SX, *, name: str = "expression") -> ca.SX:
     Raises
     ------
     ParameterError
-        If the text is not a valid expression of that form; the message names
-        ``name`` and the offending token.
+        If the text is not a valid expression of that form, if a constant part
+        fails (division by zero, overflow, a non-finite value), a function
+        gets the wrong number of arguments, or the text is longer than
+        :data:`MAX_EXPRESSION_LENGTH` or nested deeper than
+        :data:`MAX_EXPRESSION_DEPTH`; the message names ``name`` and the problem.
     """
     if not isinstance(text, str):
         raise ParameterError(f"{name} must be a string expression of t; got {text!r}")
+    shown = text if len(text) <= 80 else text[:77] + "..."
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ParameterError(
+            f"{name}: expression is {len(text)} characters long; the limit is {MAX_EXPRESSION_LENGTH}"
+        )
+    if text.count("(") > MAX_EXPRESSION_DEPTH * 4:
+        raise ParameterError(f"{name}: too many parentheses in {shown!r} (more than {MAX_EXPRESSION_DEPTH * 4})")
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
-        raise ParameterError(f"{name}: cannot parse {text!r}: {exc.msg}") from None
+        raise ParameterError(f"{name}: cannot parse {shown!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ParameterError(f"{name}: cannot parse {shown!r}: nested too deeply") from None
 
-    def walk(node: ast.AST) -> ca.SX | float:
+    def number(val: float) -> float:
+        if not math.isfinite(val):
+            raise ParameterError(f"{name}: {shown!r} has a non-finite constant part ({val!r})")
+        return val
+
+    def walk(node: ast.AST, depth: int) -> ca.SX | float:
+        if depth > MAX_EXPRESSION_DEPTH:
+            raise ParameterError(f"{name}: {shown!r} is nested more than {MAX_EXPRESSION_DEPTH} levels deep")
         if isinstance(node, ast.Expression):
-            return walk(node.body)
+            return walk(node.body, depth + 1)
         if (
             isinstance(node, ast.Constant)
             and isinstance(node.value, (int, float))
             and not isinstance(node.value, bool)
         ):
-            return float(node.value)
+            try:
+                return number(float(node.value))
+            except OverflowError:
+                raise ParameterError(f"{name}: the constant in {shown!r} is too large") from None
         if isinstance(node, ast.Name):
             if node.id == "t":
                 return t
             if node.id in _CONSTS:
                 return _CONSTS[node.id]
-            raise ParameterError(f"{name}: unknown name {node.id!r} in {text!r} (only t, pi, e)")
+            raise ParameterError(f"{name}: unknown name {node.id!r} in {shown!r} (only t, pi, e)")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            val = walk(node.operand)
+            val = walk(node.operand, depth + 1)
             return -val if isinstance(node.op, ast.USub) else val
-        if isinstance(node, ast.BinOp):
-            a, b = walk(node.left), walk(node.right)
-            if isinstance(node.op, ast.Add):
-                return a + b
-            if isinstance(node.op, ast.Sub):
-                return a - b
-            if isinstance(node.op, ast.Mult):
-                return a * b
-            if isinstance(node.op, ast.Div):
-                return a / b
-            if isinstance(node.op, ast.Pow):
-                return a**b
+        if isinstance(node, ast.BinOp) and isinstance(node.op, tuple(_BINOPS)):
+            a, b = walk(node.left, depth + 1), walk(node.right, depth + 1)
+            op = _BINOPS[type(node.op)]
+            try:
+                out = op(a, b)
+            except ZeroDivisionError:
+                raise ParameterError(f"{name}: division by zero in {shown!r}") from None
+            except OverflowError:
+                raise ParameterError(f"{name}: {shown!r} overflows (a constant part is too large)") from None
+            if isinstance(out, complex):
+                raise ParameterError(f"{name}: {shown!r} has a complex constant part (negative base, fractional power)")
+            return number(out) if isinstance(out, float) else out
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
             fn = _FUNCS.get(node.func.id)
             if fn is None:
                 raise ParameterError(
-                    f"{name}: unknown function {node.func.id!r} in {text!r}; allowed: {sorted(_FUNCS)}"
+                    f"{name}: unknown function {node.func.id!r} in {shown!r}; allowed: {sorted(_FUNCS)}"
                 )
-            return fn(*[walk(a) for a in node.args])
-        raise ParameterError(f"{name}: unsupported syntax {ast.dump(node)[:60]!r} in {text!r}")
+            arity = _ARITY.get(node.func.id, 1)
+            if len(node.args) != arity or any(isinstance(a, ast.Starred) for a in node.args):
+                plural = "s" if arity > 1 else ""
+                raise ParameterError(
+                    f"{name}: {node.func.id}() takes {arity} argument{plural}; got {len(node.args)} in {shown!r}"
+                )
+            args = [walk(a, depth + 1) for a in node.args]
+            out = fn(*[ca.SX(a) if not isinstance(a, ca.SX) else a for a in args])
+            if all(not isinstance(a, ca.SX) for a in args):  # a constant: fold it, refuse NaN/inf
+                val = float(ca.DM(ca.evalf(out)))
+                if not math.isfinite(val):
+                    raise ParameterError(f"{name}: {node.func.id}() of a constant is not finite in {shown!r}")
+                return val
+            return out
+        raise ParameterError(f"{name}: unsupported syntax {ast.dump(node)[:60]!r} in {shown!r}")
 
-    out = walk(tree)
+    out = walk(tree, 0)
     return ca.SX(out) if not isinstance(out, ca.SX) else out
 
 

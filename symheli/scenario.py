@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from . import _validation as v
+from . import limits
 from . import reference as refmod
 from .errors import ParameterError, ScenarioError, ShapeError, SingularAttitudeError
 from .params import HeliParams
@@ -41,6 +43,20 @@ __all__ = [
     "available_scenarios",
     "load_scenario",
 ]
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,63}")
+"""Scenario (and custom reference) names: letters, digits, ``_`` and ``-``, 1–64 characters, not starting
+with ``-``. Names become folder and file names and reach generated C and Makefiles, so nothing else passes."""
+
+
+def check_name(key: str, value: object) -> str:
+    """Return ``value`` if it is a safe name (:data:`NAME_PATTERN`), else raise naming ``key``."""
+    if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value):
+        raise ScenarioError(
+            f"{key} must be 1-64 letters, digits, '_' or '-' (not starting with '-'); got {value!r}"
+        )
+    return value
+
 
 _REFERENCE_KINDS = {
     "hover": refmod.hover,
@@ -76,6 +92,8 @@ class ReferenceSpec:
         private = [k for k in self.options if str(k).startswith("_")]
         if private:
             raise ScenarioError(f"reference ({self.kind}): unknown key {private[0]!r}")
+        if "name" in self.options:
+            check_name(f"reference ({self.kind}): name", self.options["name"])
         self.build()  # validate the options now
 
     def build(self) -> Reference:
@@ -84,9 +102,11 @@ class ReferenceSpec:
         try:
             return builder(**self.options)
         except TypeError as exc:
-            raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+            raise ScenarioError(f"reference ({self.kind}): {str(exc).splitlines()[0]}") from None
         except (ParameterError, ShapeError) as exc:
             raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+        except RecursionError:
+            raise ScenarioError(f"reference ({self.kind}): an expression is nested too deeply") from None
 
     def to_dict(self) -> dict:
         """JSON-serialisable representation."""
@@ -206,12 +226,13 @@ class ReportSettings:
     Parameters
     ----------
     samples : int
-        Number K ≥ 1 of sample times t_k = k·duration/K, k = 0 … K−1.
+        Number K of sample times t_k = k·duration/K, k = 0 … K−1; 1 ≤ K ≤
+        :data:`~symheli.limits.MAX_SAMPLES`.
     horizon : float
         Horizon T [s] of the reference problem (a long horizon stands in for ∞;
-        its error is measured by doubling it).
+        its error is measured by doubling it); T/1 ms ≤ :data:`~symheli.limits.MAX_HORIZON_STEPS`.
     intervals : int
-        Mesh intervals of the collocation (graded toward t0).
+        Mesh intervals of the collocation (graded toward t0), ≤ :data:`~symheli.limits.MAX_INTERVALS`.
     degree : int
         Radau IIA collocation degree.
     grading : float
@@ -236,7 +257,20 @@ class ReportSettings:
                 raise ParameterError(f"{name} must be a positive integer; got {val!r}")
         if self.degree > 9:
             raise ParameterError(f"degree must be <= 9; got {self.degree!r}")
+        if self.samples > limits.MAX_SAMPLES:
+            raise ParameterError(
+                f"samples must be <= {limits.MAX_SAMPLES} (the documented limit); got {self.samples!r}"
+            )
+        if self.intervals > limits.MAX_INTERVALS:
+            raise ParameterError(
+                f"intervals must be <= {limits.MAX_INTERVALS} (the documented limit); got {self.intervals!r}"
+            )
         object.__setattr__(self, "horizon", v.positive("horizon", self.horizon))
+        if self.horizon / 1e-3 > limits.MAX_HORIZON_STEPS:
+            raise ParameterError(
+                f"horizon must be <= {limits.MAX_HORIZON_STEPS * 1e-3:g} s (its 1 ms rollouts are limited to "
+                f"{limits.MAX_HORIZON_STEPS} steps); got {self.horizon!r}"
+            )
         g = v.positive("grading", self.grading)
         if g < 1:
             raise ParameterError(f"grading must be >= 1; got {self.grading!r}")
@@ -252,11 +286,13 @@ class Scenario:
     Parameters
     ----------
     name : str
-        Short name, used for report folders.
+        Short name, used for report folders: :data:`NAME_PATTERN` (letters,
+        digits, ``_``, ``-``).
     duration : float
-        Flight time [s], > 0.
+        Flight time [s], > 0, an integer multiple of ``dt``.
     dt : float
-        Fixed integration (and control) step [s], 0 < dt ≤ 0.05.
+        Fixed integration (and control) step [s], 0 < dt ≤ 0.05;
+        duration/dt ≤ :data:`~symheli.limits.MAX_STEPS`.
     seed : int
         Seed of the disturbance and noise generators.
     params : HeliParams
@@ -291,13 +327,23 @@ class Scenario:
     singularity_margin: float = 0.05
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name or "/" in self.name:
-            raise ScenarioError(f"name must be a non-empty string without '/'; got {self.name!r}")
+        check_name("name", self.name)
         object.__setattr__(self, "duration", v.positive("duration", self.duration))
         dt = v.positive("dt", self.dt)
         if dt > 0.05 or dt > self.duration:
             raise ScenarioError(f"dt must be in (0, min(0.05, duration)]; got {self.dt!r}")
         object.__setattr__(self, "dt", dt)
+        steps = self.duration / dt
+        if steps > limits.MAX_STEPS:
+            raise ScenarioError(
+                f"duration/dt must be <= {limits.MAX_STEPS} steps (the documented limit); got "
+                f"duration={self.duration!r}, dt={dt!r} ({steps:.4g} steps)"
+            )
+        if abs(round(steps) * dt - self.duration) > 1e-9 * self.duration:  # as Sola.learn
+            raise ScenarioError(
+                f"duration must be an integer multiple of dt; got duration={self.duration!r}, dt={dt!r} "
+                f"(ratio {steps:.6g})"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(f"seed must be a non-negative integer; got {self.seed!r}")
         for name, typ in (
@@ -389,10 +435,12 @@ class Scenario:
                 kwargs[key] = value
         try:
             return cls(**kwargs)
-        except (ParameterError, ShapeError) as exc:
+        except (ParameterError, ShapeError, SingularAttitudeError) as exc:
             raise ScenarioError(f"{source}: {exc}") from None
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
+        except TypeError as exc:
+            raise ScenarioError(f"{source}: {str(exc).splitlines()[0]}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
@@ -405,13 +453,23 @@ class Scenario:
         """
         path = Path(path)
         try:
-            text = path.read_text()
+            raw = path.read_bytes()
         except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
+            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror or exc}") from None
+        if len(raw) > 1_000_000:
+            raise ScenarioError(f"scenario file {str(path)!r} is larger than 1 MB ({len(raw)} bytes)")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(
+                f"scenario file {str(path)!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+            ) from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+        except RecursionError:
+            raise ScenarioError(f"scenario file {str(path)!r} is nested too deeply") from None
         return cls.from_dict(data, source=str(path))
 
 
