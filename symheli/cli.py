@@ -266,7 +266,9 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("report", help="the optimality-gap report (main job)")
     s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
-    s.add_argument("--out", default=None, help="output directory (default: reports/default, or reports/<scenario>)")
+    s.add_argument(
+        "--out", default=None, help="output directory (default: reports/default, git-ignored, or reports/<scenario>)"
+    )
     s.add_argument(
         "--samples",
         type=_integer_in(1, MAX_SAMPLES, f"an integer in [1, {MAX_SAMPLES}]"),
