@@ -76,6 +76,7 @@ MARKER_FORMAT = "symheli-output/1"
 """Format tag inside the manifest; a folder is symheli's only if its manifest carries it."""
 
 _TMP_SUFFIX = ".symheli-tmp"
+_MAX_NAME = 200  # bytes of a folder name: NAME_MAX (255) minus room for ".NAME.partial-PID-XXXXXXXX"
 
 
 class OutputError(OSError):
@@ -258,6 +259,11 @@ def _split(target: str | Path, what: str) -> tuple[Path, Path]:
         raise OutputError(f"{what} {str(raw)!r} is the current directory or one of its parents; refusing to replace it")
     if absolute.name in (".", ".."):
         raise OutputError(f"{what} {str(raw)!r} is not a folder name")
+    if len(os.fsencode(absolute.name)) > _MAX_NAME:
+        raise OutputError(
+            f"{what} name is {len(os.fsencode(absolute.name))} bytes long; the limit is {_MAX_NAME} "
+            "(file systems allow 255, symheli needs room for its temporary sibling)"
+        )
     return absolute.parent, absolute
 
 
@@ -267,10 +273,14 @@ def check_output_target(target: str | Path, *, what: str = "output folder") -> P
     Allowed: a missing path (its parent is created), an empty folder, or a
     folder carrying symheli's manifest and nothing else. Refused with
     :class:`OutputError`: a regular file, a symbolic link, a folder with
-    other contents, an unwritable parent.
+    other contents, an unwritable parent, a name too long for the file system.
+    Leftovers of killed runs on the same folder are cleaned up (or, if the
+    folder itself is missing, its previous version is restored).
     """
     parent, absolute = _split(target, what)
     shown = str(target)
+    if parent.is_dir():
+        _clean_leftovers(parent, absolute.name)
     if os.path.islink(absolute):
         raise OutputError(f"{what} {shown!r} is a symbolic link; refusing to replace it")
     if absolute.exists():
@@ -318,10 +328,13 @@ def _clean_leftovers(parent: Path, name: str) -> None:
     for p, kind, pid in sorted(_leftovers(parent, name), key=lambda x: x[1]):  # "old" before "partial"
         if _pid_alive(pid):
             continue
-        if kind == "old" and not os.path.lexists(target):
-            os.rename(p, target)  # the fallback swap was killed between its two renames: restore
-            continue
-        shutil.rmtree(p, ignore_errors=True)
+        try:
+            if kind == "old" and not os.path.lexists(target):
+                os.rename(p, target)  # the fallback swap was killed between its two renames: restore
+                continue
+            shutil.rmtree(p)
+        except OSError:
+            pass  # a leftover we cannot remove is harmless (hidden, marked); the next run tries again
 
 
 # -------------------------------------------------------------------- atomic swap

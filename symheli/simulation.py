@@ -24,7 +24,7 @@ import numpy as np
 
 from .closed_loop import OUTPUT_NAMES, ClosedLoop
 from .integrators import Backend, FixedStepSimulator, map_over_trajectory, rk4_step
-from .io import json_default, write_text
+from .io import dumps_json, write_text
 from .scenario import Scenario, load_scenario
 
 __all__ = ["SimulationResult", "simulate"]
@@ -116,7 +116,7 @@ class SimulationResult:
         }
         if path.suffix == ".json":
             data = {**meta, **{k: v for k, v in self.arrays().items()}}
-            write_text(path, json.dumps(data, default=json_default) + "\n")
+            write_text(path, dumps_json(data) + "\n")  # strict JSON: a non-finite value is null
         elif path.suffix == ".npz":
             tmp = path.with_name(f".{path.name}.tmp.npz")
             np.savez_compressed(tmp, meta=json.dumps(meta), **self.arrays())
@@ -132,7 +132,7 @@ class SimulationResult:
         if path.suffix == ".json":
             data = json.loads(path.read_text())
             meta = {k: data.pop(k) for k in ("scenario", "success", "status", "message")}
-            arrays = {k: np.asarray(v) for k, v in data.items()}
+            arrays = {k: np.array(v, dtype=float) for k, v in data.items()}  # null -> nan
         else:
             with np.load(path) as z:
                 meta = json.loads(str(z["meta"]))
