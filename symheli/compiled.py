@@ -14,8 +14,10 @@ How the cache protects itself (docs/reliability.md):
   key and the SHA-256 of the ``.so`` bytes (written atomically, after the
   library). Before loading, both are checked; a missing or mismatched sidecar
   (a truncated library, a library copied over from another Function, a build
-  killed half-way) means *rebuild*, never load. A library that fails to load
-  is rebuilt once.
+  killed half-way) means *rebuild*, never load. The verified bytes are loaded
+  from a private copy (unlinked once loaded), so what was checked is exactly
+  what runs, and overwriting the cached file later cannot corrupt a running
+  process. A library that fails to load is rebuilt once.
 * **Atomic builds.** The compiler writes to a unique temporary name in the
   cache directory, which is renamed into place; concurrent builders never see
   a partial library.
@@ -103,7 +105,8 @@ def check_cache_dir(directory: Path) -> bool:
             f"compile cache {str(directory)!r} is group- or world-writable (mode {stat.S_IMODE(st.st_mode):o}); "
             "refusing to load code others could have planted (chmod go-w it, or set SYMHELI_CACHE)"
         )
-    return os.access(directory, os.W_OK | os.X_OK)
+    # read-only: not writable for this process, or the owner's write bit is off (honoured even for root)
+    return bool(st.st_mode & stat.S_IWUSR) and os.access(directory, os.W_OK | os.X_OK)
 
 
 def find_compiler(cc: str | None = None) -> str:
@@ -131,22 +134,52 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _verified(lib: Path, sidecar: Path, key: str) -> bool:
-    """True if ``lib`` is a regular file of the user's, unchanged since symheli built it for ``key``."""
+def _sidecar_ok(lib: Path, sidecar: Path, key: str) -> dict | None:
+    """The sidecar of ``lib`` if it matches ``key`` and ``lib`` is a regular file of the user's, else None."""
     try:
         st = os.lstat(lib)
         meta = json.loads(sidecar.read_text())
     except (OSError, ValueError, UnicodeDecodeError):
-        return False
+        return None
     if not stat.S_ISREG(st.st_mode) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        return False
+        return None
     if hasattr(os, "getuid") and st.st_uid != os.getuid():
-        return False
+        return None
     if not isinstance(meta, dict) or meta.get("format") != _SIDECAR_FORMAT or meta.get("key") != key:
-        return False
-    if meta.get("size") != st.st_size:
-        return False
-    return meta.get("sha256") == _sha256_file(lib)
+        return None
+    if meta.get("size") != st.st_size or not isinstance(meta.get("sha256"), str):
+        return None
+    return meta
+
+
+def _load_verified(lib: Path, meta: dict, name: str) -> ca.Function | None:
+    """Load a private copy of ``lib`` whose bytes match the sidecar digest; None if they do not.
+
+    The bytes are read once, hashed, written to a fresh file and that file is loaded (then
+    unlinked): what is verified is exactly what runs, even if ``lib`` changes meanwhile, and
+    an in-place overwrite of ``lib`` later cannot corrupt the loaded code.
+    """
+    try:
+        data = lib.read_bytes()
+    except OSError:
+        return None
+    if len(data) != meta["size"] or hashlib.sha256(data).hexdigest() != meta["sha256"]:
+        return None
+    last: OSError | None = None
+    for where in (lib.parent, Path(tempfile.gettempdir())):
+        try:
+            fd, tmp = tempfile.mkstemp(dir=where, prefix=f".{lib.stem}.load-", suffix=".so")
+        except OSError as exc:  # a read-only cache: copy to the temporary directory instead
+            last = exc
+            continue
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.chmod(tmp, 0o500)
+            return ca.external(name, tmp)
+        finally:
+            Path(tmp).unlink(missing_ok=True)  # the loaded image stays mapped; nobody can reach it by name
+    raise OSError(last.errno if last else 0, f"no folder to load {lib.name} from: {last}")
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -254,21 +287,26 @@ def compile_function(
     lib = directory / f"{fun.name()}_{key[:20]}.so"
     sidecar = directory / f"{fun.name()}_{key[:20]}.json"
     for attempt in range(2):
-        if not _verified(lib, sidecar, key):
-            if not writable:
-                msg = f"compile cache {str(directory)!r} is read-only and has no verified {lib.name}"
-                raise _refuse(CacheError(msg))
+        meta = _sidecar_ok(lib, sidecar, key)
+        fn = None
+        if meta is not None:
             try:
-                _build(source, fun.name(), compiler, flags, lib, sidecar, key)
-            except OSError as exc:  # no space, read-only file system, …
-                raise _refuse(
-                    CacheError(f"cannot write the compile cache {str(directory)!r}: {exc.strerror or exc}")
-                ) from None
+                fn = _load_verified(lib, meta, fun.name())
+            except RuntimeError as exc:  # verified but unloadable (e.g. built for another CPU): rebuild once
+                if attempt == 1 or not writable:
+                    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "load failed"
+                    raise CompilerUnavailableError(f"cannot load the compiled {lib.name}: {reason}") from None
+            except OSError as exc:
+                raise _refuse(CacheError(f"cannot load from the compile cache {str(directory)!r}: {exc}")) from None
+        if fn is not None:
+            return fn
+        if not writable:
+            msg = f"compile cache {str(directory)!r} is read-only and has no verified {lib.name}"
+            raise _refuse(CacheError(msg))
         try:
-            return ca.external(fun.name(), str(lib))
-        except RuntimeError as exc:
-            sidecar.unlink(missing_ok=True)  # verified but unloadable: rebuild once
-            if attempt == 1 or not writable:
-                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "load failed"
-                raise CompilerUnavailableError(f"cannot load the compiled {lib.name}: {reason}") from None
+            _build(source, fun.name(), compiler, flags, lib, sidecar, key)
+        except OSError as exc:  # no space, read-only file system, …
+            raise _refuse(
+                CacheError(f"cannot write the compile cache {str(directory)!r}: {exc.strerror or exc}")
+            ) from None
     raise AssertionError("unreachable")
