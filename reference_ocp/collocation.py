@@ -2,7 +2,11 @@
 
 The NLP is built from ONE interval Function — collocation equations and
 quadrature of the running cost on one mesh interval — ``map``ped over the
-mesh, expanded to SX and solved by IPOPT with the exact Hessian. The initial
+mesh and solved by IPOPT with the exact Hessian. By default (``expand=
+"compiled"``) IPOPT's callbacks (gradient, constraint Jacobian, Hessian of the
+Lagrangian) are assembled from the interval's derivatives compiled to C
+(:mod:`reference_ocp.interval_nlp`); the other modes let CasADi differentiate
+the mapped NLP, expanded to SX as a whole or per interval. The initial
 state x0, the initial time t0 and optional parameters p are NLP parameters,
 so one solver object serves every solve and each solve can warm-start from
 the previous primal-dual solution.
@@ -30,6 +34,7 @@ import numpy as np
 from symheli._validation import vector as _vector
 from symheli.errors import ParameterError, ShapeError
 
+from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
 from .scheme import CollocationScheme
@@ -133,8 +138,8 @@ class CollocationOCP:
             np.any(np.isfinite(self._x_bounds)) or np.any(np.isfinite(self._u_bounds))
         )
         self.interval = self._interval_function()
-        self._build_nlp()
         self._warm_solver: ca.Function | None = None
+        self._build_nlp()
         self._last: CollocationResult | None = None
         self._derived: dict[str, CollocationOCP] = {}
         self.build_time = time.perf_counter() - t_start
@@ -171,6 +176,34 @@ class CollocationOCP:
 
     def _build_nlp(self) -> None:
         n, m, N, d, s = self.n, self.m, self.intervals, self.options.degree, self.scheme
+        self._nw = n * N + n * s.interior * N + m * d * N
+        self._ng = n * d * N + (n * N if s.name == "legendre" else 0)
+        self._sizes = (n * N, n * s.interior * N, m * d * N)
+        xlb, xub = self._x_bounds
+        ulb, uub = self._u_bounds
+        nx_nodes = N + s.interior * N
+        self._lbx = np.concatenate([np.tile(xlb, nx_nodes), np.tile(ulb, d * N)])
+        self._ubx = np.concatenate([np.tile(xub, nx_nodes), np.tile(uub, d * N)])
+        self._callbacks: dict[str, ca.Function] = {}
+        self._lag_p: ca.Function | None = None
+        self.pieces: IntervalPieces | None = None
+        if self.options.expand == "compiled":
+            self.pieces = interval_pieces(self.interval, n, compile=True)
+            asm = assemble_nlp(
+                self.pieces, n=n, m=m, degree=d, interior=s.interior, n_cont=n if s.name == "legendre" else 0,
+                npar=self.np, mesh=self.mesh, terminal_cost=self.terminal_cost, name=self.name,
+            )
+            self._nlp, self._callbacks, self._lag_p = asm.nlp, asm.callbacks, asm.lagrangian_p_gradient
+        else:
+            self._nlp = self._mapped_nlp()
+        self.solver = self._make_solver(warm=False)
+        # with compiled pieces a second solver costs ~10 ms: build it now, so that warm
+        # re-solves (which start IPOPT from the given multipliers) never pay for it
+        self._warm_solver = self._make_solver(warm=True) if self._callbacks else None
+
+    def _mapped_nlp(self) -> dict:
+        """The NLP as a ``map`` of the interval Function (CasADi derives the callbacks)."""
+        n, m, N, d, s = self.n, self.m, self.intervals, self.options.degree, self.scheme
         Xm = ca.MX.sym("X", n, N)
         Xi = ca.MX.sym("Xi", n, s.interior * N)
         U = ca.MX.sym("U", m, d * N)
@@ -189,15 +222,7 @@ class CollocationOCP:
             J = J + (Jt[0] if isinstance(Jt, (list, tuple)) else Jt)
         w = ca.vertcat(ca.vec(Xm), ca.vec(Xi), ca.vec(U))
         g = ca.vertcat(ca.vec(defect), ca.vec(cont))
-        self._nlp = {"x": w, "p": ca.vertcat(x0, t0, p), "f": J, "g": g}
-        self._nw, self._ng = w.numel(), g.numel()
-        self._sizes = (n * N, n * s.interior * N, m * d * N)
-        xlb, xub = self._x_bounds
-        ulb, uub = self._u_bounds
-        nx_nodes = N + s.interior * N
-        self._lbx = np.concatenate([np.tile(xlb, nx_nodes), np.tile(ulb, d * N)])
-        self._ubx = np.concatenate([np.tile(xub, nx_nodes), np.tile(uub, d * N)])
-        self.solver = self._make_solver(warm=False)
+        return {"x": w, "p": ca.vertcat(x0, t0, p), "f": J, "g": g}
 
     def _make_solver(self, *, warm: bool) -> ca.Function:
         ipopt = self.options.ipopt_options
@@ -217,6 +242,12 @@ class CollocationOCP:
             "error_on_fail": False,
             "ipopt": ipopt,
         }
+        if self._callbacks:
+            # compiled interval pieces: IPOPT's callbacks are given, nothing is differentiated here;
+            # the parameter multipliers are computed after the solve (_lagrangian_p_gradient)
+            opts.update(self._callbacks)
+            opts["calc_lam_p"] = False
+            opts["calc_lam_x"] = False
         return ca.nlpsol(f"{self.name}_{'warm' if warm else 'nlp'}", "ipopt", self._nlp, opts)
 
     # ------------------------------------------------------------------ solve
@@ -305,7 +336,7 @@ class CollocationOCP:
         solver = self.solver
         if dual is not None:
             args["lam_x0"], args["lam_g0"] = dual
-            if self._bounded:
+            if self._bounded or self._callbacks:
                 if self._warm_solver is None:
                     self._warm_solver = self._make_solver(warm=True)
                 solver = self._warm_solver
@@ -317,7 +348,8 @@ class CollocationOCP:
             iters = int(stats.get("iter_count", -1))
             w = np.array(sol["x"]).ravel()
             lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
-            lam_p = np.array(sol["lam_p"]).ravel()
+            lam_p = (np.array(sol["lam_p"]).ravel() if self._lag_p is None
+                     else -np.array(self._lag_p(w, args["p"], 1.0, lam_g)).ravel())
             value = float(sol["f"])
             error = ""
         except RuntimeError as exc:  # evaluation errors inside CasADi/IPOPT: a failed result
@@ -406,8 +438,9 @@ class CollocationOCP:
 
     def _like(self, mesh: np.ndarray, suffix: str) -> CollocationOCP:
         # The auxiliary problems of the error estimates are solved once each, from this
-        # problem's solution: their build time dominates, so expand only the interval
-        # Function (10-20x cheaper to build than a fully expanded NLP; same arithmetic).
+        # problem's solution: their build time dominates, so a fully expanded NLP ("nlp")
+        # is replaced by the interval expansion (10-20x cheaper to build; same arithmetic).
+        # "compiled" keeps its mode: the new mesh reuses the compiled interval pieces.
         opts = self.options.replace(expand="interval") if self.options.expand == "nlp" else self.options
         return CollocationOCP(
             self.F, self.L, self.n, self.m, opts, self.terminal_cost,

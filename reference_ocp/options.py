@@ -25,7 +25,7 @@ __all__ = ["EXPAND_MODES", "SCHEMES", "CollocationOptions", "graded_mesh"]
 SCHEMES: tuple[str, ...] = ("radau", "legendre")
 
 #: How much of the NLP is expanded from MX to SX (see :class:`CollocationOptions`).
-EXPAND_MODES: tuple[str, ...] = ("nlp", "interval", "none")
+EXPAND_MODES: tuple[str, ...] = ("compiled", "nlp", "interval", "none")
 
 _MAX_DEGREE = 9
 # IPOPT options that have a dedicated field; passing them through ``ipopt`` would
@@ -69,15 +69,22 @@ class CollocationOptions:
     warm_start : bool
         Start each solve after the first from the previous solution of the
         same problem (primal and dual), unless the call says otherwise.
-    expand : {'nlp', 'interval', 'none'}
-        ``'nlp'`` (default): expand the whole mapped NLP to SX before IPOPT
-        derives the Jacobian and Hessian — fastest per iteration, but the
-        build time grows like N·n² and more (measured: 8 states, 160
-        intervals, degree 5: 3.2 s build, 0.14 s solve). ``'interval'``:
-        expand only the interval Function and keep the ``map`` in MX — builds
-        ~10× faster, each iteration ~2–3× slower (same problem: 0.26 s build,
-        0.36 s solve). ``'none'``: pure MX (for F, L that cannot be expanded,
-        e.g. external or compiled Functions).
+    expand : {'compiled', 'nlp', 'interval', 'none'}
+        How IPOPT's callbacks are made. ``'compiled'`` (default): the interval
+        Function is expanded to SX, its constraint Jacobian, cost gradient and
+        Hessian of the interval Lagrangian are compiled to C once (cached on
+        disk by content digest) and ``map``ped over the mesh
+        (:mod:`reference_ocp.interval_nlp`); builds in ~0.1 s with a warm cache
+        and runs the fastest iterations (measured on the helicopter problem,
+        N = 100, degree 3: build 0.1–0.2 s, warm re-solve ~2× faster than
+        ``'nlp'``; see docs/benchmarks.md). Falls back to the same pieces run
+        in CasADi's SX virtual machine if no C compiler works. ``'nlp'``:
+        expand the whole mapped NLP to SX before CasADi derives the Jacobian
+        and Hessian — the build grows like N·n² and more (same problem: 5 s).
+        ``'interval'``: expand only the interval Function and keep the ``map``
+        in MX — cheap build, each iteration ~2–3× slower than ``'nlp'``.
+        ``'none'``: pure MX (for F, L that cannot be expanded, e.g. external
+        or compiled Functions).
     ipopt : mapping
         Further IPOPT options passed verbatim, e.g. ``{"linear_solver": "ma57"}``.
         Options with a dedicated field (``tol``, ``max_iter``,
@@ -101,7 +108,7 @@ class CollocationOptions:
     max_iter: int = 3000
     print_level: int = 0
     warm_start: bool = True
-    expand: str = "nlp"
+    expand: str = "compiled"
     ipopt: Any = field(default=())
 
     def __post_init__(self) -> None:
