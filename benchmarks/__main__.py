@@ -117,8 +117,10 @@ def _md_rockit(r: dict) -> list[str]:
              "| solver | value | build | cold solve (IPOPT) | cold build+solve | warm re-solve "
              "| iterations cold/warm |",
              "|---|---|---|---|---|---|---|"]
-    for name in ("ours", "ours_interval", "rockit_matched", "rockit_native"):
+    for name in ("ours", "ours_nlp", "ours_interval", "rockit_matched", "rockit_native"):
         e = r.get(name, {})
+        if not e:
+            continue
         if "unavailable" in e:
             lines.append(f"| {name} | unavailable: {e['unavailable']} | | | | | |")
             continue
@@ -126,33 +128,154 @@ def _md_rockit(r: dict) -> list[str]:
         lines.append(f"| {name} | {e['value']:.12g} | {_mmm(s['build_s'])} | {_mmm(s['cold_solve_s'])} | "
                      f"{_mmm(s['cold_total_s'])} | {_mmm(s['warm_solve_s'], 1e3, ' ms')} | "
                      f"{r0['cold_iterations']}/{r0['warm_iterations']} |")
-    for name in ("ours", "ours_interval"):
+    for name in ("ours", "ours_nlp", "ours_interval"):
         o = r.get(name, {})
         if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
             lines.append(
-                f"| {name}, default cold start (feedforward-rollout guess) | | | "
+                f"| {name}, default cold start (feedforward-rollout guess) | "
+                f"{o['runs'][0]['value_feedforward_guess']:.12g} | | "
                 f"{_mmm(o['stats']['cold_feedforward_guess_s'])} | "
                 f"{_mmm(o['stats']['cold_feedforward_guess_total_s'])} "
                 f"| | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
             )
-    lines.append("")
-    for name, c in r.get("comparison", {}).items():
-        lines.append(
-            f"- **{name}** vs ours: relative value difference {c['relative_difference']:.3g}"
-            + (f" (agree to 1e-6: {c['agree_1e-6']})" if "agree_1e-6" in c else "")
-            + "; same-run ratios rockit/ours: cold build+solve "
-            f"{_mmm(c['cold_total_ratio_rockit_over_ours'], unit='×')},"
-            f" build {_mmm(c['build_ratio_rockit_over_ours'], unit='×')},"
-            f" cold IPOPT {_mmm(c['cold_solve_ratio_rockit_over_ours'], unit='×')},"
-            f" warm {_mmm(c['warm_solve_ratio_rockit_over_ours'], unit='×')}"
-            + (f"; cold build+solve vs ours with its default guess "
-               f"{_mmm(c['cold_total_ratio_rockit_over_ours_default_guess'], unit='×')}"
-               if "cold_total_ratio_rockit_over_ours_default_guess" in c else "")
-            + (f"; vs ours_interval with its default guess "
-               f"{_mmm(c['cold_total_ratio_rockit_over_ours_interval_default_guess'], unit='×')}"
-               if "cold_total_ratio_rockit_over_ours_interval_default_guess" in c else "")
-            + ".")
+    cc = r.get("ours_cold_cache")
+    if cc:
+        lines += ["", f"- **ours, first build with an empty compile cache** (generate + compile the interval pieces, "
+                  f"gcc {cc['flags']}, in parallel): {cc['build_cold_cache_s']:.3g} s"
+                  f"{'' if cc['compiled'] else ' (no C compiler: SX pieces)'}; every later build (any mesh of "
+                  "the same problem, any process) loads them from the cache."]
+    o = r.get("ours", {})
+    if "runs" in o and "sample_ratio" in o["stats"]:
+        s = o["stats"]
+        lines += ["", "**Report sample** (ours): a warm solve plus both error estimates (doubled horizon, "
+                  "bisected mesh), as `HelicopterOCP.solve(..., estimate_error=True)` in a report.", "",
+                  "| what | wall: median [min, max] |", "|---|---|",
+                  f"| first sample with estimates (builds the two auxiliary problems) | {_mmm(s['sample_first_s'])} |",
+                  f"| plain warm solve (`HelicopterOCP.solve`) | {_mmm(s['sample_plain_s'], 1e3, ' ms')} |",
+                  f"| sample with both estimates | {_mmm(s['sample_with_estimates_s'], 1e3, ' ms')} |",
+                  f"| ratio (with estimates / plain) | {_mmm(s['sample_ratio'], unit='×')} |",
+                  "", f"Estimates of that sample: mesh error {o['runs'][0]['sample_mesh_error']:.3g}, "
+                  f"horizon error {o['runs'][0]['sample_horizon_error']:.3g}."]
+    cmp = r.get("comparison", {})
+    if cmp:
+        lines += ["", "Same-run ratios rockit / ours (ours = the default, compiled), median [min, max]:", "",
+                  "| peer | value difference (relative) | cold build+solve, same guess | cold build+solve vs our "
+                  "default guess | build | cold IPOPT | warm re-solve |", "|---|---|---|---|---|---|---|"]
+        for name, c in cmp.items():
+            lines.append(
+                f"| {name} | {c['relative_difference']:.3g} (default guess: "
+                f"{c.get('relative_difference_default_guess', float('nan')):.3g}) | "
+                f"{_mmm(c['cold_total_ratio_rockit_over_ours'], unit='×')} | "
+                f"{_mmm(c['cold_total_ratio_rockit_over_ours_default_guess'], unit='×')} | "
+                f"{_mmm(c['build_ratio_rockit_over_ours'], unit='×')} | "
+                f"{_mmm(c['cold_solve_ratio_rockit_over_ours'], unit='×')} | "
+                f"{_mmm(c['warm_solve_ratio_rockit_over_ours'], unit='×')} |")
     return lines
+
+
+def _md_simulation(r: dict) -> list[str]:
+    sc = r["scenario"]
+    lines = [f"Scenario `{sc['name']}`, {sc['duration_s']:g} s of flight at dt = {sc['dt_s']:g} s "
+             f"({sc['steps']} steps, state size {sc['state_size']}, {sc['critic_weights']} critic weights); "
+             f"real-time factor (RTF) = simulated time / wall time, target {r.get('target_rtf', float('nan')):g}.",
+             "", "| backend | what | wall: median [min, max] | RTF (median) |", "|---|---|---|---|"]
+    for backend in ("compiled", "vm"):
+        for what, e in r.get(backend, {}).items():
+            if isinstance(e, dict) and "median_s" in e:
+                lines.append(f"| {backend} | {what} | {e['median_s']:.4g} s [{e['min_s']:.4g}, {e['max_s']:.4g}] | "
+                             f"{e.get('rtf', float('nan')):.4g} |")
+    for what, e in r.get("python", {}).items():
+        note = " (extrapolated)" if e.get("extrapolated") else ""
+        lines.append(f"| Python step loop | {what}{note} | {e['full_run_s']:.4g} s | {e['rtf']:.4g} |")
+    prof = r.get("profile", {})
+    if prof.get("loop_variants"):
+        lines += ["", f"Compiler flags of the compiled loop (closed_loop_rhs {prof.get('rhs_instructions')} "
+                  f"SX instructions, RK4 step {prof.get('step_instructions')}):", "",
+                  "| flags | wall: median [min, max] | µs / step | RTF | compile [s] |", "|---|---|---|---|---|"]
+        for flags, e in prof["loop_variants"].items():
+            lines.append(f"| `{flags}` | {e['median_s']:.4g} s [{e['min_s']:.4g}, {e['max_s']:.4g}] | "
+                         f"{e.get('us_per_step', float('nan')):.3g} | {e.get('rtf', float('nan')):.4g} | "
+                         f"{e.get('compile_s', float('nan')):.3g} |")
+    return lines
+
+
+def _md_table(r: dict) -> list[str]:
+    """Any result dict as a two-column table of its numbers and short strings (nested keys joined by '.')."""
+    rows: list[tuple[str, str]] = []
+
+    def walk(x: object, key: str) -> None:
+        if isinstance(x, dict):
+            for k, v in x.items():
+                if k not in ("machine", "_wall_s", "traceback"):
+                    walk(v, f"{key}.{k}" if key else str(k))
+        elif isinstance(x, list):
+            if all(isinstance(v, dict) for v in x):
+                for i, v in enumerate(x):
+                    walk(v, f"{key}[{i}]")
+            else:
+                rows.append((key, ", ".join(_f(v) for v in x[:12]) + (" …" if len(x) > 12 else "")))
+        elif isinstance(x, (int, float, bool)) or (isinstance(x, str) and len(x) < 200):
+            rows.append((key, _f(x)))
+
+    walk(r, "")
+    return ["| quantity | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows[:300]]
+
+
+def _summary(out: dict) -> list[str]:
+    """One table of the headline figures: ours, the peer measured in the same run, the ratio."""
+    rows: list[str] = []
+    b = out["benchmarks"]
+    oc = b.get("ocp_rockit", {})
+    o, rk = oc.get("ours", {}), oc.get("rockit_matched", {})
+    cmp = oc.get("comparison", {}).get("rockit_matched", {})
+    if "stats" in o:
+        s = o["stats"]
+        peer = "stats" in rk
+        rs = rk.get("stats", {})
+
+        def row(what: str, ours: str, peer_txt: str, ratio: str, target: str) -> None:
+            rows.append(f"| {what} | {ours} | {peer_txt} | {ratio} | {target} |")
+
+        row(f"OCP build, warm compile cache (N = {oc['intervals']}, Radau {oc['degree']})", _mmm(s["build_s"]),
+            f"rockit build {_mmm(rs['build_s'])}" if peer else "–",
+            _mmm(cmp["build_ratio_rockit_over_ours"], unit="×") if cmp else "–", "≤ 1 s")
+        if "ours_cold_cache" in oc:
+            row("OCP first build, empty compile cache", f"{oc['ours_cold_cache']['build_cold_cache_s']:.3g} s",
+                "–", "–", "reported")
+        row("OCP cold build + solve, our default guess", _mmm(s["cold_feedforward_guess_total_s"]),
+            f"rockit (same transcription, its default guess) {_mmm(rs['cold_total_s'])}" if peer else "–",
+            _mmm(cmp["cold_total_ratio_rockit_over_ours_default_guess"], unit="×") if cmp else "–", "≥ 10×")
+        if cmp:
+            rel = max(cmp["relative_difference"], cmp.get("relative_difference_default_guess", 0.0))
+            row("same optimum (relative value difference, ours vs rockit)", f"{rel:.2g}", "", "", "≤ 1e-9")
+        row("OCP warm re-solve from a state 1 cm away", _mmm(s["warm_solve_s"], 1e3, " ms"),
+            f"rockit {_mmm(rs['warm_solve_s'], 1e3, ' ms')}" if peer else "–",
+            _mmm(cmp["warm_solve_ratio_rockit_over_ours"], unit="×") if cmp else "–", "≤ 30 ms and ≥ 5×")
+        if "sample_ratio" in s:
+            row("report sample with both error estimates", _mmm(s["sample_with_estimates_s"], 1e3, " ms"),
+                f"plain warm solve {_mmm(s['sample_plain_s'], 1e3, ' ms')}", _mmm(s["sample_ratio"], unit="×"),
+                "≤ 3× one solve")
+    h = b.get("scaling", {}).get("ocp_helicopter", {})
+    for k, f in h.get("fits", {}).items():
+        Ns = [r["intervals"] for r in h["rows"]]
+        rows.append(f"| OCP scaling, helicopter {k}, N = {min(Ns)}…{max(Ns)} | build ∝ N^{f['build_exponent']:.2f}, "
+                    f"cold solve ∝ N^{f['solve_exponent']:.2f}, warm ∝ N^{f.get('warm_exponent', float('nan')):.2f}"
+                    " | | | ∝ N^≤1.1 |")
+    sim = b.get("simulation", {})
+    if "compiled" in sim and "vm" in sim:
+        c, v = sim["compiled"]["loop"], sim["vm"]["loop"]
+        rows.append(f"| closed-loop flight, {sim['scenario']['duration_s']:g} s, compiled loop | "
+                    f"{c['median_s']:.3g} s (RTF {c['rtf']:.3g}) | VM {v['median_s']:.3g} s | "
+                    f"{v['median_s'] / c['median_s']:.3g}× | RTF ≥ {sim.get('target_rtf', 300):g} |")
+    cr = b.get("critic", {}).get("backends", {})
+    if "median_s" in cr.get("compiled", {}) and "median_s" in cr.get("vm", {}):
+        rows.append(f"| `Sola.learn`, {b['critic'].get('steps', '?')} RK4 steps, compiled | "
+                    f"{cr['compiled']['median_s']:.3g} s | VM {cr['vm']['median_s']:.3g} s | "
+                    f"{cr['vm']['median_s'] / cr['compiled']['median_s']:.3g}× | |")
+    if not rows:
+        return []
+    return ["## Summary", "", "| headline | ours | peer, same run | ratio peer / ours | target |",
+            "|---|---|---|---|---|", *rows, ""]
 
 
 def _md_loop(r: dict) -> list[str]:
@@ -176,16 +299,18 @@ def _md_loop(r: dict) -> list[str]:
 def _md_scaling(r: dict) -> list[str]:
     h = r["ocp_helicopter"]
     lines = [f"**OCP, {h['problem']}** (figure `bench_ocp_scaling.png`)", "",
-             "| degree | N | variables | build [s] | cold solve [s] | IPOPT iterations | ms / iteration |",
-             "|---|---|---|---|---|---|---|"]
+             "| degree | N | variables | build [s] | cold solve [s] | IPOPT iterations | ms / iteration "
+             "| warm re-solve [ms] |", "|---|---|---|---|---|---|---|---|"]
     for row in h["rows"]:
+        warm = f"{1e3 * row['warm_s']:.3g}" if "warm_s" in row else "–"
         lines.append(f"| {row['degree']} | {row['intervals']} | {row['variables']} | {row['build_s']:.3g} | "
-                     f"{row['solve_s']:.3g} | {row['iterations']} | {1e3 * row['s_per_iteration']:.3g} |")
+                     f"{row['solve_s']:.3g} | {row['iterations']} | {1e3 * row['s_per_iteration']:.3g} | {warm} |")
     lines.append("")
     for k, f in h["fits"].items():
         lines.append(f"- {k}: build ∝ N^{f['build_exponent']:.2f}, solve ∝ N^{f['solve_exponent']:.2f} = "
                      f"iterations ∝ N^{f['iterations_exponent']:.2f} × time per iteration ∝ "
-                     f"N^{f['per_iteration_exponent']:.2f}")
+                     f"N^{f['per_iteration_exponent']:.2f}"
+                     + (f"; warm re-solve ∝ N^{f['warm_exponent']:.2f}" if "warm_exponent" in f else ""))
     p = r.get("ocp_pendulum", {})
     lines += ["", "**OCP, pendulum chain** (`bench_ocp_scaling.run`)", ""]
     if "rows" in p:
@@ -216,7 +341,8 @@ def _md_scaling(r: dict) -> list[str]:
     return lines
 
 
-_RENDER = {"critic": _md_critic, "ocp_rockit": _md_rockit, "loop": _md_loop, "scaling": _md_scaling}
+_RENDER = {"critic": _md_critic, "ocp_rockit": _md_rockit, "loop": _md_loop, "scaling": _md_scaling,
+           "simulation": _md_simulation}
 
 
 def render_markdown(out: dict) -> str:
@@ -227,6 +353,10 @@ def render_markdown(out: dict) -> str:
              f"**Machine:** {machine_line(m)}; {m['platform']}; scipy {m['scipy']}; rockit {m['rockit']}.", "",
              "Timings are wall-clock medians with [min, max] over the repeats; ratios are per run "
              "(both sides measured in the same run), then summarised the same way. Benchmarks are not tests.", ""]
+    try:
+        lines += _summary(out)
+    except (KeyError, TypeError, ValueError) as exc:  # a benchmark changed its dict: the sections still render
+        lines += [f"(summary table unavailable: {exc!r})", ""]
     for name, r in out["benchmarks"].items():
         lines += [f"## {name}", ""]
         if "skipped" in r:
@@ -235,12 +365,11 @@ def render_markdown(out: dict) -> str:
         if "error" in r:
             lines += [f"Failed: `{r['error']}`", ""]
             continue
-        fn = _RENDER.get(name)
+        fn = _RENDER.get(name, _md_table)
         try:
-            lines += fn(r) if fn else ["```json", json.dumps({k: v for k, v in r.items() if k != "machine"},
-                                                              indent=1, default=str)[:6000], "```"]
-        except (KeyError, TypeError) as exc:  # a sibling changed its dict: show it raw
-            lines += [f"(could not tabulate: {exc!r})", "```json", json.dumps(r, indent=1, default=str)[:6000], "```"]
+            lines += fn(r)
+        except (KeyError, TypeError, ValueError) as exc:  # a sibling changed its dict: a plain table of it
+            lines += [f"(could not tabulate as designed: {exc!r})", "", *_md_table(r)]
         lines += ["", f"_wall time of this benchmark: {r['_wall_s']:.1f} s_", ""]
     return "\n".join(lines) + "\n"
 

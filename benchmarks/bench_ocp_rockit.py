@@ -4,8 +4,18 @@ Problem: cost (11) on the closed loop of the ``helix`` scenario (14 states
 xa = (x, ζ, ζ̇), 4 inputs u_e, time-varying), horizon T = 20 s, N = 100 uniform
 intervals (``grading=1`` on ours), Radau IIA degree 3, IPOPT tol 1e-10, from
 the scenario's initial state. Both transcriptions get the *same* CasADi
-Functions F = ``tracking_rhs`` and L = ``tracking_cost``, IPOPT with
-``expand=True`` (SX) and MUMPS.
+Functions F = ``tracking_rhs`` and L = ``tracking_cost``, IPOPT with MUMPS and
+the same IPOPT options (:data:`DEFAULT_HELICOPTER_OPTIONS`); rockit with
+``expand=True`` (the whole NLP in SX, CasADi's derivatives).
+
+Ours, three ways (``expand``): ``ours`` the default ``"compiled"`` (IPOPT's
+callbacks assembled from the interval's derivatives compiled to C, cached on
+disk; each build starts with an empty in-process table, as a new process
+would, so "build" is the build with a warm *disk* cache; the first build with
+an empty cache is ``ours_cold_cache``); ``ours_nlp`` the whole mapped NLP
+expanded to SX (the previous default); ``ours_interval`` only the interval
+expanded. ``ours`` also times a *report sample*: a warm solve plus both error
+estimates (doubled horizon, bisected mesh), against a plain warm solve.
 
 Control parametrisation. Ours has one control value per collocation point
 (u is a degree-2 polynomial on each interval); rockit's DirectCollocation
@@ -25,7 +35,8 @@ holds u constant over each control interval. Two rockit problems are solved:
 Timings: *cold* = build (Function → NLP → IPOPT solver) + first solve from
 x ≡ x0, u ≡ 0 (rockit: x ≡ x0 as initial guess); *warm* = re-solve from a
 nearby state (position +1 cm) starting at the previous solution, primal and
-dual (rockit: ``opti.set_initial`` of x, lam_g).
+dual (rockit: ``opti.set_initial`` of x, lam_g). Both warm figures are the
+wall time of the solver call (rockit: IPOPT's ``t_wall_total``).
 
 Run ``python -m benchmarks.bench_ocp_rockit`` (``--quick``: N = 10, 1 repeat).
 """
@@ -34,13 +45,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import tempfile
 import time
 from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
 
+from reference_ocp import interval_nlp
 from reference_ocp.helicopter import DEFAULT_HELICOPTER_OPTIONS, HelicopterOCP
 from reference_ocp.scheme import CollocationScheme
 from symheli.closed_loop import ClosedLoop
@@ -58,10 +72,12 @@ def _stat(v: Sequence[float]) -> dict[str, float]:
     return {"median": float(statistics.median(v)), "min": float(min(v)), "max": float(max(v)), "n": len(v)}
 
 
-def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, expand: str = "nlp") -> dict:
+def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, expand: str = "compiled",
+          *, sample: bool = False) -> dict:
     opts = DEFAULT_HELICOPTER_OPTIONS.replace(
         degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL, expand=expand
     )
+    interval_nlp.clear_loaded_pieces()  # as in a new process: the compiled pieces come from the disk cache
     t0 = time.perf_counter()
     ocp = HelicopterOCP(closed_loop=cl, options=opts)
     build = time.perf_counter() - t0
@@ -74,7 +90,7 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
     cold_ff = ocp.solve(xa0, 0.0, warm_start=False)
     cold_ff_wall = time.perf_counter() - t1
     warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
-    return {
+    out = {
         "build_s": build,
         "cold_solve_s": cold.solve_time,
         "cold_total_s": build + cold.solve_time,
@@ -85,10 +101,49 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "warm_solve_s": warm.solve_time,
         "warm_iterations": warm.iterations,
         "value": cold.value,
+        "value_feedforward_guess": cold_ff.value,
         "value_nearby": warm.value,
         "success": bool(cold.success and warm.success),
         "variables": ocp.ocp.variables,
     }
+    if sample:
+        # a report sample: a warm solve from the previous sample plus both error estimates (doubled
+        # horizon, bisected mesh). The first such call also builds the two auxiliary problems.
+        t1 = time.perf_counter()
+        first = ocp.solve(xa0 + 2 * _NEARBY, 0.0, estimate_error=True)
+        out["sample_first_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        ocp.solve(xa0 + 3 * _NEARBY, 0.0)
+        out["sample_plain_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        est = ocp.solve(xa0 + 4 * _NEARBY, 0.0, estimate_error=True)
+        out["sample_with_estimates_s"] = time.perf_counter() - t1
+        out["sample_ratio"] = out["sample_with_estimates_s"] / out["sample_plain_s"]
+        out["sample_mesh_error"] = float(est["mesh_error"].value) if est["mesh_error"] else float("nan")
+        out["sample_horizon_error"] = float(est["horizon_error"].value) if est["horizon_error"] else float("nan")
+        out["success"] = bool(out["success"] and first.success and est.success)
+    return out
+
+
+def _cold_cache_build(cl: ClosedLoop, N: int, degree: int, horizon: float) -> dict:
+    """First build with an empty compile cache (a fresh machine): generate + compile the pieces."""
+    opts = DEFAULT_HELICOPTER_OPTIONS.replace(degree=degree, intervals=N, horizon=horizon, grading=1.0, tol=_TOL)
+    old = os.environ.get("SYMHELI_CACHE")
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["SYMHELI_CACHE"] = tmp
+        interval_nlp.clear_loaded_pieces()
+        try:
+            t0 = time.perf_counter()
+            ocp = HelicopterOCP(closed_loop=cl, options=opts)
+            build = time.perf_counter() - t0
+            compiled = bool(ocp.ocp.pieces is not None and ocp.ocp.pieces.compiled)
+        finally:
+            if old is None:
+                os.environ.pop("SYMHELI_CACHE", None)
+            else:
+                os.environ["SYMHELI_CACHE"] = old
+            interval_nlp.clear_loaded_pieces()
+    return {"build_cold_cache_s": build, "compiled": compiled, "flags": " ".join(interval_nlp.COMPILE_FLAGS)}
 
 
 def _rockit(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, matched: bool) -> dict:
@@ -183,48 +238,51 @@ def bench_ocp_rockit(
         rockit_ok = ""
     except ImportError as exc:
         rockit_ok = f"rockit not installed ({exc}); pip install rockit-meco"
-    solvers = {"ours": None, "ours_interval": None, "rockit_matched": True, "rockit_native": False}
-    for name, matched in solvers.items():
+    # ours: the default (compiled interval pieces); ours_nlp / ours_interval: the other expansion
+    # modes, kept as the record of those levers (one run each: the fully expanded build is slow)
+    solvers = {"ours": "compiled", "ours_nlp": "nlp", "ours_interval": "interval",
+               "rockit_matched": True, "rockit_native": False}
+    out["ours_cold_cache"] = _cold_cache_build(cl, intervals, degree, horizon)
+    for name, how in solvers.items():
         if name.startswith("rockit") and rockit_ok:
             out[name] = {"unavailable": rockit_ok}
             continue
         runs = []
+        n_runs = repeats if name in ("ours", "rockit_matched") else 1
         try:
-            for _ in range(repeats if name != "rockit_native" else 1):
-                if name == "ours":
-                    runs.append(_ours(cl, xa0, intervals, degree, horizon))
-                elif name == "ours_interval":  # expand only the interval Function: cheap build
-                    runs.append(_ours(cl, xa0, intervals, degree, horizon, expand="interval"))
+            for _ in range(n_runs):
+                if name.startswith("ours"):
+                    runs.append(_ours(cl, xa0, intervals, degree, horizon, expand=how, sample=name == "ours"))
                 else:
-                    runs.append(_rockit(cl, xa0, intervals, degree, horizon, matched))
+                    runs.append(_rockit(cl, xa0, intervals, degree, horizon, how))
         except Exception as exc:  # rockit failure is data, not a crash of the runner
             out[name] = {"unavailable": f"{type(exc).__name__}: {exc}"}
             continue
-        keys = [k for k, v in runs[0].items() if k.endswith("_s")]
+        keys = [k for k, v in runs[0].items() if k.endswith("_s") or k == "sample_ratio"]
         out[name] = {"runs": runs, "stats": {k: _stat([r[k] for r in runs]) for k in keys},
                      "value": runs[0]["value"], "success": all(r["success"] for r in runs)}
     cmp: dict = {}
     o = out["ours"]
     for name in ("rockit_matched", "rockit_native"):
         r = out.get(name, {})
-        if "runs" not in r:
+        if "runs" not in r or "runs" not in o:
             continue
         rel = abs(r["value"] - o["value"]) / abs(o["value"])
-        c = {"value_ours": o["value"], "value_rockit": r["value"], "relative_difference": rel}
+        rel_ff = abs(r["value"] - o["runs"][0]["value_feedforward_guess"]) / abs(o["value"])
+        c = {"value_ours": o["value"], "value_rockit": r["value"], "relative_difference": rel,
+             "relative_difference_default_guess": rel_ff}
         n = min(len(r["runs"]), len(o["runs"]))
         for key in ("cold_total_s", "build_s", "cold_solve_s", "warm_solve_s"):
             ratios = [r["runs"][i][key] / o["runs"][i][key] for i in range(n)]  # same-run ratios
             c[f"{key[:-2]}_ratio_rockit_over_ours"] = _stat(ratios)
         ratios = [r["runs"][i]["cold_total_s"] / o["runs"][i]["cold_feedforward_guess_total_s"] for i in range(n)]
         c["cold_total_ratio_rockit_over_ours_default_guess"] = _stat(ratios)
-        oi = out.get("ours_interval", {})
-        if "runs" in oi:
-            m = min(n, len(oi["runs"]))
-            ratios = [r["runs"][i]["cold_total_s"] / oi["runs"][i]["cold_feedforward_guess_total_s"] for i in range(m)]
-            c["cold_total_ratio_rockit_over_ours_interval_default_guess"] = _stat(ratios)
         cmp[name] = c
     if "rockit_matched" in cmp:
         cmp["rockit_matched"]["agree_1e-6"] = cmp["rockit_matched"]["relative_difference"] < 1e-6
+        cmp["rockit_matched"]["agree_1e-9"] = bool(
+            max(cmp["rockit_matched"]["relative_difference"],
+                cmp["rockit_matched"]["relative_difference_default_guess"]) < 1e-9)
     out["comparison"] = cmp
     return out
 
@@ -238,7 +296,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     r = bench_ocp_rockit(intervals=10, repeats=1) if args.quick else bench_ocp_rockit(repeats=args.repeats)
     print(r["problem"])
-    for name in ("ours", "ours_interval", "rockit_matched", "rockit_native"):
+    print(f"ours, first build with an empty compile cache: {r['ours_cold_cache']['build_cold_cache_s']:.2f} s")
+    for name in ("ours", "ours_nlp", "ours_interval", "rockit_matched", "rockit_native"):
         e = r[name]
         if "unavailable" in e:
             print(f"{name:<15} unavailable: {e['unavailable']}")

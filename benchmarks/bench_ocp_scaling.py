@@ -47,7 +47,7 @@ def pendulum_chain(k: int = 7, m: int = 4) -> tuple[ca.Function, ca.Function, in
 def run(
     intervals: Sequence[int] = (50, 100, 200, 400),
     degrees: Sequence[int] = (3, 5),
-    expand: Sequence[str] = ("nlp", "interval"),
+    expand: Sequence[str] = ("compiled", "nlp", "interval"),
     repeats: int = 3,
     k: int = 7,
     horizon: float = 10.0,
@@ -109,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", help="write the results to this file")
     args = ap.parse_args(argv)
     if args.quick:
-        out = run(intervals=(10, 20), degrees=(3,), expand=("nlp", "interval"), repeats=1, k=2)
+        out = run(intervals=(10, 20), degrees=(3,), expand=("compiled", "nlp", "interval"), repeats=1, k=2)
     else:
         out = run(repeats=args.repeats)
     print(out["problem"])

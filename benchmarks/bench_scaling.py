@@ -4,9 +4,10 @@ Three studies, each with a fitted log–log exponent (time ∝ size^p):
 
 ``ocp_helicopter``
     The helicopter reference OCP (14 states, 4 inputs, T = 20 s, uniform mesh,
-    Radau degree 3; degree 5 is in ``ocp_pendulum``) for N = 50, 100, 200, 400:
-    build time, cold solve time, IPOPT iterations and time per iteration, so a
-    solve exponent ≠ 1 is split into (iterations × time per iteration).
+    Radau degree 3, the default options; degree 5 is in ``ocp_pendulum``) for
+    N = 50 … 800: build time (warm disk cache), cold solve time, IPOPT
+    iterations and time per iteration, so a solve exponent ≠ 1 is split into
+    (iterations × time per iteration), and the warm re-solve from 1 cm away.
 ``ocp_pendulum``
     :func:`benchmarks.bench_ocp_scaling.run` (pendulum chain, 14 states),
     collected as is when that script is present.
@@ -35,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from reference_ocp.helicopter import HelicopterOCP
-from reference_ocp.options import CollocationOptions
+from reference_ocp import interval_nlp
+from reference_ocp.helicopter import DEFAULT_HELICOPTER_OPTIONS, HelicopterOCP
 from symheli.closed_loop import ClosedLoop
 from symheli.compiled import compile_function
 from symheli.integrators import FixedStepSimulator, rk4_step
@@ -60,20 +61,24 @@ def ocp_helicopter(intervals: Sequence[int], degrees: Sequence[int], repeats: in
     rows = []
     for d in degrees:
         for N in intervals:
-            b, s, it = [], [], []
+            b, s, it, wm = [], [], [], []
             for _ in range(repeats):
-                opts = CollocationOptions(degree=d, intervals=N, horizon=20.0, grading=1.0, tol=1e-10)
+                interval_nlp.clear_loaded_pieces()  # each build as in a new process (warm disk cache)
+                opts = DEFAULT_HELICOPTER_OPTIONS.replace(degree=d, intervals=N, horizon=20.0, grading=1.0)
                 ocp = HelicopterOCP(closed_loop=cl, options=opts)
                 res = ocp.solve(xa0, 0.0, warm_start=False)
+                warm = ocp.solve(xa0 + np.r_[0.01, np.zeros(13)], 0.0)
                 b.append(ocp.build_time)
                 s.append(res.solve_time)
                 it.append(res.iterations)
+                wm.append(warm.solve_time)
             rows.append({"degree": d, "intervals": N, "variables": ocp.ocp.variables,
                          "build_s": statistics.median(b), "build_min_s": min(b), "build_max_s": max(b),
                          "solve_s": statistics.median(s), "solve_min_s": min(s), "solve_max_s": max(s),
                          "iterations": int(statistics.median(it)),
                          "s_per_iteration": statistics.median(s) / max(1, int(statistics.median(it))),
-                         "value": float(res.value), "success": bool(res.success)})
+                         "warm_s": statistics.median(wm), "warm_iterations": int(warm.iterations),
+                         "value": float(res.value), "success": bool(res.success and warm.success)})
     fits = {}
     for d in degrees:
         sel = [r for r in rows if r["degree"] == d]
@@ -83,8 +88,10 @@ def ocp_helicopter(intervals: Sequence[int], degrees: Sequence[int], repeats: in
             "solve_exponent": fit_exponent(N, [r["solve_s"] for r in sel]),
             "iterations_exponent": fit_exponent(N, [r["iterations"] for r in sel]),
             "per_iteration_exponent": fit_exponent(N, [r["s_per_iteration"] for r in sel]),
+            "warm_exponent": fit_exponent(N, [r["warm_s"] for r in sel]),
         }
-    return {"problem": "helicopter closed loop (helix), 14 states, 4 inputs, T=20 s, uniform, IPOPT tol 1e-10",
+    return {"problem": "helicopter closed loop (helix), 14 states, 4 inputs, T=20 s, uniform, "
+                       "DEFAULT_HELICOPTER_OPTIONS (compiled interval pieces, IPOPT tol 1e-10)",
             "rows": rows, "fits": fits}
 
 
@@ -94,8 +101,8 @@ def ocp_pendulum(quick: bool) -> dict:
     except ImportError as exc:
         return {"skipped": f"benchmarks/bench_ocp_scaling.py not importable: {exc}"}
     if quick:
-        return mod.run(intervals=(10, 20), degrees=(3,), expand=("nlp",), repeats=1, k=2)
-    return mod.run(intervals=(50, 100, 200, 400), degrees=(3, 5), expand=("nlp",), repeats=1)
+        return mod.run(intervals=(10, 20), degrees=(3,), expand=("compiled",), repeats=1, k=2)
+    return mod.run(intervals=(50, 100, 200, 400), degrees=(3, 5), expand=("compiled", "nlp"), repeats=1)
 
 
 def simulation(durations: Sequence[float], repeats: int) -> dict:
@@ -149,7 +156,7 @@ def bench_scaling(quick: bool = False, repeats: int = 3) -> dict:
                 "simulation": simulation((0.1, 0.2), 1),
                 "codegen": codegen((("quadratic", False), ("quadratic", True)), 1)}
     return {"machine": machine(),
-            "ocp_helicopter": ocp_helicopter((50, 100, 200, 400), (3,)),
+            "ocp_helicopter": ocp_helicopter((50, 100, 200, 400, 800), (3,), repeats=min(repeats, 2)),
             "ocp_pendulum": ocp_pendulum(False),
             "simulation": simulation((5.0, 10.0, 20.0, 40.0, 80.0), repeats),
             "codegen": codegen((("quadratic", False), ("quadratic", True), ("paper", True)), min(repeats, 2))}

@@ -43,7 +43,7 @@ import scipy.sparse as sps
 
 from symheli.compiled import CompilerUnavailableError, compile_function
 
-__all__ = ["AssembledNLP", "IntervalPieces", "assemble_nlp", "interval_pieces"]
+__all__ = ["AssembledNLP", "IntervalPieces", "assemble_nlp", "clear_loaded_pieces", "interval_pieces"]
 
 #: Optimisation level of the compiled pieces. -O1 is the measured compromise on the
 #: helicopter problem (docs/benchmarks.md): -O2 compiles the Hessian piece ~1.6× slower
@@ -91,6 +91,12 @@ class IntervalPieces:
     hess_sparsity: ca.Sparsity
     compiled: bool
     digest: str
+
+
+def clear_loaded_pieces() -> None:
+    """Forget the pieces loaded in this process (the on-disk cache is kept): as in a new process."""
+    with _LOCK:
+        _TABLE.clear()
 
 
 def interval_pieces(interval: ca.Function, n: int, *, compile: bool = True) -> IntervalPieces:
