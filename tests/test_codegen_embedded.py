@@ -477,8 +477,10 @@ def test_make_shared_is_pic(tmp_path, hov):
 
 
 def test_scenario_name_is_escaped_in_generated_files(tmp_path, hover_loop):
+    """Defence in depth: scenario names are validated at load, and the generator escapes them anyway."""
     evil = 'evil * $(shell touch PWNED) # \\\n"x'
-    sc = hover_loop.scenario.replace(name=evil)
+    sc = hover_loop.scenario.replace(name="evil")
+    object.__setattr__(sc, "name", evil)  # a Scenario that bypassed validation
     g = generate(tmp_path / "g", sc, name="ev", build=False, loop=SampledDataLoop(sc))
     for f in (g.header, g.api_source, g.out_dir / "example_main.c", g.out_dir / "Makefile"):
         text = f.read_text()
