@@ -152,8 +152,9 @@ def test_two_controllers_in_one_binary_fly_their_own_scenarios(tmp_path, hov, he
         py = simulate_sampled(loop.scenario, duration, disturbances=False, loop=loop)
         idx = np.arange(0, n + 1, stride)
         np.testing.assert_allclose(rows[:, 0], py.t[idx], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(rows[:, 1:13], py.x[idx], rtol=1e-10, atol=1e-10)
-        np.testing.assert_allclose(rows[:, 13:17], py.U[idx], rtol=1e-10, atol=1e-10)
+        # measured: 3.6e-15 (state), 4.3e-14 (command): the same arithmetic up to operation order
+        np.testing.assert_allclose(rows[:, 1:13], py.x[idx], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(rows[:, 13:17], py.U[idx], rtol=1e-12, atol=1e-12)
     # the two really are different controllers
     assert np.abs(got[0][-1, 1:4] - got[1][-1, 1:4]).max() > 1.0
 
@@ -311,8 +312,8 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     """At t = 10 h + 0.123 s the float controller's command equals the double law at that exact time.
 
     Climb rate 0 (a circle, so the position stays representable); the reference clock wraps every
-    20 s. Evaluating the law at float32(t) instead — what a float time input would do — is off by
-    orders of magnitude more.
+    20 s. Evaluating the law at float32(t) instead (what a float time input would do) is off by
+    more than 1000 times as much.
     """
     api = _Api(helf)
     rp = helix_loop.parameters
@@ -339,7 +340,8 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     err = np.abs(u - exact)
     assert err.max() / np.abs(exact).max() < 1e-5, err
     # the torque commands carry the phase: a float clock is off by far more than the float controller
-    assert np.abs(naive - exact)[1:].max() > 30 * err[1:].max(), (err, np.abs(naive - exact))
+    # measured: float error <= 1.3e-7 N*m, float32(t) 2.8e-3 N*m
+    assert np.abs(naive - exact)[1:].max() > 1000 * err[1:].max(), (err, np.abs(naive - exact))
     assert api.state.tick == k + 1 and api.state.probe_tick == helix_loop.probing_end_ticks
     # the 32-bit tick counter wraps at 2^32 (49.7 days at 1 kHz): the probing clock stays stopped
     api.set_tick(2**32 - 1)
