@@ -9,7 +9,9 @@ submission to the last row (``sweep``); throughput = K / sweep. The speed-up
 2 workers / 1 worker is the ratio of the two throughputs measured in this run.
 
 The 1000-sample estimate extrapolates linearly from the 2-worker throughput
-(plus flight, cluster start and build); ``--samples 1000 --full`` instead runs
+(plus flight, cluster start and build); on a shared machine the workers' CPU
+time per sample (psutil) gives a second estimate for a quiet machine,
+1000 · CPU-s per sample / workers. ``--samples 1000 --full`` instead runs
 ``symheli sweep`` end to end and reports the measured wall time.
 
 Run ``python -m benchmarks.bench_sweep [--samples K] [--full]``.
@@ -38,6 +40,13 @@ def _build(builder) -> bool:
     return True
 
 
+def _cpu() -> float:
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return float(t.user + t.system)
+
+
 def _rss() -> int:
     import psutil
 
@@ -61,10 +70,12 @@ def _cluster_run(builder, items, controllers, workers: int, batch_size: int, est
         # build the OCP on every worker, in the executor thread the sweep's tasks use (the cache is per thread)
         client.gather([client.submit(_build, builder, workers=[a], pure=False) for a in addrs])
         build = time.perf_counter() - t1
+        cpu0 = client.run(_cpu)
         t2 = time.perf_counter()
         rows = run_batches(builder, items, controllers, client=client, batch_size=batch_size,
                            estimate_error=estimate_error)  # fmt: skip
         sweep = time.perf_counter() - t2
+        cpu1 = client.run(_cpu)
         rss = client.run(_rss)
     finally:
         client.close()
@@ -78,6 +89,8 @@ def _cluster_run(builder, items, controllers, workers: int, batch_size: int, est
         "samples": len(items),
         "succeeded": ok,
         "samples_per_s": len(items) / sweep,
+        "worker_cpu_s": sum(cpu1[a] - cpu0[a] for a in cpu1 if a in cpu0),
+        "cpu_s_per_sample": sum(cpu1[a] - cpu0[a] for a in cpu1 if a in cpu0) / len(items),
         "worker_rss_mb": sorted(v / 1e6 for v in rss.values()),
         "rows": rows,
     }
@@ -145,6 +158,10 @@ def bench_sweep(
     per = 1.0 / last["samples_per_s"]
     out["estimate_1000_samples_s"] = flight_s + last["cluster_start_s"] + last["build_s"] + 1000 * per
     out["seconds_per_sample_per_worker"] = per * workers[-1]
+    # on a machine shared with other jobs the wall times above are inflated; the workers' CPU time per
+    # sample is not (much): the estimate for a quiet machine with `workers[-1]` free cores
+    cpu = last["cpu_s_per_sample"]
+    out["estimate_1000_samples_quiet_s"] = 1000 * cpu / workers[-1]
     if full:
         with tempfile.TemporaryDirectory() as tmp:
             t1 = time.perf_counter()

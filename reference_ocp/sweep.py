@@ -486,7 +486,7 @@ class SweepTable:
 
     def rewrite_sorted(self, rows: dict[int, dict]) -> None:
         """Replace the file atomically by ``rows`` sorted by index (one row per index)."""
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp = self.path.with_name(f".{self.path.name}.symheli-tmp")  # the temp suffix symheli.io cleans up
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)

@@ -162,7 +162,7 @@ def helicopter_sweep(
     from reference_ocp.helicopter import options_from_report
     from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
 
-    from .io import check_writable, write_text
+    from .io import _register, check_writable, claim_directory, write_owned
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     st = sc.sweep
@@ -194,16 +194,16 @@ def helicopter_sweep(
             raise ParameterError(
                 f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
             )
-    elif out.exists() and any(out.iterdir()):
+    elif manifest.exists():
         raise ParameterError(
-            f"--out {str(out)!r} exists and is not empty; pass --resume to continue a sweep there or choose another"
+            f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out"
         )
-    check_writable(out, what="output directory")
+    claim_directory(out, what="--out folder")  # refuses a folder with files symheli did not write
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)
     controllers, flight = _controllers(sc, st, show)
     if not resume:
-        write_text(manifest, json.dumps({
+        write_owned(out, _MANIFEST, json.dumps({
             "definition": definition,
             "controllers": [c.as_dict() for c in controllers],
         }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
@@ -212,6 +212,7 @@ def helicopter_sweep(
         if old_ctl != [c.as_dict() for c in controllers]:
             raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
     table = SweepTable(out / _TABLE, table_columns(14, 4, controllers))
+    _register(out, _TABLE)
     builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
     items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
 
@@ -273,8 +274,10 @@ def helicopter_sweep(
         "resumed": resume,
     }
     figs = _figures(ordered, delta, st, controllers, out)
-    write_text(out / "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    write_text(out / "report.md", _markdown(summary, figs))
+    for name in figs.values():
+        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
+    write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    write_owned(out, "report.md", _markdown(summary, figs))
     return summary
 
 

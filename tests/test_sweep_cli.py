@@ -88,7 +88,7 @@ def test_existing_out_and_missing_resume_refused(tmp_path, capsys):
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     assert main(["sweep", "--scenario", sc, "--out", str(other)]) == 2
-    assert "exists and is not empty" in _one_error_line(capsys.readouterr().err)
+    assert "symheli did not write" in _one_error_line(capsys.readouterr().err)
     assert (other / "notes.txt").read_text() == "mine" and len(list(other.iterdir())) == 1
     assert main(["sweep", "--scenario", sc, "--out", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no sweep" in _one_error_line(capsys.readouterr().err)
@@ -124,8 +124,11 @@ def tiny_run(tmp_path_factory):
 def test_tiny_sweep_outputs(tiny_run):
     import pandas as pd
 
+    from symheli.io import MARKER
+
     names = {p.name for p in tiny_run.iterdir()}
-    assert set(FILES) <= names and not any(n.startswith(".") for n in names)
+    assert set(FILES) <= names and not any(n.startswith(".") for n in names - {MARKER})
+    assert set(FILES) <= set(json.loads((tiny_run / MARKER).read_text())["files"])  # all registered as symheli's
     df = pd.read_csv(tiny_run / "table.csv")
     assert list(df["index"]) == list(range(6)) and df["success"].all()
     # every feedback costs at least the optimum (up to the reference's own estimated error)
@@ -145,6 +148,13 @@ def test_tiny_sweep_outputs(tiny_run):
     assert lqr["fraction_ratio_within"] == pytest.approx(float((df["ratio_lqr"] <= 1.05).mean()))
     md = (tiny_run / "report.md").read_text()
     assert "| lqr |" in md and "(ecdf.png)" in md and "2 workers" in md
+
+
+def test_rerun_into_a_finished_sweep_refused(tiny_run, capsys):
+    before = (tiny_run / "table.csv").read_bytes()
+    assert main(["sweep", "--scenario", str(tiny_run.parent / "tiny.toml"), "--out", str(tiny_run)]) == 2
+    assert "holds a sweep; pass --resume" in _one_error_line(capsys.readouterr().err)
+    assert (tiny_run / "table.csv").read_bytes() == before
 
 
 @pytest.mark.slow
