@@ -503,6 +503,15 @@ def _round_trip(row: dict) -> dict:
     return {k: _parse(k, _format(v)) for k, v in row.items()}
 
 
+def _task_key(builder: Any, batch: Sequence, args: tuple) -> str:
+    """A Dask key naming the problem, the first index and a hash of the batch's whole content.
+
+    Two sweeps on one shared scheduler (same problem, other states or controllers) never share a key.
+    """
+    h = hashlib.sha256(repr((batch, [c.as_dict() for c in args[0]], args[1:])).encode()).hexdigest()[:12]
+    return f"symheli-sweep-{builder.digest}-{batch[0][0]}-{h}"
+
+
 def run_batches(
     builder: Any,
     items: Sequence[tuple[int, float, Sequence[float]]],
@@ -563,10 +572,8 @@ def run_batches(
     else:
         from distributed import as_completed
 
-        futures = [
-            client.submit(solve_batch, builder, b, *args, key=f"symheli-sweep-{builder.digest}-{b[0][0]}", pure=False)
-            for b in todo
-        ]
+        futures = [client.submit(solve_batch, builder, b, *args, key=_task_key(builder, b, args), pure=False)
+                   for b in todo]  # fmt: skip
         try:
             for fut in as_completed(futures):
                 finished(fut.result())

@@ -111,7 +111,7 @@ def _connect(workers: int | None, scheduler: str | None):
             raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
         return client, None
     cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
     )
     return Client(cluster), cluster
 
@@ -195,9 +195,7 @@ def helicopter_sweep(
                 f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
             )
     elif manifest.exists():
-        raise ParameterError(
-            f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out"
-        )
+        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
     claim_directory(out, what="--out folder")  # refuses a folder with files symheli did not write
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)

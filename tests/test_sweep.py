@@ -40,7 +40,7 @@ CONTROLLERS = (
 @pytest.fixture(scope="module")
 def client():
     cluster = distributed.LocalCluster(
-        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None, silence_logs=logging.ERROR
+        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0", silence_logs=logging.ERROR
     )
     c = distributed.Client(cluster)
     yield c
@@ -64,6 +64,7 @@ def in_process(converse):
 
 def test_converse_system_satisfies_the_hjb_equation_symbolically():
     import sympy as sp
+
     x1, x2 = sp.symbols("x1 x2", real=True)
     g = sp.Matrix([0, 2 + sp.sin(x1)])
     q = 1 + x1**2
@@ -198,6 +199,7 @@ def test_failed_solve_is_a_row_not_a_crash(tmp_path):
     st = res.statistics()
     assert st["failed"] == 3 and st["controllers"]["zero"]["eps_u"]["count"] == 0
     import pandas as pd
+
     df = pd.read_csv(tmp_path / "t.csv")
     assert len(df) == 3 and df["W_star"].isna().all() and (~df["success"]).all()
 
