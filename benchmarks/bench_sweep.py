@@ -5,7 +5,9 @@ estimates on, controllers SOLA/feedforward/LQR) are evaluated on a
 ``LocalCluster(n_workers=W, threads_per_worker=1, processes=True)`` for each W
 in one run. Each cluster's workers first build the OCP (timed apart, as
 ``build``: once per worker and problem), then the sweep is timed from
-submission to the last row (``sweep``); throughput = K / sweep. The speed-up
+submission to the last row (``sweep``); throughput = K / sweep. The build
+includes one solve with error estimates, so that the doubled-horizon and
+bisected OCPs are built too and the sweep is timed in steady state. The speed-up
 2 workers / 1 worker is the ratio of the two throughputs measured in this run.
 
 The 1000-sample estimate extrapolates linearly from the 2-worker throughput
@@ -33,10 +35,13 @@ from .machine import machine
 __all__ = ["bench_sweep", "main"]
 
 
-def _build(builder) -> bool:
+def _build(builder, item) -> bool:
+    """Build the OCP and, by one solve with error estimates, its doubled-horizon and bisected variants."""
     from reference_ocp.sweep import _problem_for
 
-    _problem_for(builder)
+    problem = _problem_for(builder)
+    _, t0, state = item
+    problem.solve(np.asarray(state, dtype=float), t0, estimate_error=True, warm_start=False)
     return True
 
 
@@ -68,7 +73,7 @@ def _cluster_run(builder, items, controllers, workers: int, batch_size: int, est
         t1 = time.perf_counter()
         addrs = list(client.scheduler_info()["workers"])
         # build the OCP on every worker, in the executor thread the sweep's tasks use (the cache is per thread)
-        client.gather([client.submit(_build, builder, workers=[a], pure=False) for a in addrs])
+        client.gather([client.submit(_build, builder, items[0], workers=[a], pure=False) for a in addrs])
         build = time.perf_counter() - t1
         cpu0 = client.run(_cpu)
         t2 = time.perf_counter()

@@ -191,3 +191,13 @@ def test_interrupted_client_then_resume_gives_the_uninterrupted_table(tiny_run, 
     assert table.read_bytes() == (tiny_run / "table.csv").read_bytes()
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] is True and s["counts"]["succeeded"] == 6
+
+
+@pytest.mark.slow
+def test_bench_sweep_quick_runs():
+    from benchmarks.bench_sweep import bench_sweep
+
+    r = bench_sweep(quick=True)
+    assert r["identical_rows_across_worker_counts"]
+    for run in r["runs"].values():
+        assert run["succeeded"] == run["samples"] == 8 and run["samples_per_s"] > 0 and run["cpu_s_per_sample"] > 0
