@@ -313,8 +313,8 @@ class SweepSettings:
     error_estimates : bool
         Estimate the reference's horizon and mesh errors at every sample.
     batch_size : int
-        Samples per Dask task (the result does not depend on it only up to
-        warm starts: resume with the same value).
+        Samples per Dask task. Every sample is solved cold, so the rows do not
+        depend on it; it is part of the sweep's definition (``--resume`` needs the same).
     slice : tuple of 2 str
         Two state components (of x, y, z, phi, theta, psi, vx, vy, vz, wx, wy, wz)
         for the heat map of ε_u over the perturbation.
