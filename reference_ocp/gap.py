@@ -273,9 +273,29 @@ class HelicopterProblem:
         return self.ocp.solve(state, t0, guess=guess, estimate_error=estimate_error, **options)
 
     def controller_cost(self, controller: Controller, state: np.ndarray, t0: float) -> tuple[np.ndarray, float]:
-        """First control and cost over the OCP's horizon of ``controller`` (fixed-step RK4)."""
-        ro = self.rollout(controller, state, t0)
-        return ro.u0, ro.value
+        """First control and cost over the OCP's horizon of ``controller`` (fixed-step RK4, loop in CasADi).
+
+        The same integration as :meth:`HelicopterOCP.rollout` without building the trajectory's
+        u_e(t) and e(t) (measured: those took ~85 % of a rollout). NaN if the integration fails.
+        """
+        ocp = self.ocp
+        xa0 = ocp.check_state(state)
+        if controller.kind == "zero":
+            policy, par = "zero", np.zeros(0)
+        elif controller.kind == "sola":
+            policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
+            if par.shape != (ocp.closed_loop.L,):
+                raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
+        else:
+            gain = ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
+            if gain.shape != (4, 14):
+                raise ValueError(f"gain must be 4x14; got {gain.shape}")
+            policy, par = "linear", np.asarray(gain, dtype=float).reshape(-1, order="F")
+        n = round(ocp.horizon / ocp.rollout_dt)
+        sim, pol = ocp._rollout_simulator(policy, par.size)
+        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.broadcast_to(par, (n, par.size)))
+        u0 = np.asarray(pol(xa0, float(t0), par), dtype=float).reshape(-1)
+        return u0, float(res.x[-1, 14]) if res.success else float("nan")
 
     def rollout(self, controller: Controller, state: np.ndarray, t0: float):
         """The :class:`~reference_ocp.helicopter.RolloutResult` of ``controller`` from (state, t0)."""
