@@ -380,6 +380,15 @@ class CollocationOCP:
             self._derived["refined"] = self._like(mesh, "h2")
         return self._derived["refined"]
 
+    def on_mesh(self, mesh: Sequence[float] | np.ndarray) -> CollocationOCP:
+        """The same problem on other breakpoints ``mesh`` (relative to t0), e.g. a locally refined mesh.
+
+        Not cached (one build per call); the interval Function is expanded as in
+        :meth:`refined`. Solve it with ``guess=`` a result of this problem to
+        warm-start from its polynomials.
+        """
+        return self._like(_check_mesh(mesh), "adapt")
+
     def estimate_error(
         self, result: CollocationResult, *, horizon: bool = True, mesh: bool = True
     ) -> tuple[ErrorEstimate | None, ErrorEstimate | None]:

@@ -12,10 +12,12 @@ Well-posedness is checked first (DESIGN item 8): a linearisation with a
 non-stabilisable direction is refused with :class:`~symheli.errors.IllPosedProblemError`
 naming the directions (:mod:`reference_ocp.wellposed`).
 
-The error of the reference is estimated, not assumed: the problem is solved
-again with the horizon doubled and with every mesh interval bisected, and the
-absolute changes of V(x0) and u(0) are reported as ``horizon_error`` and
-``mesh_error``.
+The error of the reference is estimated, not assumed, and acted on: the tail
+beyond T is priced by a tail solve and the mesh error by Richardson
+extrapolation of a bisected mesh; the horizon is doubled and the mesh refined
+until both meet the requested tolerance (:mod:`reference_ocp.adaptive`), and a
+solve that cannot reach it within the caps says so (``success=False``,
+status ``'tolerance_not_met'``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import scipy.linalg as sla
 from symheli.errors import IllPosedProblemError, ParameterError, ShapeError
 from symheli.system import ControlAffine
 
+from .adaptive import ToleranceOptions, solve_to_tolerance
 from .collocation import CollocationOCP, _vector
 from .options import CollocationOptions
 from .result import InfiniteHorizonResult
@@ -171,67 +174,73 @@ class InfiniteHorizonOCP:
         *,
         estimate_error: bool = True,
         warm_start: bool | None = None,
+        tol: float | None = None,
+        u_tol: float | None = None,
+        adaptive: ToleranceOptions | None = None,
     ) -> InfiniteHorizonResult:
-        """Solve from x0 and (by default) estimate the error of the reference.
+        """Solve from x0 and (by default) refine until the estimated error meets the tolerance.
 
         Parameters
         ----------
         x0 : array_like, shape (n,)
             Initial state.
         estimate_error : bool
-            Also solve with the horizon doubled and with the mesh bisected, and
-            report ``horizon_error`` and ``mesh_error`` (about 2–3× the cost of
-            one solve after the auxiliary solvers are built on first use).
+            Estimate the horizon and mesh errors and refine the horizon and the
+            mesh until they are below the tolerance
+            (:func:`~reference_ocp.adaptive.solve_to_tolerance`; an already
+            accurate problem costs one bisected-mesh solve and one tail solve
+            more). ``False``: one plain solve, ``tolerance_met`` is None and
+            ``success`` is IPOPT's.
         warm_start : bool, optional
             Start from the previous solution of this problem instead of the
             LQR closed-loop trajectory (default ``options.warm_start``; the
             first solve always starts from the LQR trajectory).
+        tol, u_tol : float, optional
+            Relative value tolerance and absolute u(t0) tolerance (override
+            ``adaptive``; defaults 1e-8 and 1e-6).
+        adaptive : ToleranceOptions, optional
+            Tolerances, caps and the horizon-estimate method.
 
         Returns
         -------
         InfiniteHorizonResult
+            ``success`` is True only if IPOPT converged and (with
+            ``estimate_error``) the estimates meet the tolerance; otherwise the
+            status is IPOPT's or ``'tolerance_not_met'``.
         """
         x0 = _vector("x0", x0, self.system.n)
+        topts = (ToleranceOptions() if adaptive is None else adaptive)
+        if not isinstance(topts, ToleranceOptions):
+            raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
+        topts = topts.with_tolerances(tol, u_tol)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
         guess = None
         if not (warm and self.ocp._last is not None) and self.K is not None:
             guess = self._lqr_guess(x0)
-        base = self.ocp.solve(x0, 0.0, warm_start=warm, guess=guess)
-        res = InfiniteHorizonResult(**base)
-        res.update(
-            horizon=self.horizon,
-            P=self.P,
-            K=self.K,
-            lqr_value=float(x0 @ self.P @ x0) if self.P is not None else float("nan"),
-            horizon_error=None,
-            mesh_error=None,
-            value_error=float("nan"),
-            u0_error=float("nan"),
-        )
-        if estimate_error and base.success:
-            he, me = self.ocp.estimate_error(base)
-            res.update(
-                horizon_error=he,
-                mesh_error=me,
-                value_error=he.value + me.value,
-                u0_error=he.u0 + me.u0,
-            )
-            if not (he.success and me.success):
-                res["message"] += (
-                    f"; error estimate incomplete (doubled horizon: {he.status}, bisected mesh: {me.status})"
-                )
-            else:
-                res["message"] += (
-                    f"; estimated error |ΔV| ≤ {res['value_error']:.2e}, |Δu0| ≤ {res['u0_error']:.2e}"
-                )
+        extra = {
+            "P": self.P,
+            "K": self.K,
+            "lqr_value": float(x0 @ self.P @ x0) if self.P is not None else float("nan"),
+        }
+        if not estimate_error:
+            base = self.ocp.solve(x0, 0.0, warm_start=warm, guess=guess)
+            res = InfiniteHorizonResult(**base)
+            res.update(extra, horizon=self.horizon, horizon_error=None, mesh_error=None,
+                       value_error=float("nan"), u0_error=float("nan"), tolerance_met=None, tolerance=None,
+                       refinements=[], intervals=self.ocp.intervals, degree=self.options.degree)
+            return res
+        guess_fn = (lambda x, t: self._lqr_guess(x, t)) if self.K is not None else None
+        out = solve_to_tolerance(self.ocp, x0, 0.0, options=topts, guess=guess, warm_start=warm, guess_fn=guess_fn)
+        res = InfiniteHorizonResult(**out)
+        res.update(extra)
         return res
 
-    def _lqr_guess(self, x0: np.ndarray):
-        """Closed-loop trajectory of the linearisation under the LQR gain, as a guess."""
+    def _lqr_guess(self, x0: np.ndarray, t_start: float = 0.0):
+        """Closed-loop trajectory of the linearisation under the LQR gain from x0 at t_start, as a guess."""
         Acl = self.A - self.B @ self.K
 
         def x_fn(t: np.ndarray) -> np.ndarray:
-            E = sla.expm(np.asarray(t)[:, None, None] * Acl[None, :, :])
+            E = sla.expm((np.asarray(t) - t_start)[:, None, None] * Acl[None, :, :])
             return (E @ x0).T
 
         def u_fn(t: np.ndarray) -> np.ndarray:
@@ -249,6 +258,9 @@ def solve_infinite_horizon(
     terminal: str = "lqr",
     names: Sequence[str] | None = None,
     check: bool = True,
+    tol: float | None = None,
+    u_tol: float | None = None,
+    adaptive: ToleranceOptions | None = None,
 ) -> InfiniteHorizonResult:
     """Minimise ∫_0^∞ Q(x) + uᵀRu dt from x0 (cost (11)) by Radau collocation.
 
@@ -262,14 +274,19 @@ def solve_infinite_horizon(
         Default :data:`DEFAULT_INFINITE_HORIZON_OPTIONS` (Radau IIA, degree 5,
         80 intervals graded 1000:1, automatic horizon).
     estimate_error : bool
-        Report ``horizon_error`` (horizon doubled) and ``mesh_error`` (mesh
-        bisected); costs two extra solves. Default True.
+        Estimate ``horizon_error`` (tail beyond T) and ``mesh_error``
+        (Richardson on the bisected mesh) and refine until they meet the
+        tolerance (default True); False: one plain solve.
     terminal : {'lqr', 'none'}
         Terminal cost x(T)ᵀPx(T) from the LQR of the linearisation (default).
     names : sequence of str, optional
         State names for messages.
     check : bool
         Refuse a linearisation that is not stabilisable (PBH test).
+    tol, u_tol : float, optional
+        Relative value and absolute u(t0) tolerances (default 1e-8, 1e-6).
+    adaptive : ToleranceOptions, optional
+        Tolerances, caps, horizon-estimate method (:mod:`reference_ocp.adaptive`).
 
     Returns
     -------
@@ -298,7 +315,7 @@ def solve_infinite_horizon(
         raise ShapeError(f"system must be a symheli.ControlAffine; got {type(system).__name__}")
     x0 = _vector("x0", x0, system.n)
     problem = InfiniteHorizonOCP(system, options, terminal=terminal, names=names, check=check)
-    return problem.solve(x0, estimate_error=estimate_error)
+    return problem.solve(x0, estimate_error=estimate_error, tol=tol, u_tol=u_tol, adaptive=adaptive)
 
 
 def _state_names(system: ControlAffine) -> tuple[str, ...]:

@@ -1,0 +1,476 @@
+"""Ground truth to a requested tolerance: the solve → estimate → refine loop.
+
+:func:`solve_to_tolerance` takes a :class:`~reference_ocp.collocation.CollocationOCP`
+(the window [t0, t0 + T] with its terminal cost Φ) and refines it until two
+error estimates of the value V(x0) and of u(t0) are below the tolerance:
+
+**Mesh** (Richardson extrapolation on the declared order). The problem is
+solved on the current mesh (value V_h) and with every interval bisected
+(V_{h/2}); the bisected solution is the one reported. With the declared order
+p of the value (2d − 1 for Radau IIA of degree d, 2d for Gauss) and q = d for
+u(t0) (the control polynomial interpolates d stage values)::
+
+    mesh_error.value = S · |V_{h/2} − V_h| / (2^p − 1),   mesh_error.u0 = S · ‖Δu0‖∞ / (2^q − 1)
+
+with the safety factor S (:attr:`ToleranceOptions.safety`, default 4), which
+covers a sequence that is not yet in its asymptotic regime.
+
+**Horizon** (truncation, ``horizon_method='tail'``, the default). By the
+principle of optimality the window's error is, to first order in the
+mismatch, the error of Φ as a price of the tail:
+``V_∞(x0) − V_T(x0) ≈ V_∞(x(T)) − Φ(x(T))``. The tail is solved as the same
+problem (same solver, same graded mesh, so the same relative accuracy) from
+x(T) at t0 + T::
+
+    horizon_error.value = |V_T(x(T), t0 + T) − Φ(x(T))|
+    horizon_error.u0    = ½ ‖R⁻¹ Gᵀ‖₂ · ‖λ_tail(T) − ∇Φ(x(T))‖₂
+
+with G = ∂F/∂u and R = ½ ∂²L/∂u² at (x0, u0, t0), λ_tail the costate of the
+tail solve: a costate error at T propagates back along the stable closed loop
+without growth (the adjoint decays backward in time), and u0 = −½R⁻¹Gᵀλ(t0).
+Unlike a doubled-horizon solve, this does not add the discretisation error of
+a coarse appended window to the estimate. ``horizon_method='doubling'`` keeps
+the older estimate (change when T is doubled by appending the mesh to itself).
+
+**Refinement.** While the estimates exceed the tolerance (value: ``tol·|V|``;
+u0: ``u_tol``, absolute) the horizon is doubled if the horizon estimate is the
+larger half of the budget, else the mesh is h-refined: the local defect
+η_k = h_k·max ‖ẋ_poly − F(x_poly, u_poly, t)‖∞ / (1 + ‖x‖∞) of the coarse
+polynomials at the midpoints between collocation nodes marks intervals
+(Dörfler marking: the fewest intervals holding :attr:`ToleranceOptions.marking`
+of Σ η_k), which are split in two. Each refined problem is warm-started from
+the previous solution's polynomials. When a cap (horizon, intervals,
+refinements) is reached first, the result has ``success=False`` and status
+``'tolerance_not_met'``, with the achieved estimates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from symheli.errors import ParameterError
+
+from .collocation import CollocationOCP, Guess
+from .result import CollocationResult, ErrorEstimate
+from .scheme import lagrange_basis
+
+__all__ = ["HORIZON_METHODS", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance"]
+
+#: Horizon error estimates understood by :class:`ToleranceOptions`.
+HORIZON_METHODS = ("tail", "doubling")
+
+#: Status of a result whose estimates did not reach the tolerance before a cap.
+TOLERANCE_NOT_MET = "tolerance_not_met"
+
+#: Callable giving an initial guess for a solve from state x at absolute time t.
+GuessFn = Callable[[np.ndarray, float], Guess | None]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ToleranceOptions:
+    """Requested accuracy of a reference solve and the caps of its adaptation.
+
+    Parameters
+    ----------
+    tol : float
+        Relative tolerance on the value: estimates must satisfy
+        ``horizon + mesh ≤ tol·|V|``. Default 1e-8.
+    u_tol : float
+        Absolute tolerance on u(t0) (max norm): ``horizon + mesh ≤ u_tol``. Default 1e-6.
+    max_horizon_factor : float
+        Cap: the horizon may grow to this multiple of the initial one (≥ 1). Default 64.
+    max_intervals : int
+        Cap on the intervals of the finest (reported) mesh. Default 4000.
+    max_refinements : int
+        Cap on refinement steps (horizon doublings + mesh refinements), ≥ 0. Default 10.
+    safety : float
+        Safety factor S ≥ 1 of the Richardson mesh estimate. Default 4.
+    marking : float
+        Dörfler fraction θ ∈ (0, 1] of the total defect held by the intervals split. Default 0.9.
+    horizon_method : {'tail', 'doubling'}
+        How the horizon error is estimated (module docstring). Default ``'tail'``.
+
+    Raises
+    ------
+    ParameterError
+        If a field has an invalid value (the message names the field).
+    """
+
+    tol: float = 1e-8
+    u_tol: float = 1e-6
+    max_horizon_factor: float = 64.0
+    max_intervals: int = 4000
+    max_refinements: int = 10
+    safety: float = 4.0
+    marking: float = 0.9
+    horizon_method: str = "tail"
+
+    def __post_init__(self) -> None:
+        for name, lo in (("tol", 0.0), ("u_tol", 0.0)):
+            _real(name, getattr(self, name), lo, strict=True)
+        _real("max_horizon_factor", self.max_horizon_factor, 1.0, strict=False)
+        _real("safety", self.safety, 1.0, strict=False)
+        _real("marking", self.marking, 0.0, strict=True)
+        if self.marking > 1.0:
+            raise ParameterError(f"marking must be in (0, 1]; got {self.marking!r}")
+        for name, lo in (("max_intervals", 1), ("max_refinements", 0)):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
+                raise ParameterError(f"{name} must be an integer >= {lo}; got {val!r}")
+        if self.horizon_method not in HORIZON_METHODS:
+            raise ParameterError(f"horizon_method must be one of {list(HORIZON_METHODS)}; got {self.horizon_method!r}")
+
+    def with_tolerances(self, tol: float | None = None, u_tol: float | None = None) -> ToleranceOptions:
+        """A copy with ``tol`` / ``u_tol`` replaced where given (validated)."""
+        import dataclasses
+
+        changes = {k: v for k, v in (("tol", tol), ("u_tol", u_tol)) if v is not None}
+        return dataclasses.replace(self, **changes) if changes else self
+
+
+def _real(name: str, value: object, lo: float, *, strict: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"{name} must be a real number; got {value!r} ({type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v) or v < lo or (strict and v == lo):
+        raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} {lo:g}; got {value!r}")
+    return v
+
+
+# ---------------------------------------------------------------------- loop
+def solve_to_tolerance(
+    ocp: CollocationOCP,
+    x0: np.ndarray,
+    t0: float = 0.0,
+    *,
+    options: ToleranceOptions | None = None,
+    guess: Guess | None = None,
+    warm_start: bool | None = None,
+    guess_fn: GuessFn | None = None,
+    p: np.ndarray | None = None,
+) -> CollocationResult:
+    """Solve ``ocp`` from (x0, t0) and refine until the error estimates meet the tolerance.
+
+    Parameters
+    ----------
+    ocp : CollocationOCP
+        The initial transcription (its solver is reused for the first solve and
+        for the tail solves).
+    x0, t0, p
+        As for :meth:`CollocationOCP.solve`.
+    options : ToleranceOptions, optional
+        Tolerances and caps (default :class:`ToleranceOptions`).
+    guess, warm_start
+        Initial guess of the first solve (as for :meth:`CollocationOCP.solve`).
+    guess_fn : callable, optional
+        ``guess_fn(x, t)``: a guess for a solve from x at absolute time t (the
+        tail problems and the appended half of a doubled horizon). Default: none
+        (x ≡ x(T), u ≡ 0).
+
+    Returns
+    -------
+    CollocationResult
+        The finest solution, with in addition ``tolerance_met`` (bool),
+        ``tolerance`` (dict tol, u_tol, horizon_method), ``horizon_error``,
+        ``mesh_error`` (:class:`ErrorEstimate`), ``value_error``, ``u0_error``
+        (sums), ``horizon``, ``intervals``, ``degree``, ``refinements`` (the
+        history: one dict per step) and ``base`` (the solution of ``ocp``
+        itself, for warm starts). ``success`` is True only if every solve
+        converged *and* the tolerance is met; otherwise the status is IPOPT's
+        (a failed solve) or :data:`TOLERANCE_NOT_MET`.
+    """
+    opts = ToleranceOptions() if options is None else options
+    if not isinstance(opts, ToleranceOptions):
+        raise ParameterError(f"options must be a ToleranceOptions; got {type(opts).__name__}")
+    t_start = time.perf_counter()
+    pv = p if ocp.np else None
+    base = ocp.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
+    if not base.success:
+        base.update(_empty_fields(ocp, opts), base=base)
+        return base
+    cur_ocp, cur = ocp, base
+    T_max = opts.max_horizon_factor * ocp.horizon * (1 + 1e-12)
+    sens = _Sensitivity(ocp)
+    history: list[dict[str, Any]] = []
+    reason = ""
+    while True:
+        fine_ocp = cur_ocp.refined()
+        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=cur, warm_start=False)
+        if not fine.success:
+            reason = f"the bisected-mesh solve failed ({fine.status})"
+            final, he, me = cur, None, None
+            break
+        me = _richardson(cur, fine, cur_ocp, opts.safety)
+        he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv)
+        final = fine
+        V = abs(float(fine.value))
+        allowed_v, allowed_u = opts.tol * V, opts.u_tol
+        step = {
+            "horizon": float(fine_ocp.horizon),
+            "intervals": int(fine_ocp.intervals),
+            "degree": int(fine_ocp.options.degree),
+            "value": float(fine.value),
+            "horizon_value": he.value,
+            "mesh_value": me.value,
+            "horizon_u0": he.u0,
+            "mesh_u0": me.u0,
+            "allowed_value": allowed_v,
+            "allowed_u0": allowed_u,
+            "action": "",
+        }
+        history.append(step)
+        if not he.success:
+            reason = f"the horizon-estimate solve failed ({he.status})"
+            break
+        if he.value + me.value <= allowed_v and he.u0 + me.u0 <= allowed_u:
+            step["action"] = "met"
+            break
+        if len(history) > opts.max_refinements:
+            reason = f"max_refinements = {opts.max_refinements} reached"
+            break
+        horizon_short = he.value > 0.5 * allowed_v or he.u0 > 0.5 * allowed_u
+        if horizon_short:
+            if 2 * cur_ocp.horizon > T_max:
+                reason = f"max horizon {opts.max_horizon_factor:g}·T0 = {T_max:.4g} reached"
+                break
+            if 4 * cur_ocp.intervals > opts.max_intervals:
+                reason = f"max_intervals = {opts.max_intervals} reached (doubling the horizon)"
+                break
+            step["action"] = "double horizon"
+            nxt_ocp = cur_ocp.extended()
+            nxt_guess = _concatenate(cur, tail if tail is not None else _guess_at(cur, guess_fn))
+        else:
+            new_mesh = _split(cur_ocp, cur, opts.marking)
+            if 2 * (new_mesh.size - 1) > opts.max_intervals:
+                reason = f"max_intervals = {opts.max_intervals} reached (refining the mesh)"
+                break
+            step["action"] = f"split {new_mesh.size - 1 - cur_ocp.intervals} of {cur_ocp.intervals} intervals"
+            nxt_ocp = cur_ocp.on_mesh(new_mesh)
+            nxt_guess = fine
+        nxt = nxt_ocp.solve(cur.x0, cur.t0, p=pv, guess=nxt_guess, warm_start=False)
+        if not nxt.success:
+            reason = f"the refined solve failed ({nxt.status})"
+            break
+        cur_ocp, cur = nxt_ocp, nxt
+    met = not reason
+    final.update(
+        tolerance_met=met,
+        tolerance={"tol": opts.tol, "u_tol": opts.u_tol, "horizon_method": opts.horizon_method},
+        horizon_error=he,
+        mesh_error=me,
+        value_error=(he.value + me.value) if (he is not None and me is not None) else float("nan"),
+        u0_error=(he.u0 + me.u0) if (he is not None and me is not None) else float("nan"),
+        horizon=float(cur_ocp.horizon),
+        intervals=int(final["t_mesh"].size - 1),
+        degree=int(cur_ocp.options.degree),
+        refinements=history,
+        base=base,
+        adaptation_time=time.perf_counter() - t_start,
+    )
+    if met:
+        final["message"] = (
+            f"{final['message']}; tolerance met after {len(history) - 1} refinement(s): estimated error "
+            f"|ΔV| ≤ {final['value_error']:.2e} (tol {opts.tol:g}·|V|), |Δu0| ≤ {final['u0_error']:.2e} "
+            f"(u_tol {opts.u_tol:g})"
+        )
+    else:
+        final["success"] = False
+        if he is not None and me is not None and he.success:
+            final["status"] = TOLERANCE_NOT_MET
+            final["message"] = (
+                f"tolerance not met: {reason}; estimated error |ΔV| ≤ {final['value_error']:.2e} "
+                f"(allowed {opts.tol * abs(final['value']):.2e}), |Δu0| ≤ {final['u0_error']:.2e} "
+                f"(allowed {opts.u_tol:g})"
+            )
+        else:
+            final["message"] = f"{final['message']}; error estimate incomplete: {reason}"
+    return final
+
+
+def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]:
+    return {
+        "tolerance_met": False,
+        "tolerance": {"tol": opts.tol, "u_tol": opts.u_tol, "horizon_method": opts.horizon_method},
+        "horizon_error": None,
+        "mesh_error": None,
+        "value_error": float("nan"),
+        "u0_error": float("nan"),
+        "horizon": float(ocp.horizon),
+        "intervals": int(ocp.intervals),
+        "degree": int(ocp.options.degree),
+        "refinements": [],
+    }
+
+
+# ----------------------------------------------------------------- estimates
+def _richardson(coarse: CollocationResult, fine: CollocationResult, ocp: CollocationOCP, safety: float
+                ) -> ErrorEstimate:
+    """Mesh error of the bisected solution from the declared orders (value 2d−1 / 2d, u0 d)."""
+    p, q = ocp.scheme.order, ocp.options.degree
+    dv = abs(float(fine.value) - float(coarse.value))
+    du = float(np.max(np.abs(np.asarray(fine.u0) - np.asarray(coarse.u0))))
+    return ErrorEstimate(safety * dv / (2.0**p - 1.0), safety * du / (2.0**q - 1.0), True, str(fine.status))
+
+
+class _Sensitivity:
+    """G = ∂F/∂u, R = ½∂²L/∂u² and ∇Φ of an OCP, as one CasADi Function each (built lazily)."""
+
+    def __init__(self, ocp: CollocationOCP) -> None:
+        self.ocp = ocp
+        self._gr: ca.Function | None = None
+        self._dphi: ca.Function | None = None
+
+    def u_gain(self, x: np.ndarray, u: np.ndarray, t: float, p: np.ndarray) -> float:
+        """½‖R⁻¹Gᵀ‖₂ at (x, u, t, p)."""
+        o = self.ocp
+        if self._gr is None:
+            xs, us, ts, ps = ca.MX.sym("x", o.n), ca.MX.sym("u", o.m), ca.MX.sym("t"), ca.MX.sym("p", o.np)
+            args = [xs, us, ts] + ([ps] if o.np else [])
+            Fx = o.F(*args[: o.F.n_in()])
+            Lx = o.L(*args[: o.L.n_in()])
+            Fx = Fx[0] if isinstance(Fx, (list, tuple)) else Fx
+            Lx = Lx[0] if isinstance(Lx, (list, tuple)) else Lx
+            H, _ = ca.hessian(Lx, us)
+            self._gr = ca.Function("tail_u_sensitivity", [xs, us, ts, ps], [ca.jacobian(Fx, us), 0.5 * H])
+        G, R = (np.array(v) for v in self._gr(x, u, t, p))
+        try:
+            return 0.5 * float(np.linalg.norm(np.linalg.solve(R, G.T), 2))
+        except np.linalg.LinAlgError:
+            return float("inf")
+
+    def terminal_gradient(self, x: np.ndarray, t: float, p: np.ndarray) -> tuple[float, np.ndarray]:
+        """Φ(x, t, p) and ∇Φ (0 and 0 without a terminal cost)."""
+        o = self.ocp
+        if o.terminal_cost is None:
+            return 0.0, np.zeros(o.n)
+        if self._dphi is None:
+            xs, ts, ps = ca.MX.sym("x", o.n), ca.MX.sym("t"), ca.MX.sym("p", o.np)
+            out = o.terminal_cost(*[xs, ts, ps][: o.terminal_cost.n_in()])
+            out = out[0] if isinstance(out, (list, tuple)) else out
+            self._dphi = ca.Function("terminal_gradient", [xs, ts, ps], [out, ca.gradient(out, xs)])
+        v, g = self._dphi(x, t, p)
+        return float(v), np.array(g).reshape(-1)
+
+
+def _horizon_estimate(
+    ocp: CollocationOCP, fine_ocp: CollocationOCP, res: CollocationResult, opts: ToleranceOptions,
+    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None,
+) -> tuple[ErrorEstimate, CollocationResult | None]:
+    """Truncation estimate of ``res`` (a solution of ``fine_ocp``, the bisection of ``ocp``).
+
+    'tail': solve ``ocp`` (same horizon, its solver reused) from x(T) at t0 + T.
+    'doubling': solve ``fine_ocp.extended()`` (same mesh density, horizon doubled).
+    Also returns the tail solution ('tail'), the guess for a doubled horizon.
+    """
+    t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
+    xT = np.asarray(res.state(t0 + T)).reshape(-1)
+    last = ocp._last  # the tail solve must not become the warm start of the next user solve
+    try:
+        if opts.horizon_method == "doubling":
+            g = _concatenate(res, _guess_at(res, guess_fn))
+            ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
+            return ErrorEstimate.between(res, ext), None
+        tail = ocp.solve(xT, t0 + T, p=pv, guess=guess_fn(xT, t0 + T) if guess_fn else None, warm_start=False)
+    finally:
+        ocp._last = last
+    if not tail.success:
+        return ErrorEstimate(float("nan"), float("nan"), False, tail.status), None
+    pp = np.asarray(res.p, dtype=float)
+    phi, dphi = sens.terminal_gradient(xT, t0 + T, pp)
+    dlam = float(np.linalg.norm(np.asarray(tail.value_gradient) - dphi))
+    gain = sens.u_gain(np.asarray(res.x0), np.asarray(res.u0), t0, pp)
+    return ErrorEstimate(abs(float(tail.value) - phi), gain * dlam, True, str(tail.status)), tail
+
+
+# ---------------------------------------------------------------- refinement
+def _guess_at(res: CollocationResult, guess_fn: GuessFn | None) -> Guess | None:
+    """A guess for the window after ``res``'s from ``guess_fn`` at its end state (None: hold x(T))."""
+    tf = float(res["t_mesh"][-1])
+    xT = np.asarray(res.state(tf)).reshape(-1)
+    return guess_fn(xT, tf) if guess_fn is not None else None
+
+
+def _concatenate(first: CollocationResult, after: Guess | None) -> Guess:
+    """x(t), u(t): ``first`` on its window, ``after`` (a result or callables) beyond it."""
+    tf = float(first["t_mesh"][-1])
+
+    def pick(which: str):
+        own = getattr(first, which)
+        if after is None:
+            later = lambda t: own(t, extrapolate=True)  # noqa: E731
+        elif isinstance(after, CollocationResult):
+            other = getattr(after, which)
+            later = lambda t: other(t, extrapolate=True)  # noqa: E731
+        else:
+            later = after[0] if which == "state" else after[1]
+
+        def fn(t: np.ndarray) -> np.ndarray:
+            t = np.atleast_1d(np.asarray(t, dtype=float))
+            inside = t <= tf
+            a = np.atleast_2d(own(t[inside], extrapolate=True)) if inside.any() else None
+            b = np.atleast_2d(np.asarray(later(t[~inside]), dtype=float)) if (~inside).any() else None
+            rows = (a if a is not None else b).shape[0]
+            out = np.empty((rows, t.size))
+            if a is not None:
+                out[:, inside] = a
+            if b is not None:
+                out[:, ~inside] = b
+            return out
+
+        return fn
+
+    return pick("state"), pick("control")
+
+
+def local_defect(ocp: CollocationOCP, res: CollocationResult) -> np.ndarray:
+    """Error indicator η_k per mesh interval of a solution of ``ocp``.
+
+    η_k = h_k · max over the midpoints between consecutive nodes of
+    ‖ẋ_poly(t) − F(x_poly(t), u_poly(t), t)‖∞ / (1 + ‖x_poly(t)‖∞): the
+    residual of the dynamics of the collocation polynomials where they are not
+    collocated (zero at the collocation points by construction).
+    """
+    s, traj = ocp.scheme, res.trajectory
+    nodes = np.concatenate(([0.0], s.nodes))
+    mids = 0.5 * (nodes[:-1] + nodes[1:])
+    V = np.vander(nodes, increasing=True)
+    k = np.arange(nodes.size)
+    dV = np.where(k > 0, k * mids[:, None] ** np.maximum(k - 1, 0), 0.0)
+    Dm = dV @ np.linalg.inv(V)  # (d, d+1): derivative of the interpolant at the midpoints
+    Lm = lagrange_basis(nodes, mids)
+    Lu = lagrange_basis(s.nodes, mids)
+    h = np.diff(ocp.mesh)
+    N, d = ocp.intervals, mids.size
+    X = traj.x_nodes  # (n, N, d+1)
+    xm = np.einsum("nkj,rj->nkr", X, Lm).reshape(ocp.n, N * d)
+    xd = (np.einsum("nkj,rj->nkr", X, Dm) / h[None, :, None]).reshape(ocp.n, N * d)
+    um = np.einsum("mkj,rj->mkr", traj.u_nodes, Lu).reshape(ocp.m, N * d)
+    tm = (float(res.t0) + ocp.mesh[:-1, None] + h[:, None] * mids[None, :]).reshape(1, -1)
+    args = [xm, um, tm] + ([np.tile(np.asarray(res.p, dtype=float)[:, None], (1, N * d))] if ocp.np else [])
+    f = ocp.F.map(N * d)(*args[: ocp.F.n_in()])
+    f = np.array(f[0] if isinstance(f, (list, tuple)) else f)
+    r = np.max(np.abs(xd - f), axis=0) / (1.0 + np.max(np.abs(xm), axis=0))
+    return h * r.reshape(N, d).max(axis=1)
+
+
+def _split(ocp: CollocationOCP, res: CollocationResult, marking: float) -> np.ndarray:
+    """Mesh with the Dörfler-marked intervals (largest local defects) bisected."""
+    eta = local_defect(ocp, res)
+    eta = np.where(np.isfinite(eta), eta, np.inf)
+    order = np.argsort(-eta)
+    total = float(np.sum(eta[np.isfinite(eta)]))
+    if total == 0.0 or not np.isfinite(total):
+        marked = order[: max(1, ocp.intervals // 4)]
+    else:
+        cum = np.cumsum(eta[order])
+        marked = order[: int(np.searchsorted(cum, marking * total)) + 1]
+    mesh = ocp.mesh
+    mids = 0.5 * (mesh[marked] + mesh[marked + 1])
+    return np.sort(np.concatenate([mesh, mids]))
