@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -63,6 +64,88 @@ def vamvoudakis_lewis() -> ControlAffine:
 
 
 VL_STATES = [[0.5, -0.5], [1.0, 1.0], [-1.5, 0.5], [2.0, -1.0]]
+
+
+@dataclass(frozen=True)
+class ClosedFormProblem:
+    """A control-affine problem with a known value function V* and optimal control u*.
+
+    Built by the converse-HJB method (Nevistić & Primbs 1996): choose V*, g, R
+    and Q ≥ 0, then f so that 0 = Q + ∇V*·f − ¼∇V* g R⁻¹ gᵀ ∇V*ᵀ; then
+    u* = −½R⁻¹gᵀ∇V*ᵀ.
+
+    Attributes
+    ----------
+    name, description : str
+    system : ControlAffine
+    x : casadi.SX
+        The state symbol of ``system``.
+    V, u : casadi.SX
+        V*(x) and u*(x).
+    states : list of list of float
+        Initial states far from the origin, where the decay is slow.
+    """
+
+    name: str
+    description: str
+    system: ControlAffine
+    x: ca.SX
+    V: ca.SX
+    u: ca.SX
+    states: list
+
+    def hjb_residual(self) -> ca.SX:
+        """Q + ∇V·f − ¼∇V g R⁻¹ gᵀ∇Vᵀ (symbolic; ∇V by CasADi AD)."""
+        s, dV = self.system, ca.jacobian(self.V, self.x)
+        return s.Q + dV @ s.f - 0.25 * dV @ s.g @ ca.DM(s.R_inv) @ s.g.T @ dV.T
+
+    def control_residual(self) -> ca.SX:
+        """u* − (−½R⁻¹gᵀ∇Vᵀ) (symbolic)."""
+        s, dV = self.system, ca.jacobian(self.V, self.x)
+        return self.u + 0.5 * ca.DM(s.R_inv) @ s.g.T @ dV.T
+
+
+def slow_decay_problems() -> list[ClosedFormProblem]:
+    """Three closed-form problems whose optimal state decays slowly far from the origin.
+
+    * ``log_scalar``: V* = log(1 + x²), g = 1, R = 1, Q = ½x²/(1 + x²)²,
+      f = x/(4(1 + x²)); u* = −x/(1 + x²), closed loop ẋ = −3x/(4(1 + x²)):
+      rate 3/4 at 0 but |ẋ| ~ 3/(4|x|) far out (x² shrinks only linearly in t).
+    * ``sqrt_scalar``: V* = 2(√(1 + x²) − 1), Q = ½x²/(1 + x²), f = x/(4√(1 + x²));
+      u* = −x/√(1 + x²) (saturating), closed loop |ẋ| → 3/4: linear, not
+      exponential, decay far out.
+    * ``log_planar``: V* = log(1 + x1²) + x2², g = (0, 1), R = 1, Q = 2εx1²/(1 + x1²)²
+      with ε = 0.2 — *semidefinite* (no x2 term) and vanishing far out —,
+      f = (−εx1/(1 + x1²) + x2, ½x2 − x1/(1 + x1²)); u* = −x2.
+    """
+    x = ca.SX.sym("x")
+    out = []
+    c = 0.5
+    out.append(ClosedFormProblem(
+        "log_scalar", "V* = log(1 + x²), Q = ½x²/(1 + x²)²",
+        ControlAffine(x, (1 - c) * x / (2 * (1 + x**2)), ca.SX(1), c * x**2 / (1 + x**2) ** 2, [[1.0]],
+                      name="log_scalar"),
+        x, ca.log(1 + x**2), -x / (1 + x**2), [[5.0], [-8.0], [12.0]],
+    ))
+    x = ca.SX.sym("x")
+    r = ca.sqrt(1 + x**2)
+    out.append(ClosedFormProblem(
+        "sqrt_scalar", "V* = 2(√(1 + x²) − 1), Q = ½x²/(1 + x²)",
+        ControlAffine(x, (1 - c) * x / (2 * r), ca.SX(1), c * x**2 / (1 + x**2), [[1.0]], name="sqrt_scalar"),
+        x, 2 * (r - 1), -x / r, [[15.0], [-20.0], [30.0]],
+    ))
+    x = ca.SX.sym("x", 2)
+    x1, x2 = x[0], x[1]
+    eps = 0.2
+    a1 = 2 * x1 / (1 + x1**2)
+    phi = eps * x1 / (1 + x1**2)
+    out.append(ClosedFormProblem(
+        "log_planar", "V* = log(1 + x1²) + x2², Q = 0.4x1²/(1 + x1²)² (semidefinite)",
+        ControlAffine(x, ca.vertcat(-phi + x2, 0.5 * x2 - 0.5 * a1), ca.vertcat(0, 1), a1 * phi, [[1.0]],
+                      name="log_planar"),
+        x, ca.log(1 + x1**2) + x2**2, -x2, [[6.0, 0.0], [-10.0, 1.0], [15.0, -2.0]],
+    ))
+    return out
 
 
 def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:

@@ -106,18 +106,20 @@ def test_closed_form_value_and_control(closed_form):
 
 
 def test_error_estimates_bound_the_actual_error(closed_form):
+    """On every closed-form case: the estimate bounds the true error within a factor 10 (plus
+    round-off at the IPOPT tolerance level), and the tolerance is met."""
     _, _, _, _, _, Vf, uf, problem, x0s = closed_form
-    x0 = x0s[-1]
-    res = problem.solve(x0, warm_start=False)
-    assert isinstance(res, InfiniteHorizonResult)
-    assert res.horizon_error.success and res.mesh_error.success
-    V, u = float(Vf(x0)), np.array(uf(x0)).ravel()
-    # The estimate is of the right size: the true error is within it (plus round-off).
-    assert abs(res.value - V) <= 10 * res.value_error + 1e-12 * V
-    assert np.max(np.abs(res.u0 - u)) <= 10 * res.u0_error + 1e-10
-    assert res.value_error < 1e-9 * V and res.u0_error < 1e-6
-    assert "estimated error" in res.message
-    assert res.lqr_value == pytest.approx(float(np.asarray(x0) @ res.P @ np.asarray(x0)))
+    for x0 in x0s:
+        res = problem.solve(x0, warm_start=False)
+        assert isinstance(res, InfiniteHorizonResult)
+        assert res.horizon_error.success and res.mesh_error.success
+        assert res.success and res.tolerance_met, res.message
+        V, u = float(Vf(x0)), np.array(uf(x0)).ravel()
+        assert abs(res.value - V) <= 10 * res.value_error + 1e-12 * V
+        assert np.max(np.abs(res.u0 - u)) <= 10 * res.u0_error + 1e-10
+        assert res.value_error < 1e-9 * V and res.u0_error < 1e-6
+        assert "estimated error" in res.message
+        assert res.lqr_value == pytest.approx(float(np.asarray(x0) @ res.P @ np.asarray(x0)))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
