@@ -18,9 +18,9 @@ covers a sequence that is not yet in its asymptotic regime.
 **Horizon** (truncation, ``horizon_method='tail'``, the default). By the
 principle of optimality the window's error is, to first order in the
 mismatch, the error of Φ as a price of the tail:
-``V_∞(x0) − V_T(x0) ≈ V_∞(x(T)) − Φ(x(T))``. The tail is solved as the same
-problem (same solver, same graded mesh, so the same relative accuracy) from
-x(T) at t0 + T::
+``V_∞(x0) − V_T(x0) ≈ V_∞(x(T)) − Φ(x(T))`` (without Φ an upper bound:
+V_∞(x0) ≤ V_T(x0) + V_∞(x_T(T))). The tail is solved as the same problem on
+the reported (bisected) mesh, from x(T) at t0 + T::
 
     horizon_error.value = |V_T(x(T), t0 + T) − Φ(x(T))|
     horizon_error.u0    = ½ ‖R⁻¹ Gᵀ‖₂ · ‖λ_tail(T) − ∇Φ(x(T))‖₂
@@ -365,21 +365,24 @@ def _horizon_estimate(
 ) -> tuple[ErrorEstimate, CollocationResult | None]:
     """Truncation estimate of ``res`` (a solution of ``fine_ocp``, the bisection of ``ocp``).
 
-    'tail': solve ``ocp`` (same horizon, its solver reused) from x(T) at t0 + T.
+    'tail': solve ``fine_ocp`` (the reported mesh, its solver reused) from x(T) at t0 + T. On the
+    coarser mesh of ``ocp`` the tail's own discretisation error would dominate (the helicopter:
+    2.6e-11 on 100 intervals against ~1e-13 on the reported mesh).
     'doubling': solve ``fine_ocp.extended()`` (same mesh density, horizon doubled).
     Also returns the tail solution ('tail'), the guess for a doubled horizon.
     """
     t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
     xT = np.asarray(res.state(t0 + T)).reshape(-1)
-    last = ocp._last  # the tail solve must not become the warm start of the next user solve
+    last = fine_ocp._last  # the tail solve must not become the warm start of a later solve
     try:
         if opts.horizon_method == "doubling":
             g = _concatenate(res, _guess_at(res, guess_fn))
             ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
             return ErrorEstimate.between(res, ext), None
-        tail = ocp.solve(xT, t0 + T, p=pv, guess=guess_fn(xT, t0 + T) if guess_fn else None, warm_start=False)
+        tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=guess_fn(xT, t0 + T) if guess_fn else None,
+                              warm_start=False)
     finally:
-        ocp._last = last
+        fine_ocp._last = last
     if not tail.success:
         return ErrorEstimate(float("nan"), float("nan"), False, tail.status), None
     pp = np.asarray(res.p, dtype=float)

@@ -82,6 +82,21 @@ def _f(x: float) -> float | None:
     return x if np.isfinite(x) else None
 
 
+def _tolerance_fields(res) -> dict:
+    """Per-sample outcome of the tolerance check (None where the errors were not estimated)."""
+    if res is None or res.get("tolerance_met") is None:
+        return {"tolerance_met": None}
+    steps = res.get("refinements") or []
+    return {
+        "tolerance_met": bool(res["tolerance_met"]),
+        "value_error_estimate": _f(res["value_error"]),
+        "u0_error_estimate": _f(res["u0_error"]),
+        "ocp_horizon": float(res["horizon"]),
+        "ocp_intervals": int(res["intervals"]),
+        "refinements": len(steps) - 1 if steps else 0,
+    }
+
+
 def compute_gap(
     scenario: Scenario | str | None = None,
     *,
@@ -167,7 +182,7 @@ def compute_gap(
         except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
             res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
         solve_times.append(time.perf_counter() - t_s)
-        row.update(success=ok, status=status, message=message)
+        row.update(success=ok, status=status, message=message, **_tolerance_fields(res))
         if ok:
             previous = res
             u_star = np.asarray(res.u0, dtype=float)
@@ -240,7 +255,8 @@ def compute_gap(
             "intervals": rs.intervals,
             "horizon": rs.horizon,
             "grading": rs.grading,
-            "tol": 1e-10,
+            "tol": ocp.options.tol,
+            "tolerance": {"tol": rs.tol, "u_tol": rs.u_tol, "checked_at": rs.error_samples},
             "isolated_error_system_pbh": pbh.describe(),
             "error_estimates": ref_err,
         },

@@ -12,9 +12,11 @@ feedforward u_d (state xa = (x, ζ, ζ̇) ∈ R¹⁴), with u_e the free input::
     ẋa = F(xa, u_e, t)      (``ClosedLoop.functions['tracking_rhs']``)
 
 The closed loop with u_e ≡ 0 is exponentially stable, so the tail beyond a
-long horizon T is negligible; its size is *measured* by doubling T, and the
-discretisation error by bisecting every mesh interval
-(:meth:`HelicopterOCP.solve` with ``estimate_error=True``).
+long horizon T is small; its size is *measured* by solving the tail problem
+from x(t0 + T) (the cost beyond T), and the discretisation error by Richardson
+extrapolation on the bisected mesh; both are refined to the scenario's
+``[report]`` ``tol``/``u_tol`` (:meth:`HelicopterOCP.solve` with
+``estimate_error=True``, :mod:`reference_ocp.adaptive`).
 """
 
 from __future__ import annotations
@@ -31,9 +33,10 @@ from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.scenario import ReportSettings, Scenario, load_scenario
 
+from .adaptive import ToleranceOptions, solve_to_tolerance
 from .collocation import CollocationOCP
 from .options import CollocationOptions
-from .result import CollocationResult, ErrorEstimate
+from .result import CollocationResult
 from .wellposed import StabilizabilityResult, check_stabilizable
 
 __all__ = [
@@ -199,64 +202,57 @@ class HelicopterOCP:
         warm_start: bool | None = None,
         guess: CollocationResult | None = None,
         estimate_error: bool = False,
+        tol: float | None = None,
+        u_tol: float | None = None,
+        adaptive: ToleranceOptions | None = None,
     ) -> CollocationResult:
-        """Solve W*(xa0, t0); optionally estimate the horizon and mesh errors.
+        """Solve W*(xa0, t0); optionally estimate the errors and refine to a tolerance.
+
+        Parameters
+        ----------
+        estimate_error : bool
+            Estimate the horizon error (the cost of the tail beyond t0 + T, by a
+            tail solve from x(t0 + T)) and the mesh error (Richardson on the
+            bisected mesh), and double the horizon / refine the mesh until they
+            meet the tolerance (:func:`~reference_ocp.adaptive.solve_to_tolerance`).
+        tol, u_tol : float, optional
+            Relative value and absolute u_e(t0) tolerances; default the
+            scenario's ``[report]`` ``tol`` and ``u_tol``.
+        adaptive : ToleranceOptions, optional
+            Caps and horizon-estimate method (``tol``/``u_tol`` above override it).
 
         Returns
         -------
         CollocationResult
             With, in addition, ``e0`` (the error e at t0), ``horizon_error`` and
-            ``mesh_error`` (:class:`~reference_ocp.result.ErrorEstimate` or None)
-            and ``value_error`` (their sum, NaN if not estimated).
+            ``mesh_error`` (:class:`~reference_ocp.result.ErrorEstimate` or None),
+            ``value_error`` and ``u0_error`` (their sums, NaN if not estimated),
+            ``tolerance_met`` (None if not estimated) and, when estimated, the
+            refinement history (:func:`~reference_ocp.adaptive.solve_to_tolerance`).
+            ``success`` is False with status ``'tolerance_not_met'`` when the
+            caps are reached before the tolerance.
         """
         xa0 = self.check_state(xa0)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
+        if isinstance(guess, CollocationResult) and isinstance(guess.get("base"), CollocationResult):
+            if guess["base"].get("_owner") is self.ocp:  # an adapted result: warm-start from its base solve
+                guess = guess["base"]
         if guess is None and not (warm and self.ocp._last is not None):
             guess = self.feedforward_guess(xa0, float(t0))
-        res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
+        if estimate_error:
+            rs = self.scenario.report
+            topts = ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol) if adaptive is None else adaptive
+            if not isinstance(topts, ToleranceOptions):
+                raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
+            topts = topts.with_tolerances(tol, u_tol)
+            res = solve_to_tolerance(self.ocp, xa0, float(t0), options=topts, guess=guess, warm_start=warm_start,
+                                     guess_fn=self.feedforward_guess)
+        else:
+            res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
+            res.update(horizon_error=None, mesh_error=None, value_error=float("nan"), u0_error=float("nan"),
+                       tolerance_met=None, tolerance=None, refinements=[])
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
-        he = me = None
-        if estimate_error and res.success:
-            he, me = self._estimate_error(res)
-        res["horizon_error"], res["mesh_error"] = he, me
-        res["value_error"] = (
-            he.value + me.value if (he is not None and me is not None) else float("nan")
-        )
-        res["u0_error"] = he.u0 + me.u0 if (he is not None and me is not None) else float("nan")
         return res
-
-    def _estimate_error(self, res: CollocationResult) -> tuple[ErrorEstimate, ErrorEstimate]:
-        """Horizon (T → 2T) and mesh (bisection) error estimates of a solution.
-
-        The doubled-horizon problem starts from the solution on [t0, t0 + T]
-        continued by the feedforward-only rollout from x(t0 + T) (the generic
-        estimate would hold x(t0 + T), which is far off on a moving reference);
-        the bisected problem starts from the solution's polynomials.
-        """
-        t0, T = float(res.t0), self.horizon
-        tail = self.rollout(np.asarray(res.state(t0 + T)).reshape(-1), t0 + T, policy="zero")
-
-        def x_fn(t: np.ndarray) -> np.ndarray:
-            t = np.atleast_1d(np.asarray(t, dtype=float))
-            inside = t <= t0 + T
-            out = np.empty((14, t.size))
-            if inside.any():
-                out[:, inside] = np.asarray(res.state(t[inside])).reshape(14, -1)
-            if (~inside).any():
-                out[:, ~inside] = np.vstack([np.interp(t[~inside], tail.t, tail.xa[:, i]) for i in range(14)])
-            return out
-
-        def u_fn(t: np.ndarray) -> np.ndarray:
-            t = np.atleast_1d(np.asarray(t, dtype=float))
-            out = np.zeros((4, t.size))
-            inside = t <= t0 + T
-            if inside.any():
-                out[:, inside] = np.asarray(res.control(t[inside])).reshape(4, -1)
-            return out
-
-        ext = self.ocp.extended().solve(res.x0, t0, guess=(x_fn, u_fn), warm_start=False)
-        ref = self.ocp.refined().solve(res.x0, t0, guess=res, warm_start=False)
-        return ErrorEstimate.between(res, ext), ErrorEstimate.between(res, ref)
 
     def feedforward_guess(self, xa0: np.ndarray, t0: float) -> tuple:
         """Initial guess for a cold solve: the feedforward-only trajectory (u_e ≡ 0) from xa0.

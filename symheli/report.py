@@ -172,6 +172,21 @@ def _figures(gap, out: Path) -> dict[str, str]:
     return figs
 
 
+def _met(flag: object) -> str:
+    return "—" if flag is None else ("yes" if flag else "**no**")
+
+
+def _tolerance_line(ro: dict) -> str:
+    tl = ro.get("tolerance")
+    if not tl:
+        return "Tolerance: not recorded."
+    where = {"all": "every sample", "first": "sample 0 only", "none": "no sample"}.get(tl["checked_at"], "?")
+    return (
+        f"Requested tolerance: |ΔW*| ≤ {tl['tol']:g}·|W*| and ‖Δu_e*‖∞ ≤ {tl['u_tol']:g}, checked at {where}; "
+        "a sample that misses it is a failed sample (status `tolerance_not_met`, kept out of the statistics)."
+    )
+
+
 def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
     sc = data["scenario"]
     st = data["statistics"]
@@ -215,35 +230,46 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         f"Radau IIA degree {ro['degree']}, {ro['intervals']} intervals graded {ro['grading']:g}:1 toward t_k, "
         f"horizon {ro['horizon']:g} s, IPOPT tol {ro['tol']:g}, noise-free, warm-started from the previous sample.",
         "",
-        "Its own error, estimated by doubling the horizon and by bisecting every mesh interval:",
+        _tolerance_line(ro),
         "",
-        "| sample | horizon error in W* | mesh error in W* | horizon error in u_e* | mesh error in u_e* |",
-        "|---|---|---|---|---|",
+        "Its own error: the horizon error is the cost of the tail beyond t_k + T (a tail solve from x(t_k + T)), "
+        "the mesh error a Richardson estimate from the bisected mesh; the horizon and mesh are refined until their "
+        "sum meets the tolerance:",
+        "",
+        "| sample | horizon error in W* | mesh error in W* | horizon error in u_e* | mesh error in u_e* | "
+        "tolerance met | T [s] | intervals |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    by_k = {r["k"]: r for r in rows}
     for e in ro["error_estimates"]:
+        r = by_k.get(e["k"], {})
         lines.append(
             f"| {e['k']} | {_fmt(e['horizon_value'], 3)} | {_fmt(e['mesh_value'], 3)} | "
-            f"{_fmt(e['horizon_u0'], 3)} | {_fmt(e['mesh_u0'], 3)} |"
+            f"{_fmt(e['horizon_u0'], 3)} | {_fmt(e['mesh_u0'], 3)} | {_met(r.get('tolerance_met'))} | "
+            f"{_fmt(r.get('ocp_horizon'), 3)} | {_fmt(r.get('ocp_intervals'))} |"
         )
     if not ro["error_estimates"]:
-        lines.append("| — | not estimated | | | |")
+        lines.append("| — | not estimated | | | | | | |")
     lines += [
         "",
         "## Per sample",
         "",
-        "| k | t_k [s] | status | W* | Ŵ | ε_u = ‖u_e* − û_e‖ | ‖u_e* − u_LQR‖ | ‖u_e*‖ | J_SOLA/J* | J_ff/J* | J_LQR/J* |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| k | t_k [s] | status | tolerance met | W* | Ŵ | ε_u = ‖u_e* − û_e‖ | ‖u_e* − u_LQR‖ | ‖u_e*‖ | "
+        "J_SOLA/J* | J_ff/J* | J_LQR/J* |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        met = _met(r.get("tolerance_met"))
         if r["success"]:
             lines.append(
-                f"| {r['k']} | {r['t']:.3g} | {r['status']} | {_fmt(r['W_star'])} | {_fmt(r['W_hat'])} | "
+                f"| {r['k']} | {r['t']:.3g} | {r['status']} | {met} | {_fmt(r['W_star'])} | {_fmt(r['W_hat'])} | "
                 f"{_fmt(r['eps_u'])} | {_fmt(r['eps_u_lqr'])} | {_fmt(r['eps_u_feedforward'])} | "
                 f"{_fmt(r['ratio_sola'])} | {_fmt(r['ratio_feedforward'])} | {_fmt(r['ratio_lqr'])} |"
             )
         else:
             lines.append(
-                f"| {r['k']} | {r['t']:.3g} | **failed: {r['status']}** | — | {_fmt(r['W_hat'])} | — | — | — | — | — | — |"
+                f"| {r['k']} | {r['t']:.3g} | **failed: {r['status']}** | {met} | — | {_fmt(r['W_hat'])} | "
+                "— | — | — | — | — | — |"
             )
     e = st["eps_u"]
     lines += [

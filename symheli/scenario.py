@@ -220,6 +220,12 @@ class ReportSettings:
         Where the reference's horizon and mesh errors are estimated:
         ``"all"`` (default: every sample has its error bars), ``"first"``
         (sample 0, where the errors are largest) or ``"none"``.
+    tol : float
+        Relative tolerance on W* of every sample whose errors are estimated:
+        the reference's horizon and mesh are refined until the estimated error
+        is ≤ tol·|W*|; a sample that cannot reach it is a failed sample. Default 1e-8.
+    u_tol : float
+        Absolute tolerance on u_e*(t_k) (max norm), likewise. Default 1e-6.
     """
 
     samples: int = 8
@@ -228,6 +234,8 @@ class ReportSettings:
     degree: int = 3
     grading: float = 10.0
     error_samples: str = "all"
+    tol: float = 1e-8
+    u_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         for name in ("samples", "intervals", "degree"):
@@ -241,6 +249,8 @@ class ReportSettings:
         if g < 1:
             raise ParameterError(f"grading must be >= 1; got {self.grading!r}")
         object.__setattr__(self, "grading", g)
+        object.__setattr__(self, "tol", v.positive("tol", self.tol))
+        object.__setattr__(self, "u_tol", v.positive("u_tol", self.u_tol))
         if self.error_samples not in ("first", "all", "none"):
             raise ParameterError(f"error_samples must be 'first', 'all' or 'none'; got {self.error_samples!r}")
 

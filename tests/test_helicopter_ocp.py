@@ -36,8 +36,9 @@ def xa0(ocp) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def solved(ocp, xa0):
-    """Cold solve from xa0 with the horizon and mesh error estimates (≈ 15 s: two auxiliary NLPs)."""
-    return ocp.solve(xa0, 0.0, warm_start=False, estimate_error=True)
+    """Cold solve from xa0 with the error estimates, to a tolerance this 40-interval mesh meets
+    without refinement (one bisected-mesh NLP and one tail solve)."""
+    return ocp.solve(xa0, 0.0, warm_start=False, estimate_error=True, tol=1e-6, u_tol=1e-4)
 
 
 def _replay_open_loop(ocp: HelicopterOCP, res, substeps: int = 40) -> float:
@@ -92,7 +93,7 @@ def test_cold_then_warm_solve_agree(ocp, xa0, solved):
     warm = ocp.solve(xa0, 0.0, warm_start=True)
     assert cold.success and warm.success
     assert not cold.warm_started and warm.warm_started
-    assert abs(cold.value - solved.value) <= 1e-9
+    assert abs(cold.value - solved.base.value) <= 1e-9  # solved reports the bisected mesh; base is this one
     assert abs(warm.value - cold.value) <= 1e-9
     np.testing.assert_allclose(warm.u0, cold.u0, atol=1e-7)
     assert warm.iterations <= cold.iterations
@@ -102,7 +103,8 @@ def test_open_loop_replay_reproduces_value(ocp, solved):
     """A second method: integrate the closed loop under u_e*(t) with fine RK4 and price it."""
     W_rk4 = _replay_open_loop(ocp, solved)
     mesh_err = solved.mesh_error.value
-    # measured: |W_rk4 − W*| = 9.4e-8 with a mesh error estimate of 9.0e-8 (W* = 0.0859)
+    # measured before the Richardson estimate (40 intervals): |W_rk4 − W*| = 9.4e-8 against a mesh
+    # estimate of 9.0e-8; the reported solution is now the bisected one (80 intervals)
     assert abs(W_rk4 - solved.value) <= 10 * mesh_err + 1e-9, (W_rk4, solved.value, mesh_err)
     assert abs(W_rk4 - solved.value) <= 1e-5 * solved.value
 
@@ -110,12 +112,23 @@ def test_open_loop_replay_reproduces_value(ocp, solved):
 def test_error_estimates_reported_and_small(solved):
     he, me = solved.horizon_error, solved.mesh_error
     assert he is not None and me is not None and he.success and me.success
-    # measured on this mesh (40 intervals, T = 8 s): horizon 1.8e-12, mesh 9.0e-8 in W* ≈ 0.086;
-    # in u_e*(t0): horizon 4e-14, mesh 1.7e-6
+    # horizon: the tail cost beyond T (~1e-14 here); mesh: Richardson from 40 → 80 intervals;
+    # the u_e*(t0) horizon estimate is a bound through the costate at T (~7e-8, conservative)
     assert he.value < 1e-9 and me.value < 1e-6
-    assert he.u0 < 1e-9 and me.u0 < 1e-4
+    assert he.u0 < 1e-6 and me.u0 < 1e-4
     assert solved.value_error == pytest.approx(he.value + me.value)
     assert np.isfinite(solved.u0_error)
+    assert solved.tolerance_met and solved.tolerance["tol"] == 1e-6
+    assert solved.intervals == 80 and solved.refinements[-1]["action"] == "met"
+
+
+def test_tolerance_not_met_is_a_failed_solve(ocp, xa0):
+    """Capped adaptation with the scenario's default tol (1e-8): this mesh cannot meet it in 0 steps."""
+    from reference_ocp.adaptive import ToleranceOptions
+
+    res = ocp.solve(xa0, 0.0, warm_start=False, estimate_error=True, adaptive=ToleranceOptions(max_refinements=0))
+    assert res.success is False and res.status == "tolerance_not_met"
+    assert res.tolerance_met is False and res.value_error > 1e-8 * res.value
 
 
 # ------------------------------------------------------------- on the reference
