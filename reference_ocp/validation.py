@@ -7,7 +7,10 @@ Shows how good the ground truth is, and whether its *own* error estimates
   with P from scipy's CARE (the Q(x) = xᵀQx convention of cost (11));
 * the nonlinear system of Vamvoudakis & Lewis (2010),
   ẋ1 = −x1 + x2, ẋ2 = −½x1 − ½x2(1 − (cos 2x1 + 2)²) + (cos 2x1 + 2)u,
-  Q = x1² + x2², R = 1, with V* = ½x1² + x2² and u* = −(cos 2x1 + 2)x2.
+  Q = x1² + x2², R = 1, with V* = ½x1² + x2² and u* = −(cos 2x1 + 2)x2;
+* three slowly decaying problems of our own (:func:`slow_decay_problems`,
+  converse HJB), from states where the default fixed transcription misses
+  1e-8 and the tolerance-driven refinement has to reach it.
 
 Everything is solved by :func:`~reference_ocp.infinite_horizon.solve_infinite_horizon`
 with its default transcription. Written as ``report.md`` + ``data.json``
@@ -33,7 +36,17 @@ from symheli.system import ControlAffine
 
 from .infinite_horizon import DEFAULT_INFINITE_HORIZON_OPTIONS, InfiniteHorizonOCP
 
-__all__ = ["lq_cases", "run_validation", "vamvoudakis_lewis", "write_validation_report"]
+__all__ = [
+    "ClosedFormProblem",
+    "lq_cases",
+    "run_validation",
+    "slow_decay_problems",
+    "vamvoudakis_lewis",
+    "write_validation_report",
+]
+
+#: Relative value tolerance of every validation solve.
+TOL = 1e-8
 
 
 def lq_cases() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]]]]:
@@ -172,6 +185,11 @@ def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:
         "mesh_error_u0": me.u0 if me is not None else None,
         "value_error_estimate": float(res.value_error),
         "u0_error_estimate": float(res.u0_error),
+        "tolerance_met": res.get("tolerance_met"),
+        "tol": (res.get("tolerance") or {}).get("tol"),
+        "u_tol": (res.get("tolerance") or {}).get("u_tol"),
+        "intervals": int(res.get("intervals", 0)),
+        "refinements": max(0, len(res.get("refinements") or []) - 1),
     }
 
 
@@ -186,18 +204,40 @@ def run_validation() -> tuple[dict, dict]:
         prob = InfiniteHorizonOCP(_lq_system(k, A, B, Q, R))
         for x0 in states:
             x0a = np.asarray(x0, dtype=float)
-            res = prob.solve(x0a, warm_start=False)
+            res = prob.solve(x0a, warm_start=False, tol=TOL)
             rows.append(_row(f"LQ: {name}", x0, res, float(x0a @ P @ x0a), -K @ x0a))
         timings[name] = time.perf_counter() - t_s
     t_s = time.perf_counter()
     prob = InfiniteHorizonOCP(vamvoudakis_lewis())
     for x0 in VL_STATES:
         x1, x2 = x0
-        res = prob.solve(np.asarray(x0, dtype=float), warm_start=False)
+        res = prob.solve(np.asarray(x0, dtype=float), warm_start=False, tol=TOL)
         V = 0.5 * x1**2 + x2**2
         u = np.array([-(np.cos(2 * x1) + 2) * x2])
         rows.append(_row("Vamvoudakis-Lewis 2010", x0, res, V, u))
     timings["vamvoudakis_lewis"] = time.perf_counter() - t_s
+    for cf in slow_decay_problems():
+        t_s = time.perf_counter()
+        prob = InfiniteHorizonOCP(cf.system)
+        Vf, uf = ca.Function("V", [cf.x], [cf.V]), ca.Function("u", [cf.x], [cf.u])
+        for x0 in cf.states:
+            x0a = np.asarray(x0, dtype=float)
+            V, u = float(Vf(x0a)), np.array(uf(x0a)).ravel()
+            t_p = time.perf_counter()
+            plain = prob.solve(x0a, warm_start=False, estimate_error=False)
+            t_a = time.perf_counter()
+            res = prob.solve(x0a, warm_start=False, tol=TOL)
+            t_e = time.perf_counter()
+            row = _row(f"slow decay: {cf.name}", x0, res, V, u)
+            row.update(
+                plain_value=float(plain.value),
+                plain_status=str(plain.status),
+                plain_value_rel_error_true=abs(float(plain.value) - V) / abs(V),
+                plain_time=t_a - t_p,
+                adaptive_time=t_e - t_a,
+            )
+            rows.append(row)
+        timings[cf.name] = time.perf_counter() - t_s
     timings["total"] = time.perf_counter() - t_all
     o = DEFAULT_INFINITE_HORIZON_OPTIONS
     ok = [r for r in rows if r["success"]]
@@ -213,7 +253,8 @@ def run_validation() -> tuple[dict, dict]:
             "intervals": o.intervals,
             "grading": o.grading,
             "tol": o.tol,
-            "horizon": "16 / slowest LQR decay rate",
+            "horizon": "16 / slowest LQR decay rate, doubled while the tail estimate exceeds half the budget",
+            "tolerance": f"tol = {TOL:g} (relative on V), u_tol = 1e-6 (absolute on u0)",
             "terminal_cost": "x(T)' P x(T), P from the CARE of the linearisation",
         },
         "cases": rows,
@@ -223,6 +264,10 @@ def run_validation() -> tuple[dict, dict]:
             "max_value_rel_error_true": max((r["value_rel_error_true"] or 0.0) for r in ok) if ok else None,
             "max_u0_error_true": max(r["u0_error_true"] for r in ok) if ok else None,
             "estimate_within_10x_or_1e-9": len(honest),
+            "tolerance_met": sum(1 for r in rows if r["tolerance_met"]),
+            "within_tolerance_true": sum(
+                1 for r in ok if r["tol"] is not None and r["value_rel_error_true"] <= r["tol"]
+            ),
         },
     }
     return data, timings
@@ -242,30 +287,59 @@ def _markdown(data: dict, timings: dict) -> str:
         "",
         f"Solver: `solve_infinite_horizon` with its default transcription — {tr['scheme']} degree "
         f"{tr['degree']}, {tr['intervals']} intervals graded {tr['grading']:g}:1, IPOPT tol {tr['tol']:g}, "
-        f"horizon {tr['horizon']}, terminal cost {tr['terminal_cost']}. The *estimated* errors are the solver's "
-        "own (horizon doubled, mesh bisected); the *true* errors compare with the analytic solution.",
+        f"horizon {tr['horizon']}, terminal cost {tr['terminal_cost']}, {tr['tolerance']}; the mesh is h-refined "
+        "until the estimates meet it (`reference_ocp.adaptive`). The *estimated* errors are the solver's "
+        "own (horizon: the tail cost beyond T priced by a tail solve; mesh: Richardson on the bisected mesh); "
+        "the *true* errors compare with the analytic solution.",
         "",
         "Analytic truth: LQ problems V* = x0ᵀPx0, u* = −R⁻¹BᵀPx0 (scipy CARE); Vamvoudakis–Lewis (2010) "
         "ẋ1 = −x1 + x2, ẋ2 = −½x1 − ½x2(1 − (cos 2x1 + 2)²) + (cos 2x1 + 2)u, Q = x1² + x2², R = 1: "
         "V* = ½x1² + x2², u* = −(cos 2x1 + 2)x2.",
         "",
-        "| problem | x0 | status | T [s] | V (reference) | V* (analytic) | rel. error | est. horizon err | "
+        "| problem | x0 | status | T [s] | N | V (reference) | V* (analytic) | rel. error | est. horizon err | "
         "est. mesh err | true abs. err | u0 error (true) | est. u0 err |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data["cases"]:
         lines.append(
-            f"| {r['problem']} | {tuple(r['x0'])} | {r['status']} | {r['horizon']:.3g} | {r['value']:.12g} | "
+            f"| {r['problem']} | {tuple(r['x0'])} | {r['status']} | {r['horizon']:.3g} | {r['intervals']} | "
+            f"{r['value']:.12g} | "
             f"{r['value_true']:.12g} | {_g(r['value_rel_error_true'])} | {_g(r['horizon_error_value'])} | "
             f"{_g(r['mesh_error_value'])} | {_g(r['value_error_true'])} | {_g(r['u0_error_true'])} | "
             f"{_g(r['u0_error_estimate'])} |"
+        )
+    slow = [r for r in data["cases"] if "plain_value" in r]
+    lines += [
+        "",
+        "## Slowly decaying problems: fixed transcription vs. refinement to the tolerance",
+        "",
+        "Closed-form problems built by the converse-HJB method "
+        "(`reference_ocp.validation.slow_decay_problems`; HJB residual checked in `tests/test_adaptive.py`): "
+        "log_scalar V* = log(1 + x²), sqrt_scalar V* = 2(√(1 + x²) − 1), log_planar V* = log(1 + x1²) + x2² "
+        "with a semidefinite Q. The optimal state decays much more slowly far out than at the LQR rate that "
+        "sets the default horizon. *Fixed*: one solve with the default transcription (IPOPT reports success). "
+        f"*Adaptive*: `tol = {TOL:g}` (relative, on V) and `u_tol = 1e-6`.",
+        "",
+        "| problem | x0 | fixed: rel. error | fixed: time [s] | adaptive: status | tolerance met | T [s] | N | "
+        "rel. error (true) | rel. error (estimate) | tol | true / estimate | time [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in slow:
+        est = r["value_error_estimate"] / abs(r["value_true"])
+        lines.append(
+            f"| {r['problem'].split(': ')[1]} | {tuple(r['x0'])} | {_g(r['plain_value_rel_error_true'])} | "
+            f"{r['plain_time']:.2f} | {r['status']} | {r['tolerance_met']} | {r['horizon']:.3g} | {r['intervals']} | "
+            f"{_g(r['value_rel_error_true'])} | {_g(est)} | {r['tol']:g} | "
+            f"{_g(r['value_rel_error_true'] / est if est > 0 else None)} | {r['adaptive_time']:.2f} |"
         )
     lines += [
         "",
         f"Summary: {sm['cases']} cases, {sm['failed']} failed; worst relative value error "
         f"{_g(sm['max_value_rel_error_true'])}, worst u0 error {_g(sm['max_u0_error_true'])}. In "
         f"{sm['estimate_within_10x_or_1e-9']} of {sm['cases'] - sm['failed']} cases the true value error is "
-        "within 10× the estimated one (or below 1e-9 relative, the IPOPT tolerance level).",
+        "within 10× the estimated one (or below 1e-9 relative, the IPOPT tolerance level). "
+        f"The tolerance was met in {sm['tolerance_met']} cases, and the true relative error is below the "
+        f"requested tolerance in {sm['within_tolerance_true']}.",
         "",
         f"Wall time {timings['total']:.1f} s.",
         "",

@@ -26,9 +26,11 @@ FIGURES = ("path", "errors", "weights", "controls", "eps_u", "value", "costs")
 
 
 def _scenario(samples: int = 2, error_samples: str = "none", intervals: int = 15):
+    # a tolerance this reduced mesh meets in a refinement or two (the default 1e-8 needs ~200 intervals)
     sc = load_scenario("small")
     return sc.replace(
-        report=dataclasses.replace(sc.report, samples=samples, intervals=intervals, error_samples=error_samples)
+        report=dataclasses.replace(sc.report, samples=samples, intervals=intervals, error_samples=error_samples,
+                                   tol=1e-5, u_tol=1e-3)
     )
 
 
