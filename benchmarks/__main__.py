@@ -43,6 +43,7 @@ BENCHMARKS: dict[str, tuple[str, Sequence[str], Callable[[bool, int], dict]]] = 
              lambda q, r: {"duration": 0.5, "repeats": 1, "budget": 5.0, "python_steps": 500}
              if q else {"repeats": r, "budget": 60.0}),
     "scaling": ("bench_scaling", ("bench_scaling",), lambda q, r: {"quick": q, "repeats": r}),
+    "tolerance": ("bench_tolerance", ("bench_tolerance",), lambda q, r: {"quick": q, "repeats": r}),
 }
 # bench_ocp_scaling (pendulum chain) is collected inside "scaling" (ocp_pendulum).
 

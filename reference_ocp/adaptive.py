@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -197,7 +198,9 @@ def solve_to_tolerance(
         return base
     cur_ocp, cur = ocp, base
     T_max = opts.max_horizon_factor * ocp.horizon * (1 + 1e-12)
-    sens = _Sensitivity(ocp)
+    sens = _SENSITIVITY.get(ocp)
+    if sens is None:
+        sens = _SENSITIVITY[ocp] = _Sensitivity(ocp)
     history: list[dict[str, Any]] = []
     reason = ""
     while True:
@@ -357,6 +360,10 @@ class _Sensitivity:
             self._dphi = ca.Function("terminal_gradient", [xs, ts, ps], [out, ca.gradient(out, xs)])
         v, g = self._dphi(x, t, p)
         return float(v), np.array(g).reshape(-1)
+
+
+#: One _Sensitivity per problem (its Functions are built once, on the first tail estimate).
+_SENSITIVITY: weakref.WeakKeyDictionary[CollocationOCP, _Sensitivity] = weakref.WeakKeyDictionary()
 
 
 def _horizon_estimate(

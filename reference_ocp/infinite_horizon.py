@@ -238,9 +238,15 @@ class InfiniteHorizonOCP:
     def _lqr_guess(self, x0: np.ndarray, t_start: float = 0.0):
         """Closed-loop trajectory of the linearisation under the LQR gain from x0 at t_start, as a guess."""
         Acl = self.A - self.B @ self.K
+        lam, Vr = np.linalg.eig(Acl)
+        diagonal = np.linalg.cond(Vr) < 1e8  # e^{Acl t} = V e^{Λt} V⁻¹: one eigendecomposition, not one expm per t
+        c = np.linalg.solve(Vr, x0) if diagonal else None
 
         def x_fn(t: np.ndarray) -> np.ndarray:
-            E = sla.expm((np.asarray(t) - t_start)[:, None, None] * Acl[None, :, :])
+            tt = np.asarray(t, dtype=float).reshape(-1) - t_start
+            if diagonal:
+                return np.real(Vr @ (np.exp(np.outer(lam, tt)) * c[:, None]))
+            E = sla.expm(tt[:, None, None] * Acl[None, :, :])
             return (E @ x0).T
 
         def u_fn(t: np.ndarray) -> np.ndarray:

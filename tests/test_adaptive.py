@@ -197,3 +197,19 @@ def test_solve_refuses_bad_adaptive_argument():
         solve_infinite_horizon(p.system, [1.0], adaptive={"tol": 1e-8})
     with pytest.raises(ParameterError, match="tol"):
         solve_infinite_horizon(p.system, [1.0], tol=-1e-8)
+
+
+def test_report_settings_tolerance_keys_validated_and_round_trip():
+    import dataclasses
+
+    from symheli.scenario import ReportSettings, Scenario, load_scenario
+
+    rs = ReportSettings()
+    assert (rs.tol, rs.u_tol) == (1e-8, 1e-6)
+    for key, bad in (("tol", 0.0), ("tol", "1e-8"), ("u_tol", -1.0), ("u_tol", float("inf"))):
+        with pytest.raises(ParameterError, match=key):
+            ReportSettings(**{key: bad})
+    sc = load_scenario("small")
+    sc2 = sc.replace(report=dataclasses.replace(sc.report, tol=1e-7, u_tol=1e-5))
+    back = Scenario.from_dict(sc2.to_dict())
+    assert (back.report.tol, back.report.u_tol) == (1e-7, 1e-5)
