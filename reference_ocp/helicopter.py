@@ -68,8 +68,9 @@ DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
 )
 """Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, no MUMPS scaling.
 
-Measured on the default helix from its initial state: horizon error (T → 2T)
-≈ 3e-11 and mesh error (bisection) ≈ 4e-8 on a value of 0.24 (see docs/reference_ocp.md)."""
+Measured on the default helix from its initial state: the cost beyond T ≈ 1e-13 (tail solve; the
+older T → 2T difference, 2.6e-11, was the discretisation of the appended window) and mesh error ≈ 4.5e-8
+on a value of 0.24; with tol = 1e-8 the adaptive solve splits 7 intervals (see docs/reference_ocp.md)."""
 
 
 def options_from_report(report: ReportSettings) -> CollocationOptions:
