@@ -3,7 +3,9 @@
 Public API
 ----------
 - :func:`solve_infinite_horizon`, :class:`InfiniteHorizonOCP`: V*(x0), u*(x0)
-  of a :class:`symheli.ControlAffine` with estimated horizon and mesh errors.
+  of a :class:`symheli.ControlAffine`, refined until the estimated horizon and
+  mesh errors meet a tolerance (:func:`solve_to_tolerance`, :class:`ToleranceOptions`;
+  ``success=False``, status ``'tolerance_not_met'`` when the caps come first).
 - :class:`CollocationOCP`: the generic transcription of ẋ = F(x, u, t[, p])
   with running cost L(x, u, t[, p]) and an optional terminal cost (x0, t0 and
   p are NLP parameters; repeated solves reuse one IPOPT solver and warm-start).
@@ -12,6 +14,7 @@ Public API
   well-posedness test naming the non-stabilisable directions.
 """
 
+from .adaptive import TOLERANCE_NOT_MET, ToleranceOptions, solve_to_tolerance
 from .collocation import CollocationOCP, Guess
 from .infinite_horizon import (
     DEFAULT_INFINITE_HORIZON_OPTIONS,
@@ -29,6 +32,7 @@ __all__ = [
     "EXPAND_MODES",
     "HORIZON_DECAY_FACTOR",
     "SCHEMES",
+    "TOLERANCE_NOT_MET",
     "CollocationOCP",
     "CollocationOptions",
     "CollocationResult",
@@ -39,9 +43,11 @@ __all__ = [
     "InfiniteHorizonResult",
     "PolynomialTrajectory",
     "StabilizabilityResult",
+    "ToleranceOptions",
     "check_stabilizable",
     "graded_mesh",
     "lagrange_basis",
     "require_stabilizable",
     "solve_infinite_horizon",
+    "solve_to_tolerance",
 ]

@@ -157,6 +157,8 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             "e0": res.e0,
             "horizon_error": res.horizon_error.as_dict() if res.horizon_error else None,
             "mesh_error": res.mesh_error.as_dict() if res.mesh_error else None,
+            "tolerance_met": res.get("tolerance_met"),
+            "tolerance": res.get("tolerance"),
             "solve_time": float(res.solve_time),
             "build_time": float(res.build_time),
         }
