@@ -29,14 +29,17 @@ import numpy as np
 
 from . import _validation as v
 from .errors import ParameterError, SingularAttitudeError
+from .limits import MAX_EXPRESSION_DEPTH, MAX_EXPRESSION_LENGTH
 
 __all__ = [
+    "ParametricReference",
     "Reference",
     "circle",
     "custom",
     "figure_eight",
     "helix",
     "hover",
+    "parametric_reference",
     "parse_expression",
 ]
 
@@ -67,6 +70,15 @@ _FUNCS: dict[str, Callable] = {
     "abs": ca.fabs,
 }
 _CONSTS = {"pi": math.pi, "e": math.e}
+_ARITY = {"atan2": 2}
+_BINOPS: dict[type, Callable] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+
 
 
 def parse_expression(text: str, t: ca.SX, *, name: str = "expression") -> ca.SX:
@@ -78,56 +90,91 @@ def parse_expression(text: str, t: ca.SX, *, name: str = "expression") -> ca.SX:
     Raises
     ------
     ParameterError
-        If the text is not a valid expression of that form; the message names
-        ``name`` and the offending token.
+        If the text is not a valid expression of that form, if a constant part
+        fails (division by zero, overflow, a non-finite value), a function
+        gets the wrong number of arguments, or the text is longer than
+        :data:`MAX_EXPRESSION_LENGTH` or nested deeper than
+        :data:`MAX_EXPRESSION_DEPTH`; the message names ``name`` and the problem.
     """
     if not isinstance(text, str):
         raise ParameterError(f"{name} must be a string expression of t; got {text!r}")
+    shown = text if len(text) <= 80 else text[:77] + "..."
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ParameterError(
+            f"{name}: expression is {len(text)} characters long; the limit is {MAX_EXPRESSION_LENGTH}"
+        )
+    if text.count("(") > MAX_EXPRESSION_DEPTH * 4:
+        raise ParameterError(f"{name}: too many parentheses in {shown!r} (more than {MAX_EXPRESSION_DEPTH * 4})")
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
-        raise ParameterError(f"{name}: cannot parse {text!r}: {exc.msg}") from None
+        raise ParameterError(f"{name}: cannot parse {shown!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ParameterError(f"{name}: cannot parse {shown!r}: nested too deeply") from None
 
-    def walk(node: ast.AST) -> ca.SX | float:
+    def number(val: float) -> float:
+        if not math.isfinite(val):
+            raise ParameterError(f"{name}: {shown!r} has a non-finite constant part ({val!r})")
+        return val
+
+    def walk(node: ast.AST, depth: int) -> ca.SX | float:
+        if depth > MAX_EXPRESSION_DEPTH:
+            raise ParameterError(f"{name}: {shown!r} is nested more than {MAX_EXPRESSION_DEPTH} levels deep")
         if isinstance(node, ast.Expression):
-            return walk(node.body)
+            return walk(node.body, depth + 1)
         if (
             isinstance(node, ast.Constant)
             and isinstance(node.value, (int, float))
             and not isinstance(node.value, bool)
         ):
-            return float(node.value)
+            try:
+                return number(float(node.value))
+            except OverflowError:
+                raise ParameterError(f"{name}: the constant in {shown!r} is too large") from None
         if isinstance(node, ast.Name):
             if node.id == "t":
                 return t
             if node.id in _CONSTS:
                 return _CONSTS[node.id]
-            raise ParameterError(f"{name}: unknown name {node.id!r} in {text!r} (only t, pi, e)")
+            raise ParameterError(f"{name}: unknown name {node.id!r} in {shown!r} (only t, pi, e)")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-            val = walk(node.operand)
+            val = walk(node.operand, depth + 1)
             return -val if isinstance(node.op, ast.USub) else val
-        if isinstance(node, ast.BinOp):
-            a, b = walk(node.left), walk(node.right)
-            if isinstance(node.op, ast.Add):
-                return a + b
-            if isinstance(node.op, ast.Sub):
-                return a - b
-            if isinstance(node.op, ast.Mult):
-                return a * b
-            if isinstance(node.op, ast.Div):
-                return a / b
-            if isinstance(node.op, ast.Pow):
-                return a**b
+        if isinstance(node, ast.BinOp) and isinstance(node.op, tuple(_BINOPS)):
+            a, b = walk(node.left, depth + 1), walk(node.right, depth + 1)
+            op = _BINOPS[type(node.op)]
+            try:
+                out = op(a, b)
+            except ZeroDivisionError:
+                raise ParameterError(f"{name}: division by zero in {shown!r}") from None
+            except OverflowError:
+                raise ParameterError(f"{name}: {shown!r} overflows (a constant part is too large)") from None
+            if isinstance(out, complex):
+                raise ParameterError(f"{name}: {shown!r} has a complex constant part (negative base, fractional power)")
+            return number(out) if isinstance(out, float) else out
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.keywords:
             fn = _FUNCS.get(node.func.id)
             if fn is None:
                 raise ParameterError(
-                    f"{name}: unknown function {node.func.id!r} in {text!r}; allowed: {sorted(_FUNCS)}"
+                    f"{name}: unknown function {node.func.id!r} in {shown!r}; allowed: {sorted(_FUNCS)}"
                 )
-            return fn(*[walk(a) for a in node.args])
-        raise ParameterError(f"{name}: unsupported syntax {ast.dump(node)[:60]!r} in {text!r}")
+            arity = _ARITY.get(node.func.id, 1)
+            if len(node.args) != arity or any(isinstance(a, ast.Starred) for a in node.args):
+                plural = "s" if arity > 1 else ""
+                raise ParameterError(
+                    f"{name}: {node.func.id}() takes {arity} argument{plural}; got {len(node.args)} in {shown!r}"
+                )
+            args = [walk(a, depth + 1) for a in node.args]
+            out = fn(*[ca.SX(a) if not isinstance(a, ca.SX) else a for a in args])
+            if all(not isinstance(a, ca.SX) for a in args):  # a constant: fold it, refuse NaN/inf
+                val = float(ca.DM(ca.evalf(out)))
+                if not math.isfinite(val):
+                    raise ParameterError(f"{name}: {node.func.id}() of a constant is not finite in {shown!r}")
+                return val
+            return out
+        raise ParameterError(f"{name}: unsupported syntax {ast.dump(node)[:60]!r} in {shown!r}")
 
-    out = walk(tree)
+    out = walk(tree, 0)
     return ca.SX(out) if not isinstance(out, ca.SX) else out
 
 
@@ -384,3 +431,124 @@ def custom(
 
         spec_psi = text
     return Reference(name, rho_fn, psi_fn, {"kind": "custom", "rho": spec_rho, "psi": spec_psi})
+
+
+# ------------------------------------------------------------- runtime parameters
+@dataclass(frozen=True)
+class ParametricReference:
+    """A reference whose numeric parameters are symbolic inputs (for generated code).
+
+    Attributes
+    ----------
+    kind : str
+        The scenario's reference kind.
+    names, units : tuple of str
+        Parameter names (``center`` split into ``center_x/y/z``) and units.
+    defaults : ndarray
+        The values of the reference it was built from.
+    function : casadi.Function
+        ``reference_p(t, q) -> REFERENCE_OUTPUTS``, equal to
+        :attr:`Reference.function` at ``q = defaults`` (same expressions, the
+        numbers replaced by symbols; derivatives by CasADi).
+    period : str or None
+        Name of the parameter that is the reference's period (ρ_d, ψ_d mod 2π
+        repeat after it), None if the reference is not periodic.
+    climb : str or None
+        Name of the climb rate c of a helix: ρ_d(t + P) = ρ_d(t) − c·P·e3.
+    """
+
+    kind: str
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    defaults: np.ndarray
+    function: ca.Function = field(repr=False, compare=False)
+    period: str | None = None
+    climb: str | None = None
+
+    def __call__(self, t: ca.SX, q: ca.SX) -> list[ca.SX]:
+        """The outputs at time ``t`` for parameters ``q`` (expressions)."""
+        return self.function(t, q)
+
+
+def parametric_reference(reference: Reference) -> ParametricReference:
+    """The built-in ``reference`` with its numeric parameters as symbolic inputs.
+
+    Hover: position (3), heading; circle: radius, period, center (3); helix:
+    radius, period, climb_rate, center (3); figure_eight: size, period, center
+    (3), vertical, heading. ``custom`` references have no parameters (their
+    expressions stay literal). The expressions are those of :func:`hover`,
+    :func:`helix` and :func:`figure_eight`.
+    """
+    spec = reference.spec
+    kind = spec.get("kind", "custom")
+    center = ("center_x", "center_y", "center_z")
+    if kind == "hover":
+        names, units = ("position_x", "position_y", "position_z", "heading"), ("m", "m", "m", "rad")
+        defaults = [*spec["position"], spec["heading"]]
+    elif kind in ("circle", "helix"):
+        names = ("radius", "period", *(("climb_rate",) if kind == "helix" else ()), *center)
+        units = ("m", "s", *(("m/s",) if kind == "helix" else ()), "m", "m", "m")
+        defaults = [spec["radius"], spec["period"], *([spec["climb_rate"]] if kind == "helix" else []), *spec["center"]]
+    elif kind == "figure_eight":
+        names = ("size", "period", *center, "vertical", "heading")
+        units = ("m", "s", "m", "m", "m", "m", "rad")
+        defaults = [spec["size"], spec["period"], *spec["center"], spec["vertical"], spec["heading"]]
+    else:
+        names, units, defaults = (), (), []
+    q = ca.SX.sym("q", len(names))
+    par = dict(zip(names, ca.vertsplit(q), strict=True)) if names else {}
+    if kind == "hover":
+
+        def rho(t: ca.SX) -> ca.SX:
+            return ca.vertcat(par["position_x"], par["position_y"], par["position_z"]) + 0 * t
+
+        def psi(t: ca.SX) -> ca.SX:
+            return par["heading"] + 0 * t
+
+    elif kind in ("circle", "helix"):
+        c = par["climb_rate"] if kind == "helix" else 0.0
+        tangent = spec["heading"] == "tangent"
+
+        def rho(t: ca.SX) -> ca.SX:
+            w = 2 * math.pi / par["period"]
+            r = par["radius"]
+            return ca.vertcat(
+                par["center_x"] + r * ca.cos(w * t), par["center_y"] + r * ca.sin(w * t), par["center_z"] - c * t
+            )
+
+        def psi(t: ca.SX) -> ca.SX:
+            return (2 * math.pi / par["period"] * t + math.pi / 2) if tangent else 0 * t
+
+    elif kind == "figure_eight":
+
+        def rho(t: ca.SX) -> ca.SX:
+            w = 2 * math.pi / par["period"]
+            a = par["size"]
+            return ca.vertcat(
+                par["center_x"] + a * ca.sin(w * t),
+                par["center_y"] + 0.5 * a * ca.sin(2 * w * t),
+                par["center_z"] + par["vertical"] * ca.sin(2 * w * t),
+            )
+
+        def psi(t: ca.SX) -> ca.SX:
+            return par["heading"] + 0 * t
+
+    else:
+        rho, psi = reference.rho, reference.psi
+    t = ca.SX.sym("t")
+    derivs = [ca.reshape(ca.SX(rho(t)), 3, 1)]
+    for _ in range(4):
+        derivs.append(ca.jacobian(derivs[-1], t))
+    s = ca.SX(psi(t))
+    s1 = ca.jacobian(s, t)
+    s2 = ca.jacobian(s1, t)
+    fun = ca.Function("reference_p", [t, q], [*derivs, s, s1, s2], ["t", "q"], list(REFERENCE_OUTPUTS))
+    return ParametricReference(
+        kind=kind,
+        names=tuple(names),
+        units=tuple(units),
+        defaults=np.asarray(defaults, dtype=float),
+        function=fun,
+        period="period" if "period" in names else None,
+        climb="climb_rate" if kind == "helix" else None,
+    )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from . import _validation as v
+from . import limits
 from . import reference as refmod
 from .errors import ParameterError, ScenarioError, ShapeError, SingularAttitudeError
 from .params import HeliParams
@@ -38,9 +40,24 @@ __all__ = [
     "ReferenceSpec",
     "ReportSettings",
     "Scenario",
+    "SweepSettings",
     "available_scenarios",
     "load_scenario",
 ]
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,63}")
+"""Scenario (and custom reference) names: letters, digits, ``_`` and ``-``, 1–64 characters, not starting
+with ``-``. Names become folder and file names and reach generated C and Makefiles, so nothing else passes."""
+
+
+def check_name(key: str, value: object) -> str:
+    """Return ``value`` if it is a safe name (:data:`NAME_PATTERN`), else raise naming ``key``."""
+    if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value):
+        raise ScenarioError(
+            f"{key} must be 1-64 letters, digits, '_' or '-' (not starting with '-'); got {value!r}"
+        )
+    return value
+
 
 _REFERENCE_KINDS = {
     "hover": refmod.hover,
@@ -76,6 +93,8 @@ class ReferenceSpec:
         private = [k for k in self.options if str(k).startswith("_")]
         if private:
             raise ScenarioError(f"reference ({self.kind}): unknown key {private[0]!r}")
+        if "name" in self.options:
+            check_name(f"reference ({self.kind}): name", self.options["name"])
         self.build()  # validate the options now
 
     def build(self) -> Reference:
@@ -84,9 +103,11 @@ class ReferenceSpec:
         try:
             return builder(**self.options)
         except TypeError as exc:
-            raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+            raise ScenarioError(f"reference ({self.kind}): {str(exc).splitlines()[0]}") from None
         except (ParameterError, ShapeError) as exc:
             raise ScenarioError(f"reference ({self.kind}): {exc}") from None
+        except RecursionError:
+            raise ScenarioError(f"reference ({self.kind}): an expression is nested too deeply") from None
 
     def to_dict(self) -> dict:
         """JSON-serialisable representation."""
@@ -206,12 +227,13 @@ class ReportSettings:
     Parameters
     ----------
     samples : int
-        Number K ≥ 1 of sample times t_k = k·duration/K, k = 0 … K−1.
+        Number K of sample times t_k = k·duration/K, k = 0 … K−1; 1 ≤ K ≤
+        :data:`~symheli.limits.MAX_SAMPLES`.
     horizon : float
         Horizon T [s] of the reference problem (a long horizon stands in for ∞;
-        its error is measured by doubling it).
+        its error is measured by doubling it); T/1 ms ≤ :data:`~symheli.limits.MAX_HORIZON_STEPS`.
     intervals : int
-        Mesh intervals of the collocation (graded toward t0).
+        Mesh intervals of the collocation (graded toward t0), ≤ :data:`~symheli.limits.MAX_INTERVALS`.
     degree : int
         Radau IIA collocation degree.
     grading : float
@@ -244,7 +266,20 @@ class ReportSettings:
                 raise ParameterError(f"{name} must be a positive integer; got {val!r}")
         if self.degree > 9:
             raise ParameterError(f"degree must be <= 9; got {self.degree!r}")
+        if self.samples > limits.MAX_SAMPLES:
+            raise ParameterError(
+                f"samples must be <= {limits.MAX_SAMPLES} (the documented limit); got {self.samples!r}"
+            )
+        if self.intervals > limits.MAX_INTERVALS:
+            raise ParameterError(
+                f"intervals must be <= {limits.MAX_INTERVALS} (the documented limit); got {self.intervals!r}"
+            )
         object.__setattr__(self, "horizon", v.positive("horizon", self.horizon))
+        if self.horizon / 1e-3 > limits.MAX_HORIZON_STEPS:
+            raise ParameterError(
+                f"horizon must be <= {limits.MAX_HORIZON_STEPS * 1e-3:g} s (its 1 ms rollouts are limited to "
+                f"{limits.MAX_HORIZON_STEPS} steps); got {self.horizon!r}"
+            )
         g = v.positive("grading", self.grading)
         if g < 1:
             raise ParameterError(f"grading must be >= 1; got {self.grading!r}")
@@ -255,6 +290,94 @@ class ReportSettings:
             raise ParameterError(f"error_samples must be 'first', 'all' or 'none'; got {self.error_samples!r}")
 
 
+SWEEP_SAMPLERS = ("sobol", "lhs", "uniform")
+SWEEP_CONTROLLERS = ("sola", "feedforward", "lqr")
+STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "wx", "wy", "wz")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSettings:
+    """The set Υ of initial states of ``symheli sweep`` and what is evaluated there.
+
+    A sample is a time t along the reference (one of ``times``) and a
+    perturbation δ of the plant state x = (ρ, Θ, v, ω) from the state on the
+    reference at t, each component in [−b, b] with b the bound of its group;
+    the thrust extension (ζ, ζ̇) is the reference's at t. The reference OCP
+    (11) is solved from xa = (x_ref(t) + δ, ζ(t), ζ̇(t)) at t0 = t.
+
+    Parameters
+    ----------
+    samples : int
+        Number K ≥ 1 of samples.
+    times : tuple of float
+        Times [s] in [0, duration]; empty (default): t = k·duration/4, k = 0…3.
+    position, attitude, velocity, angular_rate : float
+        Bounds b ≥ 0 of δρ [m], δΘ [rad], δv [m/s], δω [rad/s] per component.
+    sampler : str
+        ``"sobol"`` (scrambled Sobol', scipy.stats.qmc), ``"lhs"`` (Latin
+        hypercube) or ``"uniform"`` (independent uniform); seeded by the scenario seed.
+    controllers : tuple of str
+        Among ``"sola"`` (the critic's û_e with the weights learned in the
+        scenario's flight, frozen), ``"feedforward"`` (û_e ≡ 0) and ``"lqr"``
+        (LQR of the closed loop linearised on the reference at t).
+    error_estimates : bool
+        Estimate the reference's horizon and mesh errors at every sample.
+    batch_size : int
+        Samples per Dask task (the result does not depend on it only up to
+        warm starts: resume with the same value).
+    slice : tuple of 2 str
+        Two state components (of x, y, z, phi, theta, psi, vx, vy, vz, wx, wy, wz)
+        for the heat map of ε_u over the perturbation.
+    """
+
+    samples: int = 64
+    times: tuple[float, ...] = ()
+    position: float = 0.5
+    attitude: float = 0.1
+    velocity: float = 0.5
+    angular_rate: float = 0.2
+    sampler: str = "sobol"
+    controllers: tuple[str, ...] = SWEEP_CONTROLLERS
+    error_estimates: bool = True
+    batch_size: int = 8
+    slice: tuple[str, ...] = ("x", "vx")
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "batch_size"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
+                raise ParameterError(f"{name} must be a positive integer; got {val!r}")
+        if not isinstance(self.times, tuple):
+            raise ParameterError(f"times must be a list of numbers; got {self.times!r}")
+        object.__setattr__(self, "times", tuple(v.nonnegative(f"times[{i}]", t) for i, t in enumerate(self.times)))
+        for name in ("position", "attitude", "velocity", "angular_rate"):
+            object.__setattr__(self, name, v.nonnegative(name, getattr(self, name)))
+        if self.sampler not in SWEEP_SAMPLERS:
+            raise ParameterError(f"sampler must be one of {list(SWEEP_SAMPLERS)}; got {self.sampler!r}")
+        ctl = self.controllers
+        if not isinstance(ctl, tuple) or not all(isinstance(c, str) for c in ctl):
+            raise ParameterError(f"controllers must be a list of names; got {ctl!r}")
+        bad = [c for c in ctl if c not in SWEEP_CONTROLLERS]
+        if bad or len(set(ctl)) != len(ctl):
+            raise ParameterError(
+                f"controllers must be distinct names among {list(SWEEP_CONTROLLERS)}; got {list(ctl)!r}"
+            )
+        if not isinstance(self.error_estimates, bool):
+            raise ParameterError(f"error_estimates must be true or false; got {self.error_estimates!r}")
+        sl = self.slice
+        if not (isinstance(sl, tuple) and len(sl) == 2 and all(c in STATE_NAMES for c in sl) and sl[0] != sl[1]):
+            raise ParameterError(f"slice must be two distinct names among {list(STATE_NAMES)}; got {sl!r}")
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """Per-component bound of δ ∈ R¹² (ρ, Θ, v, ω)."""
+        return np.repeat([self.position, self.attitude, self.velocity, self.angular_rate], 3)
+
+    def sample_times(self, duration: float) -> tuple[float, ...]:
+        """``times``, or k·duration/4 (k = 0…3) when empty."""
+        return self.times if self.times else tuple(k * duration / 4 for k in range(4))
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
     """One closed-loop run of the helicopter (Fig. 2).
@@ -262,11 +385,13 @@ class Scenario:
     Parameters
     ----------
     name : str
-        Short name, used for report folders.
+        Short name, used for report folders: :data:`NAME_PATTERN` (letters,
+        digits, ``_``, ``-``).
     duration : float
-        Flight time [s], > 0.
+        Flight time [s], > 0, an integer multiple of ``dt``.
     dt : float
-        Fixed integration (and control) step [s], 0 < dt ≤ 0.05.
+        Fixed integration (and control) step [s], 0 < dt ≤ 0.05;
+        duration/dt ≤ :data:`~symheli.limits.MAX_STEPS`.
     seed : int
         Seed of the disturbance and noise generators.
     params : HeliParams
@@ -281,6 +406,8 @@ class Scenario:
         Disturbance and noise bounds.
     report : ReportSettings
         Sampling and reference-OCP settings of the optimality-gap report.
+    sweep : SweepSettings
+        The set Υ of initial states of ``symheli sweep``.
     initial_offset : tuple of 12 float
         x(0) − x_ref(0): offset of (ρ, Θ, v, ω) from the state on the reference.
     singularity_margin : float
@@ -297,17 +424,28 @@ class Scenario:
     critic: CriticSettings = field(default_factory=CriticSettings)
     disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
     report: ReportSettings = field(default_factory=ReportSettings)
+    sweep: SweepSettings = field(default_factory=SweepSettings)
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name or "/" in self.name:
-            raise ScenarioError(f"name must be a non-empty string without '/'; got {self.name!r}")
+        check_name("name", self.name)
         object.__setattr__(self, "duration", v.positive("duration", self.duration))
         dt = v.positive("dt", self.dt)
         if dt > 0.05 or dt > self.duration:
             raise ScenarioError(f"dt must be in (0, min(0.05, duration)]; got {self.dt!r}")
         object.__setattr__(self, "dt", dt)
+        steps = self.duration / dt
+        if steps > limits.MAX_STEPS:
+            raise ScenarioError(
+                f"duration/dt must be <= {limits.MAX_STEPS} steps (the documented limit); got "
+                f"duration={self.duration!r}, dt={dt!r} ({steps:.4g} steps)"
+            )
+        if abs(round(steps) * dt - self.duration) > 1e-9 * self.duration:  # as Sola.learn
+            raise ScenarioError(
+                f"duration must be an integer multiple of dt; got duration={self.duration!r}, dt={dt!r} "
+                f"(ratio {steps:.6g})"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError(f"seed must be a non-negative integer; got {self.seed!r}")
         for name, typ in (
@@ -317,11 +455,15 @@ class Scenario:
             ("critic", CriticSettings),
             ("disturbance", DisturbanceSettings),
             ("report", ReportSettings),
+            ("sweep", SweepSettings),
         ):
             if not isinstance(getattr(self, name), typ):
                 raise ScenarioError(
                     f"{name} must be a {typ.__name__}; got {type(getattr(self, name)).__name__}"
                 )
+        late = [t for t in self.sweep.times if t > self.duration]
+        if late:
+            raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
         off = v.vector("initial_offset", self.initial_offset, 12)
         object.__setattr__(self, "initial_offset", tuple(float(x) for x in off))
         m = v.positive("singularity_margin", self.singularity_margin)
@@ -359,6 +501,7 @@ class Scenario:
                 f.name: getattr(self.disturbance, f.name) for f in dataclasses.fields(self.disturbance)
             },
             "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
+            "sweep": {f.name: _plain(getattr(self.sweep, f.name)) for f in dataclasses.fields(self.sweep)},
         }
 
     @classmethod
@@ -378,6 +521,7 @@ class Scenario:
             "critic": CriticSettings,
             "disturbance": DisturbanceSettings,
             "report": ReportSettings,
+            "sweep": SweepSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}
@@ -399,10 +543,12 @@ class Scenario:
                 kwargs[key] = value
         try:
             return cls(**kwargs)
-        except (ParameterError, ShapeError) as exc:
+        except (ParameterError, ShapeError, SingularAttitudeError) as exc:
             raise ScenarioError(f"{source}: {exc}") from None
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
+        except TypeError as exc:
+            raise ScenarioError(f"{source}: {str(exc).splitlines()[0]}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
@@ -415,13 +561,23 @@ class Scenario:
         """
         path = Path(path)
         try:
-            text = path.read_text()
+            raw = path.read_bytes()
         except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
+            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror or exc}") from None
+        if len(raw) > 1_000_000:
+            raise ScenarioError(f"scenario file {str(path)!r} is larger than 1 MB ({len(raw)} bytes)")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(
+                f"scenario file {str(path)!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+            ) from None
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ScenarioError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+        except RecursionError:
+            raise ScenarioError(f"scenario file {str(path)!r} is nested too deeply") from None
         return cls.from_dict(data, source=str(path))
 
 
