@@ -447,14 +447,29 @@ def _copy_sources(g, dest: Path) -> Path:
     return dest
 
 
+_FIRMWARE = r"""
+#include "helf.h"
+static helf_state s;
+static helf_params p;
+volatile float sink;
+int main(void) {
+  helf_real x[HELF_NX] = {0}, u[HELF_NU];
+  helf_init(&s);
+  helf_params_default(&p);
+  for (;;) sink = u[0] + (float)helf_step(&s, x, &p, u);
+}
+"""
+
+
 @pytest.mark.parametrize("cross", ["arm-none-eabi-gcc", "clang"])
 def test_make_lib_cross_compiles_library_only(tmp_path, helf, cross):
     if shutil.which(cross) is None:
         pytest.skip(f"{cross} not installed")
     d = _copy_sources(helf, tmp_path / "src")
     args = [f"CC={cross}"]
+    mcu = ["-O2", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]
     if cross.startswith("arm-"):
-        args += ["AR=arm-none-eabi-ar", "CFLAGS=-O2 -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16"]
+        args += ["AR=arm-none-eabi-ar", "CFLAGS=" + " ".join([*mcu, "-ffunction-sections", "-fdata-sections"])]
     else:
         args += ["CFLAGS=-O1"]
     proc = subprocess.run(["make", *args, "lib"], cwd=d, capture_output=True, text=True)
@@ -467,6 +482,17 @@ def test_make_lib_cross_compiles_library_only(tmp_path, helf, cross):
         # single-precision FPU: no soft-double helper, no double libm
         assert not [s for s in undefined if s.startswith("__aeabi_d")], undefined
         assert not (undefined & DOUBLE_LIBM), undefined
+        # a bare-metal image calling the API links (newlib, --gc-sections) without any double code
+        (d / "fw.c").write_text(_FIRMWARE)
+        link = subprocess.run(
+            [cross, *mcu, "--specs=nosys.specs", "-Wl,--gc-sections", "fw.c", "libhelf.a", "-lm", "-o", "fw.elf"],
+            cwd=d, capture_output=True, text=True,
+        )  # fmt: skip
+        assert link.returncode == 0, link.stderr
+        syms = subprocess.run(["arm-none-eabi-nm", "fw.elf"], cwd=d, capture_output=True, text=True).stdout
+        names = {ln.split()[-1] for ln in syms.splitlines()}
+        assert "helf_step" in names and "sinf" in names
+        assert not [n for n in names if n.startswith("__aeabi_d")] and not (names & DOUBLE_LIBM)
     else:
         assert "-O1" in proc.stdout and "-O2" not in proc.stdout
 
