@@ -3,7 +3,9 @@
 Public API
 ----------
 - :func:`solve_infinite_horizon`, :class:`InfiniteHorizonOCP`: V*(x0), u*(x0)
-  of a :class:`symheli.ControlAffine` with estimated horizon and mesh errors.
+  of a :class:`symheli.ControlAffine`, refined until the estimated horizon and
+  mesh errors meet a tolerance (:func:`solve_to_tolerance`, :class:`ToleranceOptions`;
+  ``success=False``, status ``'tolerance_not_met'`` when the caps come first).
 - :class:`CollocationOCP`: the generic transcription of ẋ = F(x, u, t[, p])
   with running cost L(x, u, t[, p]) and an optional terminal cost (x0, t0 and
   p are NLP parameters; repeated solves reuse one IPOPT solver and warm-start).
@@ -16,6 +18,7 @@ Public API
 - :func:`evaluate_state`: the optimality gap at one state (shared by reports and sweeps).
 """
 
+from .adaptive import TOLERANCE_NOT_MET, ToleranceOptions, solve_to_tolerance
 from .collocation import CollocationOCP, Guess
 from .gap import Controller, evaluate_state
 from .infinite_horizon import (
@@ -35,6 +38,7 @@ __all__ = [
     "EXPAND_MODES",
     "HORIZON_DECAY_FACTOR",
     "SCHEMES",
+    "TOLERANCE_NOT_MET",
     "CollocationOCP",
     "CollocationOptions",
     "CollocationResult",
@@ -47,11 +51,13 @@ __all__ = [
     "PolynomialTrajectory",
     "StabilizabilityResult",
     "SweepResult",
+    "ToleranceOptions",
     "check_stabilizable",
     "evaluate_state",
     "graded_mesh",
     "lagrange_basis",
     "require_stabilizable",
     "solve_infinite_horizon",
+    "solve_to_tolerance",
     "sweep",
 ]
