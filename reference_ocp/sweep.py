@@ -372,6 +372,7 @@ def table_columns(n: int, m: int, controllers: Sequence[Controller]) -> list[str
     cols = ["index", "t0", *[f"x_{i}" for i in range(n)], "success", "status", "message", "iterations", "W_star"]
     cols += [f"u_star_{j}" for j in range(m)]
     cols += ["value_error", "u0_error", "horizon_error_value", "horizon_error_u0", "mesh_error_value", "mesh_error_u0"]
+    cols += ["tolerance_met", "ocp_horizon", "ocp_intervals", "refinements"]
     for c in controllers:
         cols += [f"J_{c.name}", f"ratio_{c.name}", f"eps_u_{c.name}", *[f"u_{c.name}_{j}" for j in range(m)]]
     return cols
@@ -403,6 +404,10 @@ def flat_row(index: int, t0: float, state: np.ndarray, row: dict, controllers: S
     out["horizon_error_u0"] = _num(he["u0"]) if he else None
     out["mesh_error_value"] = _num(me["value"]) if me else None
     out["mesh_error_u0"] = _num(me["u0"]) if me else None
+    out["tolerance_met"] = row.get("tolerance_met")  # None where the errors were not estimated
+    out["ocp_horizon"] = _num(row.get("ocp_horizon"))
+    out["ocp_intervals"] = row.get("ocp_intervals")
+    out["refinements"] = row.get("refinements")
     for c in controllers:
         out[f"J_{c.name}"] = _num(row[f"J_{c.name}"])
         out[f"ratio_{c.name}"] = _num(row.get(f"ratio_{c.name}"))
@@ -426,11 +431,11 @@ def _parse(column: str, text: str) -> Any:
         return text
     if text == "":
         return None
-    if column == "success":
+    if column in ("success", "tolerance_met"):
         if text not in ("True", "False"):
-            raise ValueError(f"success must be True or False; got {text!r}")
+            raise ValueError(f"{column} must be True or False; got {text!r}")
         return text == "True"
-    if column in ("index", "iterations"):
+    if column in ("index", "iterations", "ocp_intervals", "refinements"):
         return int(text)
     return float(text)
 
