@@ -28,6 +28,8 @@ FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "ep
 
 def _tiny(tmp_path: Path, sweep: str = "samples = 6\nbatch_size = 2\n", name: str = "tiny") -> Path:
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
+    # a coarse mesh with a loose requested tolerance: no refinement loop (issue 11), seconds per run
+    text = text.replace('error_samples = "first"', 'error_samples = "first"\ntol = 0.01\nu_tol = 0.1')
     path = tmp_path / f"{name}.toml"
     path.write_text(text + "\n[sweep]\n" + sweep)
     return path
