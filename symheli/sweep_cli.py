@@ -254,6 +254,7 @@ def helicopter_sweep(
         "upsilon": definition["upsilon"],
         "options": {
             "collocation": definition["collocation"],
+            "tolerance": {"tol": getattr(sc.report, "tol", None), "u_tol": getattr(sc.report, "u_tol", None)},
             "error_estimates": st.error_estimates,
             "batch_size": st.batch_size,
             "warm_start": False,
