@@ -489,11 +489,11 @@ def generate(
 
 
 _STATUS = (
-    ("OK", 0, "command computed, controller state committed"),
-    ("ERR_INPUT", 1, "non-finite measurement or invalid parameter: nothing computed, state unchanged"),
-    ("ERR_OUTPUT", 2, "non-finite command or next state: not committed (weights unchanged)"),
-    ("ERR_ATTITUDE", 3, "|roll| or |pitch| >= pi/2 - margin: nothing computed, state unchanged"),
-    ("ERR_INTERNAL", 4, "a generated function returned an error (not expected)"),
+    ("OK", 0, "command computed, xc and weights committed"),
+    ("ERR_INPUT", 1, "non-finite measurement or invalid parameter: nothing computed, xc and weights unchanged"),
+    ("ERR_OUTPUT", 2, "non-finite command or next state: not committed, xc and weights unchanged"),
+    ("ERR_ATTITUDE", 3, "|roll| or |pitch| >= pi/2 - margin: nothing computed, xc and weights unchanged"),
+    ("ERR_INTERNAL", 4, "a generated function returned an error (not expected); xc and weights unchanged"),
 )
 
 _MATH = (
@@ -626,6 +626,7 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
     )
     ref = rp.reference
     status = "\n".join(f"#define {up}_{k:<12} {c}  /* {d} */" for k, c, d in _STATUS)
+    status += "\n/* On every status the clock advances one tick; on an error u is state->u_last. */"
     return {
         "version": __version__,
         "casadi": ca.__version__,
