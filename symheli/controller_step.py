@@ -153,6 +153,44 @@ class RuntimeParameters:
             raise ParameterError(f"no runtime parameter named {name!r}; available: {list(self.names)}")
         return self.names.index(name)
 
+    def scenario_with(self, scenario: Scenario, q: np.ndarray) -> Scenario:
+        """``scenario`` with the values of ``q`` (what regenerating with those values means).
+
+        Raises
+        ------
+        ParameterError
+            If ``q`` has the wrong size or the values are invalid for the scenario.
+        """
+        import dataclasses
+
+        from .scenario import ReferenceSpec
+
+        q = v.vector("q", q, self.size)
+        val = dict(zip(self.names, (float(x) for x in q), strict=True))
+        gains = dataclasses.replace(
+            scenario.gains,
+            position_poles=(val["pole1"], val["pole2"], val["pole3"]),
+            kinematic=val["k_v"],
+            attitude_rate=val["k_z"],
+            heading=val["k_psi"],
+            yaw_rate=val["k_r"],
+        )
+        opts = dict(scenario.reference.options)
+        for name in self.reference.names:
+            for prefix, key in (("center_", "center"), ("position_", "position")):
+                if name.startswith(prefix):
+                    vec = list(opts.get(key, self.reference.defaults[[self.reference.names.index(f"{prefix}{c}")
+                                                                     for c in "xyz"]]))  # fmt: skip
+                    vec["xyz".index(name[-1])] = val[name]
+                    opts[key] = vec
+                    break
+            else:
+                opts[name] = val[name]
+        critic = dataclasses.replace(
+            scenario.critic, probing_amplitude=tuple(val[n] for n in self.names[-4:])
+        )
+        return scenario.replace(gains=gains, reference=ReferenceSpec(scenario.reference.kind, opts), critic=critic)
+
     def layout(self) -> list[dict]:
         """JSON rows ``{index, name, unit, group, default}``."""
         return [

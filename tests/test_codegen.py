@@ -25,7 +25,7 @@ from symheli.compiled import CompilerUnavailableError
 from symheli.controller_step import SampledDataLoop, simulate_sampled
 from symheli.errors import ParameterError
 from symheli.io import OutputError
-from symheli.scenario import load_scenario
+from symheli.scenario import available_scenarios, load_scenario
 from symheli.simulation import simulate
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -403,6 +403,28 @@ def test_controller_tick_is_controller_step_at_the_defaults(loop):
     b = loop.controller_tick(x, 0.41, 0.41, xc, G, q)
     for u, w in zip(a, b, strict=True):
         np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("scenario", available_scenarios())
+def test_runtime_parameters_are_regeneration_for_every_shipped_scenario(scenario):
+    """controller_tick(q) = controller_step of the scenario regenerated with q, every parameter perturbed."""
+    lp = SampledDataLoop(load_scenario(scenario))
+    rp = lp.parameters
+    rng = np.random.default_rng(zlib.crc32(scenario.encode()))
+    q = rp.defaults * rng.uniform(0.9, 1.1, rp.size) + np.where(rp.defaults == 0, 0.1, 0.0)
+    other = SampledDataLoop(rp.scenario_with(lp.scenario, q))
+    np.testing.assert_allclose(other.parameters.defaults, q, rtol=1e-15, atol=0)
+    z0 = lp.initial_state()
+    for k, t in enumerate((0.0, 0.37, 11.3)):
+        x = z0[:12] + rng.uniform(-0.05, 0.05, 12)
+        xc, G = z0[12:14] + np.array([1.0, 0.5]), rng.uniform(-0.5, 0.5, lp.L)
+        a = other.functions["controller_step"](x, t, xc, G)
+        b = lp.controller_tick(x, t, t, xc, G, q)
+        for u, w in zip(a, b, strict=True):
+            np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-11, atol=1e-11, err_msg=f"t={t}")
+        if k == 1:  # and the parameters matter
+            c = lp.controller_tick(x, t, t, xc, G, rp.defaults)[0]
+            assert np.abs(np.array(c) - np.array(b[0])).max() > 1e-6
 
 
 def test_cli_bad_name_is_one_line(tmp_path, capsys):
