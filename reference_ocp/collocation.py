@@ -29,7 +29,7 @@ import numpy as np
 
 from symheli._validation import vector as _vector
 from symheli.errors import ParameterError, ShapeError
-from symheli.interrupt import check_interrupt
+from symheli.interrupt import call_interruptibly, check_interrupt
 
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
@@ -312,7 +312,7 @@ class CollocationOCP:
                 solver = self._warm_solver
         t_solve = time.perf_counter()
         try:
-            sol = solver(**args)
+            sol = call_interruptibly(solver, **args)  # Ctrl-C inside IPOPT is not swallowed (symheli.interrupt)
             stats = solver.stats()
             status = str(stats.get("return_status", "unknown"))
             iters = int(stats.get("iter_count", -1))
@@ -327,7 +327,7 @@ class CollocationOCP:
             lam_x, lam_g = np.full(self._nw, np.nan), np.full(self._ng, np.nan)
             lam_p, value = np.full(self.n + 1 + self.np, np.nan), float("nan")
         solve_time = time.perf_counter() - t_solve
-        check_interrupt()  # CasADi swallows a Ctrl-C inside IPOPT: re-raise it here (symheli.interrupt)
+        check_interrupt()  # also when CasADi turned the interrupt into a RuntimeError
         success = status in _SUCCESS and bool(np.all(np.isfinite(w)))
         X, U = self._unpack(w, x0)
         traj = PolynomialTrajectory(self.scheme, t0, self.mesh, X, U)

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__
+from .interrupt import handling_interrupts
 from .io import check_output_target, dumps_json, output_directory, write_json, write_text
 from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
 from .scenario import Scenario, load_scenario
@@ -399,13 +400,14 @@ def write_report(
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
     check_output_target(out)
-    gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
-    validate_data(json.loads(dumps_json(gap.data)))
-    with output_directory(out) as tmp:
-        figs = _figures(gap, tmp)
-        write_json(tmp / "data.json", gap.data)
-        write_json(tmp / "timings.json", {**gap.timings, "machine": _machine()})
-        write_text(tmp / "report.md", _markdown(gap.data, figs, gap.timings))
+    with handling_interrupts():  # Ctrl-C stops the report, also from Python (CasADi would swallow it)
+        gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
+        validate_data(json.loads(dumps_json(gap.data)))
+        with output_directory(out) as tmp:
+            figs = _figures(gap, tmp)
+            write_json(tmp / "data.json", gap.data)
+            write_json(tmp / "timings.json", {**gap.timings, "machine": _machine()})
+            write_text(tmp / "report.md", _markdown(gap.data, figs, gap.timings))
     return out
 
 

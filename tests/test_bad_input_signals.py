@@ -172,3 +172,29 @@ def test_sigkill_keeps_the_previous_report_and_the_next_run_cleans_up(tmp_path, 
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a0", "report", "tiny.toml"]
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "simulation.npz"]
+
+
+def test_python_api_solve_is_interruptible(tmp_path):
+    """From Python (no CLI): SIGINT during a reference solve raises KeyboardInterrupt instead of being
+    swallowed by CasADi/IPOPT (before: the solve went on and returned a result)."""
+    from reference_ocp.helicopter import HelicopterOCP, options_from_report
+    from symheli.scenario import Scenario
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    offset = (3.0, -2.0, 2.0, 0.2, -0.2, 1.0, 1.0, 0.5, -0.5, 0.2, 0.2, 0.2)  # far off: IPOPT needs iterations
+    sc = Scenario.from_toml(path).replace(initial_offset=offset)
+    ocp = HelicopterOCP(sc, options_from_report(sc.report))
+    xa0 = ocp.closed_loop.initial_state()[:14]
+    first = ocp.ocp.solve(xa0, 0.0, warm_start=False)  # CasADi's one-time setup; ~0.5 s and 8 iterations here
+    assert first.success and first.iterations >= 5
+    timer = threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT))
+    t0 = time.monotonic()
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):  # the collocation solve itself: nearly all of it inside IPOPT
+            ocp.ocp.solve(xa0, 0.0, warm_start=False)
+    finally:
+        timer.cancel()
+    assert time.monotonic() - t0 < 20
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is gone again
