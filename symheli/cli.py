@@ -102,8 +102,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     out = _out_dir(args, Path("runs") / sc.name)
-    check_output_target(out, what="--out")
     check_memory(sc, ocp=False)
+    check_output_target(out, what="--out")
     res = simulate(sc, critic=False if args.no_critic else None)
     with output_directory(out, what="--out") as tmp:
         res.save(tmp / f"simulation.{args.format}")
@@ -141,8 +141,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     default_dir = "default" if args.scenario is None else sc.name
     out = _out_dir(args, Path("reports") / default_dir)
-    check_output_target(out, what="--out")
     check_memory(sc, samples=args.samples)
+    check_output_target(out, what="--out")
     t0 = time.perf_counter()
     if not args.quiet:
         sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
@@ -173,8 +173,8 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             f"--time must be within the scenario's duration [0, {sc.duration:g}] s; got {args.time:g}"
         )
     out = _out_dir(args, Path("runs") / f"{sc.name}_ocp")
-    check_output_target(out, what="--out")
     check_memory(sc, samples=1)
+    check_output_target(out, what="--out")
     if args.time > 0:
         steps = max(1, round(args.time / sc.dt))
         sim = simulate(sc.replace(duration=steps * sc.dt))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -359,3 +360,28 @@ def test_non_finite_solution_is_a_failed_result():
     ok = CollocationResult(success=True, status="Solve_Succeeded", message="m", value=1.0, u0=np.zeros(4))
     _refuse_non_finite(ok, "the solution")
     assert ok.success
+
+
+# ----------------------------------------------------------------------------- class 9: the working tree
+def _git(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True)
+
+
+def test_quick_start_writes_only_untracked_ignored_files():
+    """`symheli report` (the Quick start) writes reports/default/, which git ignores; timings are never
+    tracked; every committed report folder carries the manifest, so regenerating it is allowed."""
+    if _git("rev-parse", "--is-inside-work-tree").stdout.strip() != "true":
+        pytest.skip("not a git checkout")
+    ignored = _git("check-ignore", "reports/default/report.md", "reports/default/timings.json",
+                   "reports/helix/timings.json", "runs/helix/simulation.npz").stdout.split()  # fmt: skip
+    assert ignored == ["reports/default/report.md", "reports/default/timings.json",
+                       "reports/helix/timings.json", "runs/helix/simulation.npz"]  # fmt: skip
+    tracked = _git("ls-files", "reports").stdout.split()
+    assert tracked and not [p for p in tracked if p.endswith("timings.json") or p.startswith("reports/default/")]
+    folders = {Path(p).parent for p in tracked if p.endswith("/report.md")}
+    assert Path("reports/helix") in folders
+    for folder in folders:
+        assert str(folder / MARKER) in tracked, folder
+        check_output_target(ROOT / folder)  # symheli may replace it
+        text = (ROOT / folder / "report.md").read_text()
+        assert re.search(r"\b(nan|inf)\b", text, re.IGNORECASE) is None, folder
