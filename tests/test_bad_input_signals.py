@@ -46,6 +46,10 @@ error_samples = "all"
 
 @pytest.fixture(scope="module")
 def shared_cache(tmp_path_factory):
+    """The test session's compile cache if set (warm on reruns), else a private one."""
+    env = os.environ.get("SYMHELI_CACHE")
+    if env and Path(env).is_dir():
+        return Path(env)
     d = tmp_path_factory.mktemp("cache")
     d.chmod(0o700)
     return d
