@@ -155,13 +155,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
-    import json
 
     import numpy as np
 
     from reference_ocp.helicopter import HelicopterOCP
 
-    from .io import check_output_target, output_directory, write_json
+    from .io import check_output_target, dumps_json, output_directory, write_json
     from .limits import check_memory
     from .plotting import plt, save_figure
     from .scenario import load_scenario
@@ -212,7 +211,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             e = ocp.tracking_error(res, tt)
             u = np.atleast_2d(res.control(tt)).T
             xa = np.atleast_2d(res.state(tt)).T
-            np.savez_compressed(tmp / "trajectory.npz", t=tt, xa=xa, u_e=u, e=e, meta=json.dumps({"t0": t0}))
+            np.savez_compressed(tmp / "trajectory.npz", t=tt, xa=xa, u_e=u, e=e, meta=dumps_json({"t0": t0}))
             fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
             axes[0].plot(tt, e)
             axes[0].set_ylabel("e = V − V_d")

@@ -119,7 +119,7 @@ class SimulationResult:
             write_text(path, dumps_json(data) + "\n")  # strict JSON: a non-finite value is null
         elif path.suffix == ".npz":
             tmp = path.with_name(f".{path.name}.tmp.npz")
-            np.savez_compressed(tmp, meta=json.dumps(meta), **self.arrays())
+            np.savez_compressed(tmp, meta=dumps_json(meta), **self.arrays())
             tmp.replace(path)
         else:
             raise ValueError(f"path must end in .npz or .json; got {str(path)!r}")
