@@ -345,7 +345,7 @@ def _run(args: argparse.Namespace) -> int:
     import os
     import warnings
 
-    from .interrupt import check_interrupt, handling_interrupts
+    from .interrupt import check_interrupt, handling_interrupts, interrupt_requested
 
     def fail(message: str, code: int) -> int:
         sys.stderr.write(f"symheli {args.command}: error: {' '.join(message.split())}\n")
@@ -354,6 +354,10 @@ def _run(args: argparse.Namespace) -> int:
     def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
+    def interrupted() -> int:
+        sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+        return 130
+
     with handling_interrupts(), warnings.catch_warnings():
         warnings.showwarning = one_line_warning
         try:
@@ -361,32 +365,33 @@ def _run(args: argparse.Namespace) -> int:
             check_interrupt()  # an interrupt CasADi swallowed at the very end
             return rc
         except KeyboardInterrupt:
-            sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
-            return 130
-        except _usage_errors() as exc:
-            return fail(_first_line(exc), 2)
-        except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
-            return fail(_os_error_line(exc), 2)
-        except OSError as exc:  # ENOSPC, EROFS, ENAMETOOLONG, EBUSY, … while working
-            return fail(_os_error_line(exc), 1)
-        except MemoryError:
-            return fail("out of memory; reduce the problem size (see docs/reliability.md for the limits)", 1)
-        except RecursionError:
-            return fail("an expression is nested too deeply", 2)
-        except Exception as exc:  # anything else: one line, not a traceback (SYMHELI_DEBUG=1 shows it)
-            if os.environ.get("SYMHELI_DEBUG"):
-                raise
+            return interrupted()
+        except BaseException as exc:
+            if interrupt_requested():  # e.g. CasADi turned the Ctrl-C into a RuntimeError: still an interrupt
+                return interrupted()
+            if isinstance(exc, _usage_errors()):
+                return fail(_first_line(exc), 2)
+            if isinstance(exc, (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)):
+                return fail(_os_error_line(exc), 2)
+            if isinstance(exc, OSError):  # ENOSPC, EROFS, ENAMETOOLONG, EBUSY, … while working
+                return fail(_os_error_line(exc), 1)
+            if isinstance(exc, MemoryError):
+                return fail("out of memory; reduce the problem size (see docs/reliability.md for the limits)", 1)
+            if isinstance(exc, RecursionError):
+                return fail("an expression is nested too deeply", 2)
+            if not isinstance(exc, Exception) or os.environ.get("SYMHELI_DEBUG"):
+                raise  # SystemExit, GeneratorExit; or tracebacks asked for
             return fail(f"{type(exc).__name__}: {_first_line(exc)} (set SYMHELI_DEBUG=1 for the traceback)", 1)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``symheli`` console script."""
-    parser = _parser()
     try:
+        parser = _parser()
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C while starting up
         return 130
     if args.command is None:
         parser.print_help()

@@ -89,7 +89,7 @@ class Run:
         return rc
 
 
-def _moment(run: Run, moment: str) -> None:
+def _moment(run: Run, moment: str, attempt: int = 0) -> None:
     if moment == "flight":
         run.wait_for(lambda: b"flying the scenario" in run.err)
     elif moment == "ocp_build":
@@ -97,7 +97,7 @@ def _moment(run: Run, moment: str) -> None:
         time.sleep(0.3)
     elif moment == "solve":
         run.wait_for(lambda: b" 1/2 " in run.err)
-        time.sleep(0.4)
+        time.sleep((0.6, 1.0, 0.3)[attempt])  # the second sample's solves take ~1-2 s here
     elif moment == "figures":
         run.wait_for(lambda: b" 2/2 " in run.err)
         time.sleep(0.05)
@@ -133,7 +133,7 @@ def test_sigint_stops_with_130_and_keeps_the_previous_report(tmp_path, shared_ca
     for attempt in range(3 if moment == "solve" else 1):
         (tmp_path / f"a{attempt}").mkdir()
         run = Run(tmp_path, out, _cache_for(moment, tmp_path / f"a{attempt}", shared_cache))
-        _moment(run, moment)
+        _moment(run, moment, attempt)
         t_sig = time.monotonic()
         run.proc.send_signal(signal.SIGINT)
         rc = run.finish()
@@ -202,3 +202,23 @@ def test_python_api_solve_is_interruptible(tmp_path):
         timer.cancel()
     assert time.monotonic() - t0 < 20
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is gone again
+
+
+def test_an_error_after_a_recorded_interrupt_is_an_interrupt(monkeypatch, capsys):
+    """CasADi may turn a Ctrl-C into a RuntimeError (or a failed solve that later breaks something): once
+    SIGINT was recorded, whatever the command raises ends it as an interrupt (130), not as an error (1)."""
+    import symheli.cli as cli
+
+    def command(args) -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)  # the handler raises KeyboardInterrupt here …
+        except KeyboardInterrupt:
+            pass  # … which a library swallows, then fails for that reason
+        raise RuntimeError("KeyboardInterruptException")
+
+    monkeypatch.setattr(cli, "_cmd_scenarios", command)
+    assert cli.main(["scenarios"]) == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "symheli scenarios: interrupted; previous output left unchanged"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
