@@ -102,8 +102,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     out = _out_dir(args, Path("runs") / sc.name)
-    check_output_target(out, what="--out")
     check_memory(sc, ocp=False)
+    check_output_target(out, what="--out")
     res = simulate(sc, critic=False if args.no_critic else None)
     with output_directory(out, what="--out") as tmp:
         res.save(tmp / f"simulation.{args.format}")
@@ -141,8 +141,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     default_dir = "default" if args.scenario is None else sc.name
     out = _out_dir(args, Path("reports") / default_dir)
-    check_output_target(out, what="--out")
     check_memory(sc, samples=args.samples)
+    check_output_target(out, what="--out")
     t0 = time.perf_counter()
     if not args.quiet:
         sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
@@ -155,13 +155,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
-    import json
 
     import numpy as np
 
     from reference_ocp.helicopter import HelicopterOCP
 
-    from .io import check_output_target, output_directory, write_json
+    from .io import check_output_target, dumps_json, output_directory, write_json
     from .limits import check_memory
     from .plotting import plt, save_figure
     from .scenario import load_scenario
@@ -173,8 +172,8 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             f"--time must be within the scenario's duration [0, {sc.duration:g}] s; got {args.time:g}"
         )
     out = _out_dir(args, Path("runs") / f"{sc.name}_ocp")
-    check_output_target(out, what="--out")
     check_memory(sc, samples=1)
+    check_output_target(out, what="--out")
     if args.time > 0:
         steps = max(1, round(args.time / sc.dt))
         sim = simulate(sc.replace(duration=steps * sc.dt))
@@ -214,7 +213,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
             e = ocp.tracking_error(res, tt)
             u = np.atleast_2d(res.control(tt)).T
             xa = np.atleast_2d(res.state(tt)).T
-            np.savez_compressed(tmp / "trajectory.npz", t=tt, xa=xa, u_e=u, e=e, meta=json.dumps({"t0": t0}))
+            np.savez_compressed(tmp / "trajectory.npz", t=tt, xa=xa, u_e=u, e=e, meta=dumps_json({"t0": t0}))
             fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
             axes[0].plot(tt, e)
             axes[0].set_ylabel("e = V − V_d")
@@ -348,7 +347,7 @@ def _run(args: argparse.Namespace) -> int:
     import os
     import warnings
 
-    from .interrupt import check_interrupt, handling_interrupts
+    from .interrupt import check_interrupt, handling_interrupts, interrupt_requested
 
     def fail(message: str, code: int) -> int:
         sys.stderr.write(f"symheli {args.command}: error: {' '.join(message.split())}\n")
@@ -357,6 +356,10 @@ def _run(args: argparse.Namespace) -> int:
     def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
+    def interrupted() -> int:
+        sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+        return 130
+
     with handling_interrupts(), warnings.catch_warnings():
         warnings.showwarning = one_line_warning
         try:
@@ -364,32 +367,33 @@ def _run(args: argparse.Namespace) -> int:
             check_interrupt()  # an interrupt CasADi swallowed at the very end
             return rc
         except KeyboardInterrupt:
-            sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
-            return 130
-        except _usage_errors() as exc:
-            return fail(_first_line(exc), 2)
-        except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
-            return fail(_os_error_line(exc), 2)
-        except OSError as exc:  # ENOSPC, EROFS, ENAMETOOLONG, EBUSY, … while working
-            return fail(_os_error_line(exc), 1)
-        except MemoryError:
-            return fail("out of memory; reduce the problem size (see docs/reliability.md for the limits)", 1)
-        except RecursionError:
-            return fail("an expression is nested too deeply", 2)
-        except Exception as exc:  # anything else: one line, not a traceback (SYMHELI_DEBUG=1 shows it)
-            if os.environ.get("SYMHELI_DEBUG"):
-                raise
+            return interrupted()
+        except BaseException as exc:
+            if interrupt_requested():  # e.g. CasADi turned the Ctrl-C into a RuntimeError: still an interrupt
+                return interrupted()
+            if isinstance(exc, _usage_errors()):
+                return fail(_first_line(exc), 2)
+            if isinstance(exc, (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError)):
+                return fail(_os_error_line(exc), 2)
+            if isinstance(exc, OSError):  # ENOSPC, EROFS, ENAMETOOLONG, EBUSY, … while working
+                return fail(_os_error_line(exc), 1)
+            if isinstance(exc, MemoryError):
+                return fail("out of memory; reduce the problem size (see docs/reliability.md for the limits)", 1)
+            if isinstance(exc, RecursionError):
+                return fail("an expression is nested too deeply", 2)
+            if not isinstance(exc, Exception) or os.environ.get("SYMHELI_DEBUG"):
+                raise  # SystemExit, GeneratorExit; or tracebacks asked for
             return fail(f"{type(exc).__name__}: {_first_line(exc)} (set SYMHELI_DEBUG=1 for the traceback)", 1)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``symheli`` console script."""
-    parser = _parser()
     try:
+        parser = _parser()
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C while starting up
         return 130
     if args.command is None:
         parser.print_help()
