@@ -107,6 +107,7 @@ def bench_sweep(
     workers: tuple[int, ...] = (1, 2),
     full: bool = False,
     quick: bool = False,
+    batch_size: int | None = None,
 ) -> dict:
     """Throughput of the helicopter sweep with 1 and 2 workers, and the 1000-sample estimate.
 
@@ -122,6 +123,9 @@ def bench_sweep(
         Also run ``symheli sweep --samples <samples>`` end to end (e.g. 1000) and time it.
     quick : bool
         8 samples on the 4 s ``small`` scenario (a smoke run of the benchmark itself).
+    batch_size : int, optional
+        Samples per task (default the scenario's). Use K ≥ ~8 batches per worker: with few
+        batches the slowest batch (samples that need mesh refinement) sets the wall time.
     """
     from reference_ocp.helicopter import options_from_report
     from reference_ocp.sweep import HelicopterBuilder
@@ -143,7 +147,7 @@ def bench_sweep(
     runs = {}
     for w in workers:
         print(f"[sweep] {samples} samples of {scenario} on {w} worker(s) ...", flush=True)
-        runs[w] = _cluster_run(builder, items, controllers, w, st.batch_size, st.error_estimates)
+        runs[w] = _cluster_run(builder, items, controllers, w, batch_size or st.batch_size, st.error_estimates)
     base = runs[workers[0]]
     same = all(r["rows"] == base["rows"] for r in runs.values())
     out: dict = {
@@ -151,7 +155,7 @@ def bench_sweep(
         "scenario": scenario,
         "samples": samples,
         "error_estimates": st.error_estimates,
-        "batch_size": st.batch_size,
+        "batch_size": batch_size or st.batch_size,
         "flight_s": flight_s,
         "flight": flight,
         "identical_rows_across_worker_counts": same,
@@ -182,9 +186,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", default="helix")
     p.add_argument("--full", action="store_true", help="also time `symheli sweep --samples K` end to end")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--out", default=None, help="write the JSON result here")
     a = p.parse_args(argv)
-    res = bench_sweep(samples=a.samples, scenario=a.scenario, full=a.full, quick=a.quick)
+    res = bench_sweep(samples=a.samples, scenario=a.scenario, full=a.full, quick=a.quick, batch_size=a.batch_size)
     text = json.dumps(res, indent=2, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o))
     if a.out:
         Path(a.out).write_text(text + "\n")
