@@ -44,6 +44,7 @@ BENCHMARKS: dict[str, tuple[str, Sequence[str], Callable[[bool, int], dict]]] = 
              if q else {"repeats": r, "budget": 60.0}),
     "scaling": ("bench_scaling", ("bench_scaling",), lambda q, r: {"quick": q, "repeats": r}),
     "tolerance": ("bench_tolerance", ("bench_tolerance",), lambda q, r: {"quick": q, "repeats": r}),
+    "sweep": ("bench_sweep", ("bench_sweep",), lambda q, r: {"quick": q, "samples": 48}),
 }
 # bench_ocp_scaling (pendulum chain) is collected inside "scaling" (ocp_pendulum).
 

@@ -14,9 +14,9 @@ Engine
   ``distributed.get_worker()``).
 * States go in fixed batches of ``batch_size`` consecutive sample indices.
   The layout depends only on K and ``batch_size``, never on the number of
-  workers, and every batch starts cold (then warm-starts each solve from the
-  previous successful one in the same batch): the same states give the same
-  rows, bit for bit, in-process or on any cluster.
+  workers, and every batch starts cold (with ``warm_start``, each later solve
+  starts from the previous successful one of the same batch): the same states
+  give the same rows, bit for bit, in-process or on any cluster.
 * ``client=None`` runs the batches in this process; a
   ``dask.distributed.Client`` submits them and collects them with
   ``as_completed`` (a killed worker's batch is rescheduled by Dask).
@@ -24,6 +24,8 @@ Engine
   flushed (:class:`SweepTable`); ``resume=True`` keeps the rows already there
   and computes only the missing batches; the final table is rewritten sorted
   by sample index.
+* Warm starts within a batch are available (``warm_start=True``) but off by
+  default: measured, they cost IPOPT iterations on scattered samples.
 """
 
 from __future__ import annotations
@@ -324,7 +326,7 @@ def solve_batch(
     items: Sequence[tuple[int, float, Sequence[float]]],
     controllers: Sequence[Controller],
     estimate_error: bool = True,
-    warm_start: bool = True,
+    warm_start: bool = False,
     solve_options: dict | None = None,
 ) -> list[dict]:
     """Evaluate one batch of states; the unit of work of a sweep (runs on a worker).
@@ -370,6 +372,7 @@ def table_columns(n: int, m: int, controllers: Sequence[Controller]) -> list[str
     cols = ["index", "t0", *[f"x_{i}" for i in range(n)], "success", "status", "message", "iterations", "W_star"]
     cols += [f"u_star_{j}" for j in range(m)]
     cols += ["value_error", "u0_error", "horizon_error_value", "horizon_error_u0", "mesh_error_value", "mesh_error_u0"]
+    cols += ["tolerance_met", "ocp_horizon", "ocp_intervals", "refinements"]
     for c in controllers:
         cols += [f"J_{c.name}", f"ratio_{c.name}", f"eps_u_{c.name}", *[f"u_{c.name}_{j}" for j in range(m)]]
     return cols
@@ -401,6 +404,10 @@ def flat_row(index: int, t0: float, state: np.ndarray, row: dict, controllers: S
     out["horizon_error_u0"] = _num(he["u0"]) if he else None
     out["mesh_error_value"] = _num(me["value"]) if me else None
     out["mesh_error_u0"] = _num(me["u0"]) if me else None
+    out["tolerance_met"] = row.get("tolerance_met")  # None where the errors were not estimated
+    out["ocp_horizon"] = _num(row.get("ocp_horizon"))
+    out["ocp_intervals"] = row.get("ocp_intervals")
+    out["refinements"] = row.get("refinements")
     for c in controllers:
         out[f"J_{c.name}"] = _num(row[f"J_{c.name}"])
         out[f"ratio_{c.name}"] = _num(row.get(f"ratio_{c.name}"))
@@ -424,11 +431,11 @@ def _parse(column: str, text: str) -> Any:
         return text
     if text == "":
         return None
-    if column == "success":
+    if column in ("success", "tolerance_met"):
         if text not in ("True", "False"):
-            raise ValueError(f"success must be True or False; got {text!r}")
+            raise ValueError(f"{column} must be True or False; got {text!r}")
         return text == "True"
-    if column in ("index", "iterations"):
+    if column in ("index", "iterations", "ocp_intervals", "refinements"):
         return int(text)
     return float(text)
 
@@ -484,7 +491,7 @@ class SweepTable:
 
     def rewrite_sorted(self, rows: dict[int, dict]) -> None:
         """Replace the file atomically by ``rows`` sorted by index (one row per index)."""
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp = self.path.with_name(f".{self.path.name}.symheli-tmp")  # the temp suffix symheli.io cleans up
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
@@ -501,6 +508,15 @@ def _round_trip(row: dict) -> dict:
     return {k: _parse(k, _format(v)) for k, v in row.items()}
 
 
+def _task_key(builder: Any, batch: Sequence, args: tuple) -> str:
+    """A Dask key naming the problem, the first index and a hash of the batch's whole content.
+
+    Two sweeps on one shared scheduler (same problem, other states or controllers) never share a key.
+    """
+    h = hashlib.sha256(repr((batch, [c.as_dict() for c in args[0]], args[1:])).encode()).hexdigest()[:12]
+    return f"symheli-sweep-{builder.digest}-{batch[0][0]}-{h}"
+
+
 def run_batches(
     builder: Any,
     items: Sequence[tuple[int, float, Sequence[float]]],
@@ -509,7 +525,7 @@ def run_batches(
     client: Any = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     estimate_error: bool = True,
-    warm_start: bool = True,
+    warm_start: bool = False,
     solve_options: dict | None = None,
     table: SweepTable | None = None,
     resume: bool = False,
@@ -561,10 +577,8 @@ def run_batches(
     else:
         from distributed import as_completed
 
-        futures = [
-            client.submit(solve_batch, builder, b, *args, key=f"symheli-sweep-{builder.digest}-{b[0][0]}", pure=False)
-            for b in todo
-        ]
+        futures = [client.submit(solve_batch, builder, b, *args, key=_task_key(builder, b, args), pure=False)
+                   for b in todo]  # fmt: skip
         try:
             for fut in as_completed(futures):
                 finished(fut.result())
@@ -713,7 +727,7 @@ def sweep(
     basis: ca.SX | None = None,
     estimate_error: bool = True,
     batch_size: int = DEFAULT_BATCH_SIZE,
-    warm_start: bool = True,
+    warm_start: bool = False,
     table: str | Path | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
@@ -740,7 +754,10 @@ def sweep(
     batch_size : int
         States per task (the batch layout, hence the result, does not depend on the cluster).
     warm_start : bool
-        Warm-start within a batch.
+        Warm-start each solve from the previous one in its batch. Default off:
+        on scattered samples the cold guess (the LQR trajectory) is better —
+        measured on the converse-HJB system of the tests, 3 IPOPT iterations
+        per cold solve against 3–5 warm (docs/sweep.md).
     table : path, optional
         CSV file the rows are appended to as batches finish (see :class:`SweepTable`).
     resume : bool

@@ -40,7 +40,7 @@ CONTROLLERS = (
 @pytest.fixture(scope="module")
 def client():
     cluster = distributed.LocalCluster(
-        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None, silence_logs=logging.ERROR
+        n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0", silence_logs=logging.ERROR
     )
     c = distributed.Client(cluster)
     yield c
@@ -57,12 +57,14 @@ def converse():
 def in_process(converse):
     system, _, _ = converse
     X = ss.states(10)
-    res = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3)
+    # warm starts within batches of 3: the harder case for identical rows on a cluster
+    res = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True)
     return X, res
 
 
 def test_converse_system_satisfies_the_hjb_equation_symbolically():
     import sympy as sp
+
     x1, x2 = sp.symbols("x1 x2", real=True)
     g = sp.Matrix([0, 2 + sp.sin(x1)])
     q = 1 + x1**2
@@ -120,7 +122,10 @@ def test_linear_quadratic_matches_care():
 def test_cluster_rows_equal_in_process_rows(client, in_process, converse):
     system, _, _ = converse
     X, res = in_process
-    res2 = sweep(system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, client=client)
+    res2 = sweep(
+        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True,
+        client=client,
+    )  # fmt: skip
     assert res2.rows == res.rows  # bit for bit
 
 
@@ -137,8 +142,8 @@ def test_killed_worker_sweep_completes(client, in_process, converse):
             killed.append(pid)
 
     res2 = sweep(
-        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, client=client,
-        progress=progress,
+        system, X, controllers=CONTROLLERS, basis=quadratic_basis(system.x), batch_size=3, warm_start=True,
+        client=client, progress=progress,
     )  # fmt: skip
     assert killed
     assert res2.rows == res.rows  # the lost batch was recomputed elsewhere, from the same cold start
@@ -194,6 +199,7 @@ def test_failed_solve_is_a_row_not_a_crash(tmp_path):
     st = res.statistics()
     assert st["failed"] == 3 and st["controllers"]["zero"]["eps_u"]["count"] == 0
     import pandas as pd
+
     df = pd.read_csv(tmp_path / "t.csv")
     assert len(df) == 3 and df["W_star"].isna().all() and (~df["success"]).all()
 

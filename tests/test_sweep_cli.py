@@ -28,6 +28,8 @@ FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "ep
 
 def _tiny(tmp_path: Path, sweep: str = "samples = 6\nbatch_size = 2\n", name: str = "tiny") -> Path:
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
+    # a coarse mesh with a loose requested tolerance: no refinement loop (issue 11), seconds per run
+    text = text.replace('error_samples = "first"', 'error_samples = "first"\ntol = 0.01\nu_tol = 0.1')
     path = tmp_path / f"{name}.toml"
     path.write_text(text + "\n[sweep]\n" + sweep)
     return path
@@ -88,7 +90,7 @@ def test_existing_out_and_missing_resume_refused(tmp_path, capsys):
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     assert main(["sweep", "--scenario", sc, "--out", str(other)]) == 2
-    assert "exists and is not empty" in _one_error_line(capsys.readouterr().err)
+    assert "symheli did not write" in _one_error_line(capsys.readouterr().err)
     assert (other / "notes.txt").read_text() == "mine" and len(list(other.iterdir())) == 1
     assert main(["sweep", "--scenario", sc, "--out", str(tmp_path / "none"), "--resume"]) == 2
     assert "holds no sweep" in _one_error_line(capsys.readouterr().err)
@@ -124,8 +126,11 @@ def tiny_run(tmp_path_factory):
 def test_tiny_sweep_outputs(tiny_run):
     import pandas as pd
 
+    from symheli.io import MARKER
+
     names = {p.name for p in tiny_run.iterdir()}
-    assert set(FILES) <= names and not any(n.startswith(".") for n in names)
+    assert set(FILES) <= names and not any(n.startswith(".") for n in names - {MARKER})
+    assert set(FILES) <= set(json.loads((tiny_run / MARKER).read_text())["files"])  # all registered as symheli's
     df = pd.read_csv(tiny_run / "table.csv")
     assert list(df["index"]) == list(range(6)) and df["success"].all()
     # every feedback costs at least the optimum (up to the reference's own estimated error)
@@ -145,6 +150,13 @@ def test_tiny_sweep_outputs(tiny_run):
     assert lqr["fraction_ratio_within"] == pytest.approx(float((df["ratio_lqr"] <= 1.05).mean()))
     md = (tiny_run / "report.md").read_text()
     assert "| lqr |" in md and "(ecdf.png)" in md and "2 workers" in md
+
+
+def test_rerun_into_a_finished_sweep_refused(tiny_run, capsys):
+    before = (tiny_run / "table.csv").read_bytes()
+    assert main(["sweep", "--scenario", str(tiny_run.parent / "tiny.toml"), "--out", str(tiny_run)]) == 2
+    assert "holds a sweep; pass --resume" in _one_error_line(capsys.readouterr().err)
+    assert (tiny_run / "table.csv").read_bytes() == before
 
 
 @pytest.mark.slow
@@ -181,3 +193,13 @@ def test_interrupted_client_then_resume_gives_the_uninterrupted_table(tiny_run, 
     assert table.read_bytes() == (tiny_run / "table.csv").read_bytes()
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] is True and s["counts"]["succeeded"] == 6
+
+
+@pytest.mark.slow
+def test_bench_sweep_quick_runs():
+    from benchmarks.bench_sweep import bench_sweep
+
+    r = bench_sweep(quick=True)
+    assert r["identical_rows_across_worker_counts"]
+    for run in r["runs"].values():
+        assert run["succeeded"] == run["samples"] == 8 and run["samples_per_s"] > 0 and run["cpu_s_per_sample"] > 0
