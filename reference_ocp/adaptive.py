@@ -70,6 +70,9 @@ HORIZON_METHODS = ("tail", "doubling")
 #: Status of a result whose estimates did not reach the tolerance before a cap.
 TOLERANCE_NOT_MET = "tolerance_not_met"
 
+#: Status of a result whose own solve converged but an error-estimate solve did not.
+ERROR_ESTIMATE_FAILED = "ErrorEstimateFailed"
+
 #: Callable giving an initial guess for a solve from state x at absolute time t.
 GuessFn = Callable[[np.ndarray, float], Guess | None]
 
@@ -202,13 +205,13 @@ def solve_to_tolerance(
     if sens is None:
         sens = _SENSITIVITY[ocp] = _Sensitivity(ocp)
     history: list[dict[str, Any]] = []
-    reason = ""
+    reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
     while True:
         fine_ocp = cur_ocp.refined()
         fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=cur, warm_start=False)
         if not fine.success:
             reason = f"the bisected-mesh solve failed ({fine.status})"
-            final, he, me = cur, None, None
+            final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
             break
         me = _richardson(cur, fine, cur_ocp, opts.safety)
         he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv)
@@ -231,6 +234,7 @@ def solve_to_tolerance(
         history.append(step)
         if not he.success:
             reason = f"the horizon-estimate solve failed ({he.status})"
+            failed_status = ERROR_ESTIMATE_FAILED
             break
         if he.value + me.value <= allowed_v and he.u0 + me.u0 <= allowed_u:
             step["action"] = "met"
@@ -260,6 +264,7 @@ def solve_to_tolerance(
         nxt = nxt_ocp.solve(cur.x0, cur.t0, p=pv, guess=nxt_guess, warm_start=False)
         if not nxt.success:
             reason = f"the refined solve failed ({nxt.status})"
+            failed_status = str(nxt.status)
             break
         cur_ocp, cur = nxt_ocp, nxt
     met = not reason
@@ -285,8 +290,8 @@ def solve_to_tolerance(
         )
     else:
         final["success"] = False
+        final["status"] = failed_status or TOLERANCE_NOT_MET
         if he is not None and me is not None and he.success:
-            final["status"] = TOLERANCE_NOT_MET
             final["message"] = (
                 f"tolerance not met: {reason}; estimated error |ΔV| ≤ {final['value_error']:.2e} "
                 f"(allowed {opts.tol * abs(final['value']):.2e}), |Δu0| ≤ {final['u0_error']:.2e} "

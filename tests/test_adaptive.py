@@ -44,11 +44,15 @@ def test_slow_decay_closed_forms_satisfy_the_hjb_equation(name):
     assert float(np.array(check(np.zeros(p.system.n))[3]).ravel()[0]) == 0.0
 
 
+#: The two longest runs (~10-30 s on a loaded 2-core machine: 3 horizon doublings / 5 mesh refinements).
+SLOW_CASES = {("log_scalar", 12.0), ("log_planar", 15.0)}
+
+
 def _cases():
     out = []
     for name, p in sorted(PROBLEMS.items()):
-        for i, x0 in enumerate(p.states):
-            marks = [pytest.mark.slow] if i == len(p.states) - 1 else []  # the farthest state: longest runs
+        for x0 in p.states:
+            marks = [pytest.mark.slow] if (name, x0[0]) in SLOW_CASES else []
             out.append(pytest.param(name, x0, id=f"{name}-{x0}", marks=marks))
     return out
 
@@ -213,3 +217,19 @@ def test_report_settings_tolerance_keys_validated_and_round_trip():
     sc2 = sc.replace(report=dataclasses.replace(sc.report, tol=1e-7, u_tol=1e-5))
     back = Scenario.from_dict(sc2.to_dict())
     assert (back.report.tol, back.report.u_tol) == (1e-7, 1e-5)
+
+
+@pytest.mark.slow
+def test_bench_tolerance_quick_runs():
+    """Smoke test of benchmarks/bench_tolerance.py in its quick size (no timing assertions)."""
+    from benchmarks.bench_tolerance import bench_tolerance
+
+    r = bench_tolerance(quick=True)
+    d = r["default_problem"]
+    assert d["tolerance_met"] and d["refinements"] == 0 and d["value_rel_error_true"] < 1e-8
+    assert set(d["times_s"]) == {"bare", "previous_estimate", "adaptive"}
+    row = r["slow_decay"][0]
+    assert row["fixed"]["rel_error"] > 1e-8
+    for method in ("tail", "doubling"):
+        assert row[method]["tolerance_met"] and row[method]["rel_error"] <= 1e-8
+    assert row["time_map"] and np.isfinite(row["time_map"][0]["build_s"])
