@@ -100,12 +100,16 @@ class PolynomialTrajectory:
 class ErrorEstimate:
     """Estimated error of a reference solution, from one auxiliary solve.
 
+    :meth:`between` gives the plain difference to a more accurate solve; the
+    tolerance loop (:mod:`reference_ocp.adaptive`) builds its estimates
+    (tail cost, Richardson extrapolation) directly with the constructor.
+
     Attributes
     ----------
     value : float
-        |V_aux − V| (absolute, in units of the cost).
+        Estimated |V − V_true| (absolute, in units of the cost).
     u0 : float
-        max_i |u0_aux,i − u0_i| (absolute, in units of the input).
+        Estimated max_i |u0_i − u0_true,i| (absolute, in units of the input).
     success : bool
         Whether the auxiliary solve converged (if not, value and u0 are NaN).
     status : str
@@ -187,13 +191,21 @@ class InfiniteHorizonResult(CollocationResult):
     In addition to the keys of :class:`CollocationResult`:
 
     horizon_error : ErrorEstimate or None
-        Change of value and u0 when the horizon is doubled (None if not estimated).
+        Truncation: the tail cost beyond T priced by a tail solve (None if not estimated).
     mesh_error : ErrorEstimate or None
-        Change of value and u0 when every mesh interval is bisected.
+        Discretisation: Richardson estimate from the bisected mesh (the reported one).
     value_error, u0_error : float
         Sum of the two estimates (NaN if not estimated or an auxiliary solve failed).
+    tolerance_met : bool or None
+        Whether the estimates meet ``tolerance`` (None: not estimated).
+    tolerance : dict or None
+        ``tol`` (relative on V), ``u_tol`` (absolute on u0), ``horizon_method``.
+    refinements : list of dict
+        One entry per step of :func:`~reference_ocp.adaptive.solve_to_tolerance`.
     horizon : float
-        Horizon T used.
+        Horizon T of the reported solution (may exceed the initial one).
+    intervals, degree : int
+        Mesh intervals and collocation degree of the reported solution.
     P, K : numpy.ndarray
         Riccati matrix and LQR gain of the linearisation (terminal cost x(T)ᵀ P x(T)),
         or None when no LQR terminal cost was used.
