@@ -233,3 +233,22 @@ def test_bench_tolerance_quick_runs():
     for method in ("tail", "doubling"):
         assert row[method]["tolerance_met"] and row[method]["rel_error"] <= 1e-8
     assert row["time_map"] and np.isfinite(row["time_map"][0]["build_s"])
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_estimates_bound_the_true_error_on_the_lq_cases(case):
+    """The validation's LQ problems (truth: scipy CARE): tol met, true error within 10× the estimate."""
+    import scipy.linalg as sla
+
+    from reference_ocp.validation import _lq_system, lq_cases
+
+    name, A, B, Q, R, states = lq_cases()[case]
+    P = sla.solve_continuous_are(A, B, Q, R)
+    problem = InfiniteHorizonOCP(_lq_system(case, A, B, Q, R))
+    for x0 in states:
+        x0 = np.asarray(x0, dtype=float)
+        res = problem.solve(x0, warm_start=False)
+        V, u = float(x0 @ P @ x0), -np.linalg.solve(R, B.T @ P @ x0)
+        assert res.success and res.tolerance_met, (name, res.message)
+        assert abs(res.value - V) <= 10 * res.value_error + 1e-12 * V, name
+        assert np.max(np.abs(res.u0 - u)) <= 10 * res.u0_error + 1e-10, name
