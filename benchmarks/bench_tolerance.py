@@ -15,8 +15,9 @@ Three measurements, each side by side in the same run (medians over repeats):
    semi-infinite time map t = a·s/(1 − s) on s ∈ [0, 1] (Garg et al. 2011)
    with Gauss–Legendre collocation (its interior points avoid s = 1), at
    several mesh sizes.
-3. (full mode) **Helicopter**, default helix, first sample: bare solve, the
-   previous estimate (doubled horizon + bisected mesh) and the adaptive solve.
+3. (full mode) **Helicopter**, default helix, first sample: bare cold solve and
+   the adaptive solve with each horizon estimate (the first call builds the
+   refined problems; later samples of a report reuse the cached bisected one).
 
 Run ``python -m benchmarks.bench_tolerance`` (``--quick`` for a smoke test).
 """
@@ -149,31 +150,31 @@ def _slow(repeats: int, quick: bool) -> list[dict]:
 
 
 def _helicopter(repeats: int) -> dict:
+    """Bare solve, then the adaptive solve with the tail and with the doubling horizon estimate (cold)."""
     from reference_ocp.helicopter import HelicopterOCP
 
     ocp = HelicopterOCP()
     xa = ocp.closed_loop.initial_state()[:14]
-    out: dict = {"problem": "default helix, sample 0 (t = 0)"}
+    out: dict = {"problem": "default helix, sample 0 (t = 0), tol 1e-8 / u_tol 1e-6"}
     t = time.perf_counter()
-    base = ocp.solve(xa, 0.0, warm_start=False)
+    ocp.solve(xa, 0.0, warm_start=False)
     out["bare_cold_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    ocp.ocp.estimate_error(base)
-    out["previous_estimate_first_call_s"] = out["bare_cold_s"] + time.perf_counter() - t
-    ts, res = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        res = ocp.solve(xa, 0.0, warm_start=False, estimate_error=True)
-        ts.append(time.perf_counter() - t)
-    out.update(
-        adaptive_s=_stats(ts),
-        tolerance_met=bool(res.tolerance_met),
-        value=float(res.value),
-        horizon_error=res.horizon_error.as_dict(),
-        mesh_error=res.mesh_error.as_dict(),
-        intervals=res.intervals,
-        refinements=[{k: v for k, v in s.items()} for s in res.refinements],
-    )
+    for method in ("tail", "doubling"):
+        ts, res = [], None
+        for _ in range(repeats):
+            t = time.perf_counter()
+            res = ocp.solve(xa, 0.0, warm_start=False, estimate_error=True,
+                            adaptive=ToleranceOptions(horizon_method=method))
+            ts.append(time.perf_counter() - t)
+        out[method] = {
+            "time_s": _stats(ts),
+            "tolerance_met": bool(res.tolerance_met),
+            "value": float(res.value),
+            "horizon_error": res.horizon_error.as_dict(),
+            "mesh_error": res.mesh_error.as_dict(),
+            "intervals": res.intervals,
+            "refinements": [dict(s) for s in res.refinements],
+        }
     return out
 
 
