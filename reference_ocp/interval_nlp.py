@@ -43,7 +43,15 @@ import scipy.sparse as sps
 
 from symheli.compiled import CompilerUnavailableError, compile_function
 
-__all__ = ["AssembledNLP", "IntervalPieces", "assemble_nlp", "clear_loaded_pieces", "interval_pieces"]
+__all__ = [
+    "AssembledNLP",
+    "IntervalPieces",
+    "StagewiseNLP",
+    "assemble_nlp",
+    "assemble_stagewise_nlp",
+    "clear_loaded_pieces",
+    "interval_pieces",
+]
 
 #: Optimisation level of the compiled pieces. -O1 is the measured compromise on the
 #: helicopter problem (docs/benchmarks.md): -O2 compiles the Hessian piece ~1.6× slower
@@ -334,3 +342,170 @@ def _scatter(rows: np.ndarray, cols: np.ndarray | None, nrow: int, ncol: int) ->
     sp = ca.Sparsity.triplet(nrow, ncol, (uniq % nrow).tolist(), (uniq // nrow).tolist())
     Sdm = ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()), S.data.tolist())
     return Sdm, sp
+
+
+@dataclass(frozen=True)
+class StagewiseNLP:
+    """The same NLP in the stage-wise layout of structure-exploiting solvers (fatrop).
+
+    Stage k < N has the state x_k (n) and the "controls" u_k = (interior states, a copy
+    x̂_{k+1} of the end-of-interval state, controls) — exactly the interval's variables
+    v_k = (x_k, u_k) — with the gap-closing constraint x_{k+1} − x̂_{k+1} = 0 followed by
+    the interval's constraints g_k (stage 0 also x_0 − x0 = 0); stage N has x_N only.
+    The copy makes the Hessian block-diagonal by stage, which the Riccati recursion needs;
+    the optimum is that of :func:`assemble_nlp` (the copy equals x_{k+1}).
+
+    Attributes
+    ----------
+    nlp, callbacks, lagrangian_p_gradient
+        As in :class:`AssembledNLP`.
+    nx, nu, ng : list of int
+        Stage sizes (length N + 1) for ``structure_detection="manual"``.
+    to_w : numpy.ndarray
+        Index into the stage-wise vector z of each entry of the mesh-wise vector w (w = z[to_w]).
+    g_rows : numpy.ndarray
+        Index into the stage-wise constraints of each mesh-wise constraint.
+    """
+
+    nlp: dict
+    callbacks: dict
+    lagrangian_p_gradient: ca.Function
+    nx: list
+    nu: list
+    ng: list
+    to_w: np.ndarray
+    g_rows: np.ndarray
+
+
+def assemble_stagewise_nlp(
+    pieces: IntervalPieces,
+    *,
+    n: int,
+    m: int,
+    degree: int,
+    interior: int,
+    n_cont: int,
+    npar: int,
+    mesh: np.ndarray,
+    terminal_cost: ca.Function | None,
+    name: str,
+) -> StagewiseNLP:
+    """Assemble the NLP of :func:`assemble_nlp` in the stage-wise layout (see :class:`StagewiseNLP`)."""
+    N = mesh.size - 1
+    d = degree
+    nu = n * interior + n + m * d
+    nv = n + nu
+    nd = n * d
+    ng_loc = nd + n_cont
+    nz = N * nv + n
+    z = ca.MX.sym("z", nz)
+    P = ca.MX.sym("P", n + 1 + npar)
+    sigma = ca.MX.sym("sigma")
+    x0, t0, p = P[:n], P[n], P[n + 1 :]
+    V = ca.reshape(z[: N * nv], nv, N)
+    Q = ca.vertcat(t0 + ca.DM(mesh[:-1]).T, ca.DM(np.diff(mesh)).T, ca.repmat(p, 1, N))
+    xN = z[N * nv :]
+    tN = t0 + float(mesh[-1])
+    # constraint rows: [gap_0 (n), init (n), g_0, gap_1, g_1, ..., gap_{N-1}, g_{N-1}]
+    k = np.arange(N)
+    stage_row = k * (n + ng_loc) + np.where(k > 0, n, 0)  # first row (the gap) of stage k
+    gap_rows = stage_row[None, :] + np.arange(n)[:, None]  # (n, N)
+    init_rows = n + np.arange(n)
+    g_rows_loc = (stage_row + n + np.where(k == 0, n, 0))[None, :] + np.arange(ng_loc)[:, None]  # (ng_loc, N)
+    ng = N * (n + ng_loc) + n
+    lam_g = ca.MX.sym("lam_g", ng)
+    LAM = ca.reshape(_take(lam_g, g_rows_loc.T.ravel()), ng_loc, N)
+    xb_cols = (k * nv + n + n * interior)[None, :] + np.arange(n)[:, None]  # copy x̂_{k+1}
+    xnext_cols = ((k + 1) * nv)[None, :] + np.arange(n)[:, None]
+    vcols = (k * nv)[None, :] + np.arange(nv)[:, None]  # (nv, N)
+
+    term = None
+    if terminal_cost is not None:
+        xs, ts, ps = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("p", npar)
+        out = terminal_cost(*[xs, ts, ps][: terminal_cost.n_in()])
+        phi = out[0] if isinstance(out, (list, tuple)) else out
+        Hphi = ca.triu(ca.hessian(phi, xs)[0])
+        term = (ca.Function(f"{name}_terminal_sw", [xs, ts, ps],
+                            [phi, ca.densify(ca.gradient(phi, xs)), _nonzeros(Hphi),
+                             ca.densify(ca.gradient(phi, ca.vertcat(ts, ps)))]), Hphi.sparsity())
+    tval = term[0](xN, tN, p) if term is not None else None
+
+    g_all, c_all = pieces.eval_sx.map(N)(V, Q)
+    f = ca.sum2(c_all) + (tval[0] if term is not None else 0)
+    gap = ca.reshape(_take(z, xnext_cols.T.ravel()) - _take(z, xb_cols.T.ravel()), n, N)
+    blocks = []
+    for j in range(N):  # row order of the stage layout (a few MX slices per stage: cheap)
+        blocks.append(gap[:, j])
+        if j == 0:
+            blocks.append(z[:n] - x0)
+        blocks.append(g_all[:, j])
+    g = ca.vertcat(*blocks)
+
+    c_j, dc_all = pieces.grad.map(N)(V, Q)
+    rows = [vcols.T.ravel()] + ([N * nv + np.arange(n)] if term is not None else [])
+    S_grad, _ = _scatter(np.concatenate(rows), None, nz, 1)
+    grad = ca.mtimes(S_grad, ca.vertcat(ca.vec(dc_all), *([tval[1]] if term is not None else [])))
+    f_j = ca.sum2(c_j) + (tval[0] if term is not None else 0)
+
+    g_j, J_all = pieces.jac.map(N)(V, Q)
+    jr, jc = (np.asarray(x, dtype=np.int64) for x in pieces.jac_sparsity.get_triplet())
+    R = [g_rows_loc[jr[None, :], k[:, None]].ravel(), gap_rows.T.ravel(), gap_rows.T.ravel(), init_rows]
+    C = [vcols[jc[None, :], k[:, None]].ravel(), xnext_cols.T.ravel(), xb_cols.T.ravel(), np.arange(n)]
+    S_J, spJ = _scatter(np.concatenate(R), np.concatenate(C), ng, nz)
+    consts = ca.DM(np.concatenate([np.ones(n * N), -np.ones(n * N), np.ones(n)]))
+    jac = ca.MX(spJ, ca.mtimes(S_J, ca.vertcat(ca.vec(J_all), consts)))
+    g_blocks = []
+    for j in range(N):
+        g_blocks.append(gap[:, j])
+        if j == 0:
+            g_blocks.append(z[:n] - x0)
+        g_blocks.append(g_j[:, j])
+    g_jac = ca.vertcat(*g_blocks)
+
+    hr, hc = (np.asarray(x, dtype=np.int64) for x in pieces.hess_sparsity.get_triplet())
+    Hr = vcols[hr[None, :], k[:, None]].ravel()
+    Hc = vcols[hc[None, :], k[:, None]].ravel()
+    H_all = pieces.hess.map(N)(V, Q, LAM, sigma)
+    stack = [ca.vec(H_all)]
+    if term is not None:
+        tr, tc = term[1].get_triplet()
+        Hr = np.concatenate([Hr, N * nv + np.asarray(tr, dtype=np.int64)])
+        Hc = np.concatenate([Hc, N * nv + np.asarray(tc, dtype=np.int64)])
+        stack.append(sigma * tval[2])
+    S_H, spH = _scatter(np.minimum(Hr, Hc), np.maximum(Hr, Hc), nz, nz)
+    hess = ca.MX(spH, ca.mtimes(S_H, ca.vertcat(*stack)))
+
+    s_all = pieces.sens.map(N)(V, Q, LAM, sigma)
+    dP = [-_take(lam_g, init_rows), ca.sum2(s_all[n : n + 1, :]), ca.sum2(s_all[n + 1 :, :])]
+    if term is not None:
+        tp = sigma * tval[3]
+        dP[1] = dP[1] + tp[0]
+        if npar:
+            dP[2] = dP[2] + tp[1:]
+    # mesh-wise w = (X_1..X_N, interior states, controls) as indices into z
+    Xm = ((k + 1) * nv)[None, :] + np.arange(n)[:, None]
+    Xi = (k * nv + n)[None, :] + np.arange(n * interior)[:, None]
+    Uc = (k * nv + n + n * interior + n)[None, :] + np.arange(m * d)[:, None]
+    to_w = np.concatenate([Xm.T.ravel(), Xi.T.ravel(), Uc.T.ravel()])
+    # mesh-wise g = (all defects, all continuity) -> stage-wise rows
+    g_rows = np.concatenate([g_rows_loc[:nd].T.ravel(), g_rows_loc[nd:].T.ravel()])
+    return StagewiseNLP(
+        nlp={"x": z, "p": P, "f": f, "g": g},
+        callbacks={
+            "grad_f": ca.Function(f"{name}_sw_grad_f", [z, P], [f_j, grad], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function(f"{name}_sw_jac_g", [z, P], [g_jac, jac], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function(f"{name}_sw_hess_lag", [z, P, sigma, lam_g], [hess],
+                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
+        },
+        lagrangian_p_gradient=ca.Function(f"{name}_sw_lag_p", [z, P, sigma, lam_g], [ca.vertcat(*dP)]),
+        nx=[n] * (N + 1),
+        nu=[nu] * N + [0],
+        ng=[n + ng_loc] + [ng_loc] * (N - 1) + [0],
+        to_w=to_w,
+        g_rows=g_rows,
+    )
+
+
+def _take(v: ca.MX, idx: np.ndarray) -> ca.MX:
+    """v[idx] for an integer array (one nonzero-gather node)."""
+    return v[[int(i) for i in idx]]

@@ -105,7 +105,7 @@ def test_pieces_are_shared_across_meshes_and_keyed_by_content(tmp_path, monkeypa
     monkeypatch.setattr(inlp, "_TABLE", {})
     shift = float(np.random.default_rng().uniform(1e-3, 1e-2))  # content nobody compiled before
     ocp = _problem(shift=shift)
-    libs = sorted(tmp_path.glob("*.so"))
+    libs = sorted(tmp_path.glob("[!.]*.so"))
     assert len(libs) == 5  # eval, grad, jac, hess, sens
     # the error-estimate problems (other meshes, other names) reuse the same pieces
     assert ocp.refined().pieces is ocp.pieces and ocp.extended().pieces is ocp.pieces
@@ -114,10 +114,10 @@ def test_pieces_are_shared_across_meshes_and_keyed_by_content(tmp_path, monkeypa
     mtimes = {p: p.stat().st_mtime_ns for p in libs}
     again = _problem(shift=shift)
     assert again.pieces is not ocp.pieces and again.pieces.digest == ocp.pieces.digest
-    assert {p: p.stat().st_mtime_ns for p in sorted(tmp_path.glob("*.so"))} == mtimes
+    assert {p: p.stat().st_mtime_ns for p in sorted(tmp_path.glob("[!.]*.so"))} == mtimes
     # other content -> another key and other libraries
     other = _problem(shift=2 * shift)
     assert other.pieces.digest != ocp.pieces.digest
-    assert len(list(tmp_path.glob("*.so"))) == 10
+    assert len(list(tmp_path.glob("[!.]*.so"))) == 10
     x0 = np.array([0.5, 0.0])
     assert abs(again.solve(x0, p=[1.0]).value - ocp.solve(x0, p=[1.0]).value) <= 1e-14
