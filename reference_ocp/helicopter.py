@@ -60,12 +60,10 @@ DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
     grading=10.0,
     tol=1e-10,
     # the KKT matrices of this well-scaled problem need no MUMPS scaling; skipping it saves
-    # ~15 % of a warm re-solve (same iterates: the optimum agrees to 1e-16). MUMPS's automatic
-    # ordering switches to METIS on the larger meshes (N ≥ 200: the error-estimate problems)
-    # and is then 2-3x slower than AMF, the fill-reducing ordering fixed here (docs/benchmarks.md)
-    ipopt={"mumps_scaling": 0, "mumps_permuting_scaling": 0, "mumps_pivot_order": 2},
+    # ~15 % of a warm re-solve (same iterates: the optimum agrees to 1e-16)
+    ipopt={"mumps_scaling": 0, "mumps_permuting_scaling": 0},
 )
-"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, MUMPS unscaled, AMF order.
+"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, no MUMPS scaling.
 
 Measured on the default helix from its initial state: horizon error (T → 2T)
 ≈ 3e-11 and mesh error (bisection) ≈ 4e-8 on a value of 0.24 (see docs/reference_ocp.md)."""

@@ -86,7 +86,9 @@ class CollocationOptions:
         ``'none'``: pure MX (for F, L that cannot be expanded, e.g. external
         or compiled Functions).
     ipopt : mapping
-        Further IPOPT options passed verbatim, e.g. ``{"linear_solver": "ma57"}``.
+        Further IPOPT options passed verbatim, e.g. ``{"linear_solver": "ma57"}``;
+        they override the defaults of :attr:`ipopt_options` (``sb``, and MUMPS's
+        approximate-minimum-fill ordering ``mumps_pivot_order = 2``).
         Options with a dedicated field (``tol``, ``max_iter``,
         ``print_level``) are refused here. Stored as a sorted tuple of pairs
         so that the options stay hashable; read it with :attr:`ipopt_options`.
@@ -142,6 +144,10 @@ class CollocationOptions:
             "max_iter": self.max_iter,
             "print_level": self.print_level,
             "sb": "yes",
+            # MUMPS's automatic ordering switches to METIS on the larger collocation KKT systems
+            # (from ~10^4 unknowns) and is then 2-3x slower than the approximate minimum fill
+            # ordering on these banded matrices (docs/benchmarks.md); override with ``ipopt``
+            "mumps_pivot_order": 2,
         }
         opts.update(dict(self.ipopt))
         return opts
