@@ -24,10 +24,16 @@ through an MX ``map`` when not), this module
    contributions.
 
 The assembled Functions are passed to ``nlpsol`` as ``grad_f``, ``jac_g`` and
-``hess_lag``; the NLP's own f and g are the ``map`` of the compiled
-constraint/cost piece. The multipliers of the NLP parameters (x0, t0, p),
-from which the value gradient ∂W/∂x0 is read, come from a fifth piece,
-∂(σ c_k + λ_kᵀ g_k)/∂(x_{k,0}, t_k, p).
+``hess_lag``. The NLP's own f and g are the ``map`` of the SX constraint/cost
+piece: ``nlpsol`` always differentiates its oracle once (for the multipliers),
+which a compiled Function without derivatives would not allow. The
+multipliers of the NLP parameters (x0, t0, p), from which the value gradient
+∂W/∂x0 is read, come from a fifth piece, ∂(σ c_k + λ_kᵀ g_k)/∂(x_{k,0}, t_k, p),
+evaluated after the solve (``calc_lam_p`` is off).
+
+:func:`assemble_stagewise_nlp` assembles the same NLP in the stage-wise layout
+that fatrop's Riccati recursion needs (measured, not the default: see
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
