@@ -121,3 +121,46 @@ def test_pieces_are_shared_across_meshes_and_keyed_by_content(tmp_path, monkeypa
     assert len(list(tmp_path.glob("[!.]*.so"))) == 10
     x0 = np.array([0.5, 0.0])
     assert abs(again.solve(x0, p=[1.0]).value - ocp.solve(x0, p=[1.0]).value) <= 1e-14
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_stagewise_layout_has_the_same_optimum_with_fatrop_and_exact_callbacks(scheme):
+    ocp = _problem(scheme, 2)
+    s = ocp.scheme
+    sw = inlp.assemble_stagewise_nlp(
+        ocp.pieces, n=2, m=1, degree=2, interior=s.interior, n_cont=2 if scheme == "legendre" else 0,
+        npar=1, mesh=ocp.mesh, terminal_cost=ocp.terminal_cost, name="sw",
+    )
+    x0, t0, p = np.array([0.8, -0.2]), 0.3, np.array([1.2])
+    ref = ocp.solve(x0, t0, p=p)
+    P = np.r_[x0, t0, p]
+    # the assembled callbacks equal CasADi's AD of the stage-wise NLP itself
+    nlp = sw.nlp
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", nlp["g"].numel())
+    lag = lf * nlp["f"] + ca.dot(lg, nlp["g"])
+    ad = ca.Function("ad", [nlp["x"], nlp["p"], lf, lg],
+                     [ca.gradient(nlp["f"], nlp["x"]), ca.jacobian(nlp["g"], nlp["x"]),
+                      ca.triu(ca.hessian(lag, nlp["x"])[0]), ca.gradient(lag, nlp["p"])]).expand()
+    rng = np.random.default_rng(3)
+    z, lam = rng.normal(size=nlp["x"].numel()), rng.normal(size=nlp["g"].numel())
+    gf, J, H, gp = ad(z, P, 0.7, lam)
+    np.testing.assert_allclose(np.array(sw.callbacks["grad_f"](z, P)[1]).ravel(), np.array(gf).ravel(), atol=1e-11)
+    np.testing.assert_allclose(np.array(ca.densify(sw.callbacks["jac_g"](z, P)[1])), np.array(ca.densify(J)),
+                               atol=1e-11)
+    np.testing.assert_allclose(np.array(ca.densify(sw.callbacks["hess_lag"](z, P, 0.7, lam))),
+                               np.array(ca.densify(H)), atol=1e-10)
+    np.testing.assert_allclose(np.array(sw.lagrangian_p_gradient(z, P, 0.7, lam)).ravel(), np.array(gp).ravel(),
+                               atol=1e-10)
+    # fatrop (Riccati on the stage structure) reaches the mesh-wise optimum
+    N = ocp.intervals
+    solver = ca.nlpsol("fat", "fatrop", nlp, {
+        "structure_detection": "manual", "N": N, "nx": sw.nx, "nu": sw.nu, "ng": sw.ng,
+        "equality": [True] * nlp["g"].numel(), "expand": True, "print_time": False,
+        "fatrop": {"print_level": 0, "tol": 1e-12}})
+    sol = solver(x0=np.zeros(nlp["x"].numel()), p=P, lbg=0, ubg=0)
+    assert solver.stats()["success"]
+    assert abs(float(sol["f"]) - ref.value) <= 1e-10 * abs(ref.value)
+    np.testing.assert_allclose(np.array(sol["x"]).ravel()[sw.to_w], ref["_w"], atol=1e-7)
+    np.testing.assert_allclose(np.array(sol["lam_g"]).ravel()[sw.g_rows], ref["_lam_g"], atol=1e-7)
+    np.testing.assert_allclose(np.array(sw.lagrangian_p_gradient(sol["x"], P, 1.0, sol["lam_g"])).ravel()[:2],
+                               ref.value_gradient, atol=1e-7)
