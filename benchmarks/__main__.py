@@ -62,7 +62,8 @@ def _call(fn: Callable[..., dict], kwargs: dict) -> dict:
 
 def run_all(quick: bool = False, only: Sequence[str] | None = None, repeat: int = 3) -> dict:
     """Run the selected benchmarks; return ``{"machine", "mode", "benchmarks": {name: result}}``."""
-    out: dict = {"machine": machine(), "mode": "quick" if quick else "full", "repeat": repeat, "benchmarks": {}}
+    out: dict = {"machine": machine(), "mode": "quick" if quick else "full", "repeat": repeat, "benchmarks": {},
+                 "load_average_start": _load()}
     for name, (mod, fns, kw) in BENCHMARKS.items():
         if only and name not in only:
             continue
@@ -85,7 +86,16 @@ def run_all(quick: bool = False, only: Sequence[str] | None = None, repeat: int 
         res["_wall_s"] = time.perf_counter() - t0
         out["benchmarks"][name] = res
         print(f"[{name}] done in {res['_wall_s']:.1f} s", flush=True)
+    out["load_average_end"] = _load()
     return out
+
+
+def _load() -> float:
+    """1-minute load average (NaN where the OS has none): other jobs on the machine inflate every timing."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return float("nan")
 
 
 # ---------------------------------------------------------------- rendering
@@ -354,6 +364,12 @@ def render_markdown(out: dict) -> str:
              f"**Machine:** {machine_line(m)}; {m['platform']}; scipy {m['scipy']}; rockit {m['rockit']}.", "",
              "Timings are wall-clock medians with [min, max] over the repeats; ratios are per run "
              "(both sides measured in the same run), then summarised the same way. Benchmarks are not tests.", ""]
+    if "load_average_start" in out or "load_note" in out:
+        note = out.get("load_note") or (
+            f"1-minute load average {out.get('load_average_start', float('nan')):.1f} at the start, "
+            f"{out.get('load_average_end', float('nan')):.1f} at the end, on {m.get('cores', '?')} logical cores")
+        lines += [f"**Load:** {note} (a load above the core count slows every absolute figure; "
+                  "the same-run ratios are less affected).", ""]
     try:
         lines += _summary(out)
     except (KeyError, TypeError, ValueError) as exc:  # a benchmark changed its dict: the sections still render
