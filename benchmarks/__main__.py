@@ -158,8 +158,9 @@ def _md_rockit(r: dict) -> list[str]:
     o = r.get("ours", {})
     if "runs" in o and "sample_ratio" in o["stats"]:
         s = o["stats"]
-        lines += ["", "**Report sample** (ours): a warm solve plus both error estimates (doubled horizon, "
-                  "bisected mesh), as `HelicopterOCP.solve(..., estimate_error=True)` in a report.", "",
+        lines += ["", "**Report sample** (ours, the scenario's default graded mesh): a warm solve with the error "
+                  "estimates (and the refinement to the `[report]` tolerance they drive), as "
+                  "`HelicopterOCP.solve(..., estimate_error=True)` in a report.", "",
                   "| what | wall: median [min, max] |", "|---|---|",
                   f"| first sample with estimates (builds the two auxiliary problems) | {_mmm(s['sample_first_s'])} |",
                   f"| plain warm solve (`HelicopterOCP.solve`) | {_mmm(s['sample_plain_s'], 1e3, ' ms')} |",

@@ -14,8 +14,10 @@ disk; each build starts with an empty in-process table, as a new process
 would, so "build" is the build with a warm *disk* cache; the first build with
 an empty cache is ``ours_cold_cache``); ``ours_nlp`` the whole mapped NLP
 expanded to SX (the previous default); ``ours_interval`` only the interval
-expanded. ``ours`` also times a *report sample*: a warm solve plus both error
-estimates (doubled horizon, bisected mesh), against a plain warm solve.
+expanded. ``ours`` also times a *report sample*: on the scenario's own
+transcription (the default graded mesh), a warm solve with the error
+estimates (and the refinement to the ``[report]`` tolerance they drive),
+against the same warm solve without them.
 
 Control parametrisation. Ours has one control value per collocation point
 (u is a degree-2 polynomial on each interval); rockit's DirectCollocation
@@ -107,20 +109,26 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "variables": ocp.ocp.variables,
     }
     if sample:
-        # a report sample: a warm solve from the previous sample plus both error estimates (doubled
-        # horizon, bisected mesh). The first such call also builds the two auxiliary problems.
+        # a report sample, as `symheli report` solves one: the scenario's own transcription (the
+        # default graded mesh), warm from the previous sample, with the error estimates (and the
+        # refinement to the scenario's [report] tolerance they drive); against the same solve
+        # without estimates. The first such call also builds the auxiliary problems.
+        rep = HelicopterOCP(closed_loop=cl)
+        rep.solve(xa0, 0.0)
         t1 = time.perf_counter()
-        first = ocp.solve(xa0 + 2 * _NEARBY, 0.0, estimate_error=True)
+        first = rep.solve(xa0 + _NEARBY, 0.0, estimate_error=True)
         out["sample_first_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        ocp.solve(xa0 + 3 * _NEARBY, 0.0)
+        rep.solve(xa0 + 2 * _NEARBY, 0.0)
         out["sample_plain_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        est = ocp.solve(xa0 + 4 * _NEARBY, 0.0, estimate_error=True)
+        est = rep.solve(xa0 + 3 * _NEARBY, 0.0, estimate_error=True)
         out["sample_with_estimates_s"] = time.perf_counter() - t1
         out["sample_ratio"] = out["sample_with_estimates_s"] / out["sample_plain_s"]
-        out["sample_mesh_error"] = float(est["mesh_error"].value) if est["mesh_error"] else float("nan")
-        out["sample_horizon_error"] = float(est["horizon_error"].value) if est["horizon_error"] else float("nan")
+        for key in ("mesh_error", "horizon_error"):
+            e = est.get(key)
+            v = getattr(e, "value", e)
+            out[f"sample_{key}"] = float(v) if isinstance(v, (int, float)) else float("nan")
         out["success"] = bool(out["success"] and first.success and est.success)
     return out
 
