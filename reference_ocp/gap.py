@@ -141,10 +141,10 @@ def compute_gap(
         sola = ocp.rollout(xa, tk, policy="sola", weights=Gk)
         e_k = sola.e[0]
         u_hat = sola.u0
-        W_hat = float(np.asarray(cl.critic.W_hat(e_k, Gk)).reshape(-1)[0])
-        # û_e at zero error with the same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        V_d = xa[6:12] - e_k
-        bias = np.asarray(cl.critic.u_hat(np.zeros(6), Gk, np.concatenate([xa[0:6], V_d]))).reshape(-1)
+        # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
+        # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
+        cd = cl.critic_diagnostics(xa, tk, Gk)
+        W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         ff = ocp.rollout(xa, tk, policy="zero")
         K_lqr, _ = ocp.lqr_gain(tk)
         lqr = ocp.rollout(xa, tk, policy="linear", gain=K_lqr)

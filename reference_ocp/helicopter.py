@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from symheli.closed_loop import ClosedLoop, helicopter_error_system
+from symheli.error_coordinates import heading_frame_error, reference_state_expr
 from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.scenario import ReportSettings, Scenario, load_scenario
@@ -355,11 +356,7 @@ class HelicopterOCP:
             K = ca.reshape(par, 4, 14)
             u = -K @ self._heading_frame_error(xa, t)
         else:
-            cl = self.closed_loop
-            ctl = cl.controller.expressions(xa[0:12], xa[12:14], t)
-            e = xa[6:12] - ctl["V_d"]
-            terms = cl.critic.expressions(e, par, ca.vertcat(xa[0:6], ctl["V_d"]))
-            u = terms.u_hat
+            u = self.closed_loop.critic_terms(xa, t, par).u_hat  # paper (on e) or augmented (on z)
         return ca.Function(f"policy_{policy}", [xa, t, par], [u], ["xa", "t", "par"], ["u_e"])
 
     def _rollout_simulator(self, policy: str, npar: int) -> tuple[FixedStepSimulator, ca.Function]:
@@ -384,42 +381,13 @@ class HelicopterOCP:
         return np.concatenate([c.state_on_reference(t), c.initial_extension(t)])
 
     def _heading_frame_error(self, xa: ca.SX, t: ca.SX) -> ca.SX:
-        """xa − xa_ref(t) with the position error rotated into the reference heading frame."""
-        ref = self.closed_loop.reference.function(t)
-        psi = ref[5]
-        c, s = ca.cos(psi), ca.sin(psi)
-        Rz_T = ca.vertcat(ca.horzcat(c, s, 0), ca.horzcat(-s, c, 0), ca.horzcat(0, 0, 1))
-        xr = self._reference_state_expr(t)
-        d = xa - xr
-        dpsi = ca.atan2(ca.sin(d[5]), ca.cos(d[5]))
-        return ca.vertcat(Rz_T @ d[0:3], d[3:5], dpsi, d[6:14])
+        """xa − xa_ref(t) with the position error rotated into the reference heading frame (z of
+        :mod:`symheli.error_coordinates`)."""
+        return heading_frame_error(self.closed_loop.controller, xa, t)
 
     def _reference_state_expr(self, t: ca.SX) -> ca.SX:
-        """Symbolic xa_ref(t): position, flat attitude, body velocities, ω_d, ζ = m‖ḡe3 − ρ̈_d‖, ζ̇."""
-        cl = self.closed_loop
-        m, g0 = cl.model.params.mass, cl.model.params.gravity
-        ref = cl.reference.function(t)
-        rd, rd1, rd2, rd3 = ref[0], ref[1], ref[2], ref[3]
-        psi = ref[5]
-        a = g0 * ca.DM([0, 0, 1]) - rd2
-        nrm = ca.norm_2(a)
-        b3 = a / nrm
-        c, s = ca.cos(psi), ca.sin(psi)
-        bx = c * b3[0] + s * b3[1]
-        by = -s * b3[0] + c * b3[1]
-        phi = -ca.asin(by)
-        th = ca.atan2(bx, b3[2])
-        Theta = ca.vertcat(phi, th, psi)
-        from symheli.rotations import euler_rate_matrix, rotation_matrix
-
-        R = rotation_matrix(Theta)
-        vel = R.T @ rd1
-        Theta_dot = ca.jacobian(Theta, t)
-        om = ca.solve(euler_rate_matrix(Theta), Theta_dot)
-        zeta = m * nrm
-        zeta_dot = ca.jacobian(zeta, t)
-        _ = rd3
-        return ca.vertcat(rd, Theta, vel, om, zeta, zeta_dot)
+        """Symbolic xa_ref(t) (:func:`symheli.error_coordinates.reference_state_expr`)."""
+        return reference_state_expr(self.closed_loop.controller, t)
 
     def _linearisation(self) -> tuple[ca.Function, ca.Function]:
         """``heading_frame_linearisation(xa, u_e, t) -> (A_δ D, B_δ, J_e, D)`` and ``xa_ref(t)``, built once."""

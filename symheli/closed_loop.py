@@ -25,15 +25,16 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .basis import paper_basis, quadratic_basis
-from .critic import Sola
+from .basis import paper_basis, polynomial_basis, quadratic_basis
+from .critic import Sola, SolaTerms
+from .error_coordinates import J1_REGULARISATION, ErrorCoordinates
 from .model import HelicopterModel
 from .reference import Reference
 from .scenario import Scenario
 from .system import ControlAffine
 from .tracking import TrackingController
 
-__all__ = ["OUTPUT_NAMES", "ClosedLoop", "helicopter_error_system"]
+__all__ = ["OUTPUT_NAMES", "ClosedLoop", "extrapolation_points_expr", "helicopter_error_system"]
 
 OUTPUT_NAMES = (
     "e",
@@ -49,6 +50,32 @@ OUTPUT_NAMES = (
     "e_psi",
 )
 """Outputs of the ``closed_loop_outputs`` Function, in order."""
+
+
+def _even_quartic_basis(x: ca.SX) -> ca.SX:
+    """Even orders: all monomials of degree 2 and 4."""
+    return ca.vertcat(polynomial_basis(x, 2, 2), polynomial_basis(x, 4, 4))
+
+
+_BASES = {"paper": paper_basis, "quadratic": quadratic_basis, "quartic": _even_quartic_basis}
+
+#: Seed of the (fixed) frequencies and phases of the extrapolation paths.
+EXTRAPOLATION_SEED = 20160101
+
+
+def extrapolation_points_expr(t: ca.SX, n_points: int, scale: tuple[float, ...]) -> ca.SX:
+    """Extrapolation points z_i(t) of the concurrent-learning option, an (n, N) SX matrix of t.
+
+    z_ij(t) = s_j · sin(ω_ij t + φ_ij), with ω_ij uniform in [0.5, 6] rad/s and φ_ij uniform in
+    [0, 2π) drawn once from a fixed seed: N quasi-periodic paths that sweep the box
+    |z_j| ≤ s_j (Kamalapurkar, Walters & Dixon 2016 sample around the state; here around the
+    reference z = 0, where the value is wanted). Smooth in t, so RK4 keeps its order.
+    """
+    s = np.asarray(scale, dtype=float)
+    rng = np.random.default_rng(EXTRAPOLATION_SEED)
+    w = rng.uniform(0.5, 6.0, size=(s.size, n_points))
+    ph = rng.uniform(0.0, 2 * math.pi, size=(s.size, n_points))
+    return ca.repmat(ca.DM(s), 1, n_points) * ca.sin(ca.DM(w) * t + ca.DM(ph))
 
 
 def helicopter_error_system(
@@ -83,7 +110,12 @@ class ClosedLoop:
     Attributes
     ----------
     model, reference, controller, error_system, critic
-        The building blocks (``critic`` is the :class:`~symheli.critic.Sola`).
+        The building blocks (``critic`` is the :class:`~symheli.critic.Sola`). ``error_system``
+        is always the model error system (10); the critic learns on it when
+        ``critic.formulation = "paper"``, and on ``error_coordinates.system`` (the exact
+        ż = f_z(z, t) + g_z u_e, p = (t,)) when it is ``"augmented"``.
+    error_coordinates : ErrorCoordinates or None
+        The exact error coordinates (:mod:`symheli.error_coordinates`), augmented formulation only.
     n_state : int
         Size of the simulation state s = (x, xc, Γ̂, J): 12 + 2 + L + 1.
     n_held : int
@@ -100,26 +132,49 @@ class ClosedLoop:
     model: HelicopterModel = field(init=False)
     controller: TrackingController = field(init=False)
     error_system: ControlAffine = field(init=False)
+    error_coordinates: ErrorCoordinates | None = field(init=False)
     critic: Sola = field(init=False)
     functions: dict[str, ca.Function] = field(init=False, repr=False)
+    _diag: ca.Function | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         sc = self.scenario
         model = HelicopterModel(sc.params, sc.singularity_margin)
         controller = TrackingController(model, sc.reference.build(), sc.gains)
-        err = helicopter_error_system(model, sc.critic.Q, sc.critic.B_e)
-        basis = paper_basis(err.x) if sc.critic.basis == "paper" else quadratic_basis(err.x)
+        cs = sc.critic
+        err = helicopter_error_system(model, cs.Q, cs.B_e)
+        ec = None
+        extra: dict = {}
+        if cs.formulation == "augmented":
+            # the critic on the exact error coordinates z (beyond the seed, docs/critic.md)
+            ec = ErrorCoordinates(model, controller, cs.Q, cs.B_e)
+            learned = ec.system
+            # Lemma 1: J1 = ½ zᵀ P_ε z with P_ε the CARE solution of the linearisation at t = 0 for
+            # Q_z + εI, so that J̇1 = −zᵀ(Q_z + εI + P_ε B B_e⁻¹ Bᵀ P_ε)z < 0 near z = 0 under the LQ law
+            P_eps, _ = ec.riccati(0.0, J1_REGULARISATION)
+            z = learned.x
+            extra["J1"] = 0.5 * z.T @ ca.DM(P_eps) @ z
+            if cs.extrapolation_points:
+                extra["extrapolation_points"] = extrapolation_points_expr(
+                    learned.p[0], cs.extrapolation_points, cs.extrapolation_scale
+                )
+                extra["extrapolation_gain"] = cs.extrapolation_gain
+        else:
+            learned = err
+        basis = _BASES[cs.basis](learned.x)
         critic = Sola(
-            err,
+            learned,
             basis,
-            alpha1=sc.critic.alpha1,
-            alpha2=sc.critic.alpha2,
-            sigma_smoothing=sc.critic.sigma_smoothing or None,
+            alpha1=cs.alpha1,
+            alpha2=cs.alpha2,
+            sigma_smoothing=cs.sigma_smoothing or None,
             name="heli_sola",
+            **extra,
         )
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "controller", controller)
         object.__setattr__(self, "error_system", err)
+        object.__setattr__(self, "error_coordinates", ec)
         object.__setattr__(self, "critic", critic)
         object.__setattr__(self, "functions", self._build())
 
@@ -175,8 +230,7 @@ class ClosedLoop:
         ctl = self.controller.expressions(xm, xc, t)
         V_d = ctl["V_d"]
         e = xm[6:12] - V_d
-        p = ca.vertcat(xm[0:6], V_d)
-        terms = self.critic.expressions(e, Gamma, p)
+        terms = self.critic_terms(ca.vertcat(xm, xc), t, Gamma)
         if use_critic:
             u_e = terms.u_hat + self.probing_expr(t)
             Gamma_dot = terms.Gamma_dot
@@ -200,6 +254,49 @@ class ClosedLoop:
             "delta1": ctl["delta1"],
             "e_psi": ctl["e_psi"],
             "xc_dot": ctl["xc_dot"],
+        }
+
+    def critic_terms(self, xa: ca.SX, t: ca.SX, Gamma: ca.SX) -> SolaTerms:
+        """The critic's terms (18)–(25) at closed-loop state ``xa`` = (x, ζ, ζ̇), time ``t``, weights Γ̂.
+
+        Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d); augmented: on z = Ψ(xa, t), p = t.
+        """
+        if self.error_coordinates is not None:
+            z = self.error_coordinates.functions["error_coordinates"](xa, t)
+            return self.critic.expressions(z, Gamma, ca.SX(t))
+        V_d = self.controller.expressions(xa[0:12], xa[12:14], t)["V_d"]
+        e = xa[6:12] - V_d
+        return self.critic.expressions(e, Gamma, ca.vertcat(xa[0:6], V_d))
+
+    def critic_diagnostics(self, xa: np.ndarray, t: float, Gamma: np.ndarray) -> dict[str, np.ndarray | float]:
+        """Numeric Ŵ (21) and û_e (22) at a state, and û_e at zero error (the reference) with the same Γ̂.
+
+        Returns ``{"W_hat": float, "u_hat": (4,), "u_hat_zero_error": (4,)}``; û_e at zero error is
+        nonzero when ∇Φ(0) ≠ 0 (the paper basis).
+        """
+        if self._diag is None:
+            xs = ca.SX.sym("xa", 14)
+            ts = ca.SX.sym("t")
+            G = ca.SX.sym("Gamma", self.L)
+            tm = self.critic_terms(xs, ts, G)
+            if self.error_coordinates is not None:
+                t0 = self.critic.expressions(ca.SX.zeros(self.critic.n), G, ca.SX(ts))
+            else:
+                V_d = self.controller.expressions(xs[0:12], xs[12:14], ts)["V_d"]
+                t0 = self.critic.expressions(ca.SX.zeros(6), G, ca.vertcat(xs[0:6], V_d))
+            fn = ca.Function(
+                "critic_diagnostics",
+                [xs, ts, G],
+                [tm.W_hat, tm.u_hat, t0.u_hat],
+                ["xa", "t", "Gamma"],
+                ["W_hat", "u_hat", "u_hat_zero_error"],
+            )
+            object.__setattr__(self, "_diag", fn)
+        W, u, u0 = self._diag(np.asarray(xa, dtype=float), float(t), np.asarray(Gamma, dtype=float))
+        return {
+            "W_hat": float(np.asarray(W).reshape(-1)[0]),
+            "u_hat": np.asarray(u).reshape(-1),
+            "u_hat_zero_error": np.asarray(u0).reshape(-1),
         }
 
     def _build(self) -> dict[str, ca.Function]:

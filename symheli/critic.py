@@ -77,17 +77,22 @@ class SolaGains:
         ``None`` (default): Σ is the exact switch (25). A positive ε replaces
         it by the logistic ``1/(1 + exp(−s/ε))`` of s = J1xᵀ(f − C∇ΦᵀΓ̂/2),
         which is smooth and tends to (25) as ε → 0 (an option, not the paper).
+    extrapolation_gain : float
+        α_c ≥ 0, gain of the Bellman-error-extrapolation (concurrent-learning) term added to
+        (24) when extrapolation points are given (an extension beyond the seed; 0 = off).
     """
 
     alpha1: float = DEFAULT_ALPHA1
     alpha2: float = DEFAULT_ALPHA2
     sigma_smoothing: float | None = None
+    extrapolation_gain: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "alpha1", v.positive("alpha1", self.alpha1))
         object.__setattr__(self, "alpha2", v.positive("alpha2", self.alpha2))
         if self.sigma_smoothing is not None:
             object.__setattr__(self, "sigma_smoothing", v.positive("sigma_smoothing", self.sigma_smoothing))
+        object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
 
 
 @dataclass(frozen=True)
@@ -267,6 +272,15 @@ class Sola:
         ``system.x`` with ∇J1(0) = 0. Default ½ xᵀx (so J1x = x), DESIGN item 7.
     sigma_smoothing : float, optional
         Width ε of a logistic approximation of Σ; default ``None`` (exact (25)).
+    extrapolation_points : casadi.SX or array_like, optional
+        Bellman-error extrapolation (concurrent learning; Kamalapurkar, Walters & Dixon,
+        Automatica 2016), an extension beyond the seed: an (n, N) matrix of states x_i —
+        constants, or SX expressions of ``system.p`` only (points that move with a time
+        parameter) — at which the Hamiltonian is evaluated *off* the flown trajectory. The
+        tuning law becomes (24) − α_c/N · Σ_i β̂_i Ĥ_i / (β̂_iᵀβ̂_i + 1)², with Ĥ_i, β̂_i the
+        terms (23), (24) at x_i. Default ``None``: the printed law (24).
+    extrapolation_gain : float
+        α_c > 0 when points are given (default 0: the term is off).
     name : str, optional
         Prefix of the Function names (C symbols); default ``"<system.name>_sola"``.
 
@@ -305,12 +319,16 @@ class Sola:
         J1: ca.SX | None = None,
         *,
         sigma_smoothing: float | None = None,
+        extrapolation_points: ca.SX | np.ndarray | None = None,
+        extrapolation_gain: float = 0.0,
         name: str | None = None,
     ) -> None:
         if not isinstance(system, ControlAffine):
             raise TypeError(f"system must be a ControlAffine; got {type(system).__name__}")
         self.system = system
-        self.gains = SolaGains(alpha1=alpha1, alpha2=alpha2, sigma_smoothing=sigma_smoothing)
+        self.gains = SolaGains(
+            alpha1=alpha1, alpha2=alpha2, sigma_smoothing=sigma_smoothing, extrapolation_gain=extrapolation_gain
+        )
         self.name = name if name is not None else f"{system.name}_sola"
         x, p = system.x, system.p
         self.n, self.m, self.np = system.n, system.m, system.np
@@ -318,10 +336,14 @@ class Sola:
         phi = _check_basis(basis, x)
         self.L = phi.numel()
         J1x = _check_J1(J1, x)
+        points = _check_points(extrapolation_points, system)
+        self.n_extrapolation = 0 if points is None else points.shape[1]
+        if self.n_extrapolation and self.gains.extrapolation_gain == 0:
+            raise ParameterError("extrapolation_gain must be > 0 when extrapolation_points are given; got 0")
 
         Gamma = ca.SX.sym("Gamma", self.L)
         self._Gamma = Gamma
-        t = _terms(system, phi, J1x, Gamma, self.gains)
+        t = _terms(system, phi, J1x, Gamma, self.gains, points)
         self._terms_sx = t
         nm = self.name
         self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
@@ -554,7 +576,7 @@ class Sola:
         g = self.gains
         return (
             f"Sola(system={self.system.name!r}, L={self.L}, alpha1={g.alpha1:g}, alpha2={g.alpha2:g}, "
-            f"sigma_smoothing={g.sigma_smoothing!r})"
+            f"sigma_smoothing={g.sigma_smoothing!r}, extrapolation_points={self.n_extrapolation})"
         )
 
 
@@ -624,8 +646,37 @@ def _check_J1(J1: ca.SX | None, x: ca.SX) -> ca.SX:
     return J1x
 
 
-def _terms(system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: SolaGains) -> SolaTerms:
-    """Build eqs. (18)–(25) on the system's own symbols."""
+def _check_points(points: ca.SX | np.ndarray | None, system: ControlAffine) -> ca.SX | None:
+    if points is None:
+        return None
+    if isinstance(points, ca.MX):
+        raise ShapeError(f"extrapolation_points must be an SX or numeric (n, N) matrix; got {type(points).__name__}")
+    Z = ca.SX(np.asarray(points, dtype=float)) if not isinstance(points, ca.SX) else points
+    if Z.shape[0] != system.n or Z.shape[1] < 1:
+        raise ShapeError(
+            f"extrapolation_points must have shape ({system.n}, N) with N >= 1; got {Z.shape}"
+        )
+    foreign = _foreign_symbols(Z, system.p) if system.np else [s.name() for s in ca.symvar(Z)]
+    if foreign:
+        raise ShapeError(f"extrapolation_points may depend only on system.p; they depend on {foreign}")
+    return Z
+
+
+def _extrapolation_term(system: ControlAffine, H: ca.SX, beta: ca.SX, Gamma: ca.SX, Z: ca.SX) -> ca.SX:
+    """(1/N) Σ_i β̂_i Ĥ_i / (β̂_iᵀβ̂_i + 1)², the Hamiltonian (23) and β̂ evaluated at the points x_i."""
+    hb = ca.Function("sola_hamiltonian_at", [system.x, Gamma, system.p], [H, beta])
+    acc = ca.SX.zeros(Gamma.numel())
+    N = Z.shape[1]
+    for i in range(N):
+        Hi, bi = hb(Z[:, i], Gamma, system.p)
+        acc = acc + bi * Hi / (bi.T @ bi + 1) ** 2
+    return acc / N
+
+
+def _terms(
+    system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: SolaGains, points: ca.SX | None = None
+) -> SolaTerms:
+    """Build eqs. (18)–(25) on the system's own symbols (plus the optional extrapolation term)."""
     x, f, g = system.x, system.f, system.g
     Rinv = ca.DM(system.R_inv)
     dphi = ca.jacobian(phi, x)  # ∇Φ, L×n (19)
@@ -641,6 +692,8 @@ def _terms(system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: S
         sigma = 0.5 * (1 + ca.tanh(s / (2 * gains.sigma_smoothing)))  # logistic 1/(1+e^{-s/ε})
     rho = beta.T @ beta + 1
     Gamma_dot = -gains.alpha1 * beta / rho**2 * H_hat + sigma * gains.alpha2 / 2 * dphi @ C @ J1x  # (24)
+    if points is not None:  # Bellman-error extrapolation (concurrent learning), beyond the seed
+        Gamma_dot = Gamma_dot - gains.extrapolation_gain * _extrapolation_term(system, H_hat, beta, Gamma, points)
     return SolaTerms(
         phi=phi,
         grad_phi=dphi,

@@ -111,7 +111,9 @@ class CriticSettings:
     B_e : tuple of 4 float
         Diagonal of the input weight B_e (4×4 positive definite), each > 0.
     basis : str
-        ``"paper"`` (the 42-term elementwise basis) or ``"quadratic"`` (21 terms).
+        ``"paper"`` (the elementwise basis, 7 terms per state), ``"quadratic"`` (all
+        quadratic monomials) or ``"quartic"`` (even orders: all monomials of degree 2 and 4).
+        Default: ``"paper"`` for the paper formulation, ``"quadratic"`` for the augmented one.
     probing_amplitude : tuple of 4 float
         Amplitude of the exploration signal added to û_e (thrust [N], torques [N·m]), ≥ 0.
     probing_decay : float
@@ -121,6 +123,20 @@ class CriticSettings:
     sigma_smoothing : float
         0 (default): Σ of (25) is the exact switch. ε > 0: a logistic of width ε
         replaces it (smooth right-hand side; an option, not the paper).
+    formulation : str
+        ``"paper"`` (default): the critic learns on the model error system (10), state
+        e ∈ R⁶. ``"augmented"`` (an extension beyond the seed): on the exact closed-loop
+        error coordinates z ∈ R¹⁴ of :mod:`symheli.error_coordinates`, with J1 = ½zᵀP_εz
+        from the Riccati solution of their linearisation.
+    extrapolation_points : int
+        N ≥ 0 (augmented only). N > 0 adds Bellman-error extrapolation (concurrent
+        learning) at N points z_i(t) that sweep the box |z_j| ≤ extrapolation_scale_j on
+        quasi-periodic paths; 0 (default) is the printed tuning law (24).
+    extrapolation_gain : float
+        α_c ≥ 0 of the extrapolation term; must be > 0 when extrapolation_points > 0.
+    extrapolation_scale : tuple of 14 float
+        Half-widths (> 0) of the box swept by the points, in the units of z (heading-frame
+        position [m], attitude [rad], body velocity [m/s], rate [rad/s], ζ [N], ζ̇ [N/s]).
     """
 
     enabled: bool = True
@@ -128,11 +144,17 @@ class CriticSettings:
     alpha2: float = 1.0
     Q: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     B_e: tuple[float, ...] = (0.05, 1.0, 1.0, 1.0)
-    basis: str = "paper"
+    basis: str = ""
     probing_amplitude: tuple[float, ...] = (0.5, 0.02, 0.02, 0.02)
     probing_decay: float = 10.0
     weights0: float = 0.0
     sigma_smoothing: float = 0.0
+    formulation: str = "paper"
+    extrapolation_points: int = 0
+    extrapolation_gain: float = 0.0
+    extrapolation_scale: tuple[float, ...] = (
+        0.5, 0.5, 0.5, 0.1, 0.1, 0.2, 0.5, 0.5, 0.5, 0.3, 0.3, 0.3, 2.0, 5.0,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -147,8 +169,26 @@ class CriticSettings:
         for i, bi in enumerate(b):
             v.positive(f"B_e[{i}]", float(bi))
         object.__setattr__(self, "B_e", tuple(float(x) for x in b))
-        if self.basis not in ("paper", "quadratic"):
-            raise ParameterError(f"basis must be 'paper' or 'quadratic'; got {self.basis!r}")
+        if self.formulation not in ("paper", "augmented"):
+            raise ParameterError(f"formulation must be 'paper' or 'augmented'; got {self.formulation!r}")
+        if self.basis == "":
+            object.__setattr__(self, "basis", "paper" if self.formulation == "paper" else "quadratic")
+        if self.basis not in ("paper", "quadratic", "quartic"):
+            raise ParameterError(f"basis must be 'paper', 'quadratic' or 'quartic'; got {self.basis!r}")
+        n_pts = self.extrapolation_points
+        if isinstance(n_pts, bool) or not isinstance(n_pts, int) or not 0 <= n_pts <= 1000:
+            raise ParameterError(f"extrapolation_points must be an integer in [0, 1000]; got {n_pts!r}")
+        object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
+        if n_pts and self.formulation != "augmented":
+            raise ParameterError(
+                f"extrapolation_points needs formulation = 'augmented'; got {n_pts} with {self.formulation!r}"
+            )
+        if n_pts and self.extrapolation_gain == 0:
+            raise ParameterError(f"extrapolation_gain must be > 0 when extrapolation_points = {n_pts}; got 0")
+        sc = v.vector("extrapolation_scale", self.extrapolation_scale, 14)
+        for i, si in enumerate(sc):
+            v.positive(f"extrapolation_scale[{i}]", float(si))
+        object.__setattr__(self, "extrapolation_scale", tuple(float(x) for x in sc))
         a = v.vector("probing_amplitude", self.probing_amplitude, 4)
         if (a < 0).any():
             raise ParameterError(f"probing_amplitude must be >= 0; got {a.tolist()}")
