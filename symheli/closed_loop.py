@@ -28,6 +28,7 @@ import numpy as np
 from .basis import paper_basis, polynomial_basis, quadratic_basis
 from .critic import Sola, SolaTerms
 from .error_coordinates import J1_REGULARISATION, ErrorCoordinates
+from .errors import ParameterError
 from .model import HelicopterModel
 from .reference import Reference
 from .scenario import Scenario
@@ -76,6 +77,27 @@ def extrapolation_points_expr(t: ca.SX, n_points: int, scale: tuple[float, ...])
     w = rng.uniform(0.5, 6.0, size=(s.size, n_points))
     ph = rng.uniform(0.0, 2 * math.pi, size=(s.size, n_points))
     return ca.repmat(ca.DM(s), 1, n_points) * ca.sin(ca.DM(w) * t + ca.DM(ph))
+
+
+def projection_points(n_points: int, scale: tuple[float, ...]) -> np.ndarray:
+    """Fixed points z_i of the projection option: uniform in the box |z_j| ≤ s_j (fixed seed), (14, N)."""
+    s = np.asarray(scale, dtype=float)
+    rng = np.random.default_rng(EXTRAPOLATION_SEED + 1)
+    return s[:, None] * rng.uniform(-1.0, 1.0, size=(s.size, n_points))
+
+
+def _check_stationary(ec: ErrorCoordinates, sc: Scenario) -> None:
+    """The projection evaluates f_z at t = 0 once: refuse a reference that is not stationary in the heading frame."""
+    rng = np.random.default_rng(0)
+    scale = np.asarray(sc.critic.extrapolation_scale)
+    worst = max(ec.time_dependence(scale * rng.uniform(-1, 1, 14), [0.0, 0.37 * sc.duration, sc.duration])
+                for _ in range(3))
+    if worst > 1e-8:
+        raise ParameterError(
+            f"critic.learning = 'projection' needs a reference that is stationary in its heading frame "
+            f"(hover, or a helix/circle flown tangentially); reference {sc.reference.kind!r} has "
+            f"max |∂f_z/∂t| = {worst:.3g}"
+        )
 
 
 def helicopter_error_system(
@@ -154,11 +176,16 @@ class ClosedLoop:
             P_eps, _ = ec.riccati(0.0, J1_REGULARISATION)
             z = learned.x
             extra["J1"] = 0.5 * z.T @ ca.DM(P_eps) @ z
-            if cs.extrapolation_points:
+            if cs.learning == "extrapolation":
                 extra["extrapolation_points"] = extrapolation_points_expr(
                     learned.p[0], cs.extrapolation_points, cs.extrapolation_scale
                 )
                 extra["extrapolation_gain"] = cs.extrapolation_gain
+            elif cs.learning == "projection":
+                _check_stationary(ec, sc)
+                extra["projection_points"] = projection_points(cs.extrapolation_points, cs.extrapolation_scale)
+                extra["projection_gain"] = cs.extrapolation_gain
+                extra["projection_parameter"] = np.zeros(1)
         else:
             learned = err
         basis = _BASES[cs.basis](learned.x)

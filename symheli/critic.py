@@ -27,6 +27,7 @@ because Σ (25) is discontinuous. See ``docs/critic.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validation as v
-from .basis import paper_basis
+from .basis import paper_basis, quadratic_basis, quadratic_weights
 from .errors import ParameterError, ShapeError
 from .integrators import FixedStepSimulator, rk4_step
 from .system import ControlAffine
@@ -56,6 +57,8 @@ __all__ = [
 DEFAULT_ALPHA1: float = 100.0
 #: Default gain α2 of the stabilising term of (24).
 DEFAULT_ALPHA2: float = 1.0
+#: Relative size below which entries of the projection's b and Ψ are dropped (see ``projection_points``).
+PROJECTION_DROP_TOLERANCE: float = 1e-6
 #: Default fixed RK4 step of :meth:`Sola.learn` (seconds).
 DEFAULT_DT: float = 0.005
 
@@ -281,6 +284,24 @@ class Sola:
         terms (23), (24) at x_i. Default ``None``: the printed law (24).
     extrapolation_gain : float
         α_c > 0 when points are given (default 0: the term is off).
+    projection_points : array_like, optional
+        Projected value iteration (a least-squares critic update on the same basis, an
+        extension beyond the seed; continuous-time value iteration after Bian & Jiang,
+        Automatica 2016): an (n, N) array of fixed states z_i. The tuning law becomes
+        (24) + α_p · Π Ĥ, where Π Ĥ = G⁻¹ (1/N) Σ_i Φ(z_i) Ĥ(z_i) is the least-squares projection
+        of the Hamiltonian (23) onto the basis over the points (G = (1/N) Σ Φ(z_i)Φ(z_i)ᵀ).
+        Because Ŵ grows by the projected Ĥ, the flow is the Riccati differential equation
+        Ṗ = AᵀP + PA + Q − P g R⁻¹ gᵀ P for a linear-quadratic problem, which converges from
+        P = 0 to the stabilising solution. Requires the quadratic basis, a constant g and a
+        system that does not depend on p (or on which p is fixed, ``projection_parameter``):
+        then Π Ĥ = b + Ψ Γ̂ − w(P̂ C P̂) exactly, with b, Ψ computed once from the exact f and Q
+        at the points, P̂ the matrix of Γ̂ and w(·) its weights.
+    projection_gain : float
+        α_p > 0 when projection points are given (default 0: off).
+    projection_parameter : array_like, optional
+        The p at which f, Q are evaluated for the projection (default zeros); the caller
+        asserts the system does not depend on p there (e.g. a reference stationary in the
+        heading frame).
     name : str, optional
         Prefix of the Function names (C symbols); default ``"<system.name>_sola"``.
 
@@ -321,6 +342,9 @@ class Sola:
         sigma_smoothing: float | None = None,
         extrapolation_points: ca.SX | np.ndarray | None = None,
         extrapolation_gain: float = 0.0,
+        projection_points: np.ndarray | None = None,
+        projection_gain: float = 0.0,
+        projection_parameter: np.ndarray | None = None,
         name: str | None = None,
     ) -> None:
         if not isinstance(system, ControlAffine):
@@ -344,6 +368,14 @@ class Sola:
         Gamma = ca.SX.sym("Gamma", self.L)
         self._Gamma = Gamma
         t = _terms(system, phi, J1x, Gamma, self.gains, points)
+        self.n_projection = 0
+        if projection_points is not None:
+            proj = _projection_term(system, phi, Gamma, projection_points, projection_parameter)
+            gp = v.positive("projection_gain", projection_gain)
+            self.n_projection = int(np.asarray(projection_points).shape[1])
+            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
+        elif projection_gain:
+            raise ParameterError("projection_gain is set but no projection_points are given")
         self._terms_sx = t
         nm = self.name
         self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
@@ -660,6 +692,70 @@ def _check_points(points: ca.SX | np.ndarray | None, system: ControlAffine) -> c
     if foreign:
         raise ShapeError(f"extrapolation_points may depend only on system.p; they depend on {foreign}")
     return Z
+
+
+def _projection_term(
+    system: ControlAffine, phi: ca.SX, Gamma: ca.SX, points: np.ndarray, p0: np.ndarray | None
+) -> ca.SX:
+    """Π Ĥ = G⁻¹ (1/N) Σ_i Φ(z_i) Ĥ(z_i) for the quadratic basis: b + Ψ Γ̂ − w(P̂ C P̂) (see Sola)."""
+    x = system.x
+    n, L = system.n, phi.numel()
+    Z = np.asarray(points, dtype=float)
+    if Z.ndim != 2 or Z.shape[0] != n or Z.shape[1] < L or not np.isfinite(Z).all():
+        raise ShapeError(f"projection_points must be a finite ({n}, N) array with N >= L = {L}; got {Z.shape}")
+    q_basis = quadratic_basis(x)
+    probe = np.random.default_rng(7).normal(size=(n, 3))
+    same = L == q_basis.numel() and np.allclose(
+        np.array(ca.Function("a", [x], [phi]).map(3)(probe)),
+        np.array(ca.Function("b", [x], [q_basis]).map(3)(probe)),
+        rtol=1e-14,
+        atol=1e-14,
+    )
+    if not same:
+        raise ParameterError("projection_points need the quadratic basis (the projection is exact only there)")
+    if ca.depends_on(system.g, x):
+        raise ParameterError("projection_points need an input matrix g that does not depend on the state")
+    p0 = np.zeros(system.np) if p0 is None else v.vector("projection_parameter", p0, system.np)
+    N = Z.shape[1]
+    P0 = np.broadcast_to(p0[:, None], (system.np, N))
+    Phi = np.array(ca.Function("phi", [x], [phi]).map(N)(Z))
+    q = np.array(system.state_cost.map(N)(Z, P0)).reshape(N)
+    F = np.array(system.drift.map(N)(Z, P0))
+    dphi = ca.Function("dphi_f", [x, system.p], [ca.jacobian(phi, x) @ system.f])
+    Afull = np.array(dphi.map(N)(Z, P0))  # a_i = ∇Φ(z_i) f(z_i), L×N
+    del F
+    G = Phi @ Phi.T / N
+    d = np.sqrt(np.diag(G))  # equilibrate: the monomials of a box with unequal sides differ in scale
+    if not (d > 0).all():
+        raise ParameterError("projection_points do not span the basis: a basis function vanishes at every point")
+    Gh = G / np.outer(d, d)
+    cond = np.linalg.cond(Gh)
+    if not np.isfinite(cond) or cond > 1e10:
+        raise ParameterError(f"projection_points do not span the basis: Gram matrix condition {cond:.3g} > 1e10")
+    b = np.linalg.solve(Gh, Phi @ q / N / d) / d
+    Psi = np.linalg.solve(Gh, Phi @ Afull.T / N / d[:, None]) / d[:, None]
+    # entries below PROJECTION_DROP_TOLERANCE · max|Ψ| are dropped: for a linear f, Ψ is the sparse
+    # Lyapunov operator P ↦ AᵀP + PA in weight coordinates, and on a small box the nonlinear part of f
+    # contributes entries of relative size ~(box size)²; dropping them keeps the compiled loop small
+    for arr in (b, Psi):
+        arr[np.abs(arr) < PROJECTION_DROP_TOLERANCE * np.abs(arr).max()] = 0.0
+    g0 = np.array(ca.Function("g", [system.p], [system.g])(p0))
+    C = g0 @ system.R_inv @ g0.T
+    # P̂ from Γ̂ (quadratic_matrix, symbolic) and the weights of P̂ C P̂ (quadratic_weights, symbolic)
+    Ph = ca.SX(n, n)
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            if i == j:
+                Ph[i, i] = Gamma[k]
+            else:
+                Ph[i, j] = Gamma[k] / 2
+                Ph[j, i] = Gamma[k] / 2
+            k += 1
+    M = Ph @ ca.DM(ca.sparsify(ca.DM(C))) @ Ph
+    wM = ca.vertcat(*[M[i, j] if i == j else 2 * M[i, j] for i in range(n) for j in range(i, n)])
+    assert wM.numel() == quadratic_weights(np.eye(n)).size
+    return ca.sparsify(ca.DM(b)) + ca.sparsify(ca.DM(Psi)) @ Gamma - wM
 
 
 def _extrapolation_term(system: ControlAffine, H: ca.SX, beta: ca.SX, Gamma: ca.SX, Z: ca.SX) -> ca.SX:

@@ -128,14 +128,19 @@ class CriticSettings:
         e ∈ R⁶. ``"augmented"`` (an extension beyond the seed): on the exact closed-loop
         error coordinates z ∈ R¹⁴ of :mod:`symheli.error_coordinates`, with J1 = ½zᵀP_εz
         from the Riccati solution of their linearisation.
+    learning : str
+        ``"gradient"`` (default): the printed tuning law (24). Augmented formulation only,
+        two labelled extensions beyond the seed that add a term to (24) evaluated at N
+        off-trajectory points: ``"extrapolation"`` — Bellman-error extrapolation
+        (concurrent learning) at N points z_i(t) that sweep the box |z_j| ≤ s_j on
+        quasi-periodic paths; ``"projection"`` — projected value iteration (a least-squares
+        critic update on the quadratic basis) at N ≥ L fixed points drawn uniformly in the box.
     extrapolation_points : int
-        N ≥ 0 (augmented only). N > 0 adds Bellman-error extrapolation (concurrent
-        learning) at N points z_i(t) that sweep the box |z_j| ≤ extrapolation_scale_j on
-        quasi-periodic paths; 0 (default) is the printed tuning law (24).
+        N ≥ 0, the number of off-trajectory points (> 0 for the two extensions).
     extrapolation_gain : float
-        α_c ≥ 0 of the extrapolation term; must be > 0 when extrapolation_points > 0.
+        α_c (extrapolation) or α_p (projection) ≥ 0; > 0 for the two extensions.
     extrapolation_scale : tuple of 14 float
-        Half-widths (> 0) of the box swept by the points, in the units of z (heading-frame
+        Half-widths s_j > 0 of the box of the points, in the units of z (heading-frame
         position [m], attitude [rad], body velocity [m/s], rate [rad/s], ζ [N], ζ̇ [N/s]).
     """
 
@@ -150,6 +155,7 @@ class CriticSettings:
     weights0: float = 0.0
     sigma_smoothing: float = 0.0
     formulation: str = "paper"
+    learning: str = "gradient"
     extrapolation_points: int = 0
     extrapolation_gain: float = 0.0
     extrapolation_scale: tuple[float, ...] = (
@@ -179,12 +185,23 @@ class CriticSettings:
         if isinstance(n_pts, bool) or not isinstance(n_pts, int) or not 0 <= n_pts <= 1000:
             raise ParameterError(f"extrapolation_points must be an integer in [0, 1000]; got {n_pts!r}")
         object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
-        if n_pts and self.formulation != "augmented":
+        if self.learning not in ("gradient", "extrapolation", "projection"):
             raise ParameterError(
-                f"extrapolation_points needs formulation = 'augmented'; got {n_pts} with {self.formulation!r}"
+                f"learning must be 'gradient', 'extrapolation' or 'projection'; got {self.learning!r}"
             )
-        if n_pts and self.extrapolation_gain == 0:
-            raise ParameterError(f"extrapolation_gain must be > 0 when extrapolation_points = {n_pts}; got 0")
+        if self.learning != "gradient":
+            if self.formulation != "augmented":
+                raise ParameterError(
+                    f"learning = {self.learning!r} needs formulation = 'augmented'; got {self.formulation!r}"
+                )
+            if n_pts == 0:
+                raise ParameterError(f"learning = {self.learning!r} needs extrapolation_points > 0; got 0")
+            if self.extrapolation_gain == 0:
+                raise ParameterError(f"learning = {self.learning!r} needs extrapolation_gain > 0; got 0")
+        elif n_pts:
+            raise ParameterError(
+                f"extrapolation_points = {n_pts} needs learning = 'extrapolation' or 'projection'; got 'gradient'"
+            )
         sc = v.vector("extrapolation_scale", self.extrapolation_scale, 14)
         for i, si in enumerate(sc):
             v.positive(f"extrapolation_scale[{i}]", float(si))

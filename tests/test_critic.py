@@ -22,7 +22,7 @@ import pytest
 import scipy.linalg as sl
 from scipy.special import expit
 
-from symheli.basis import paper_basis, quadratic_basis
+from symheli.basis import paper_basis, quadratic_basis, quadratic_weights
 from symheli.compiled import CompilerUnavailableError, find_compiler
 from symheli.critic import LearnResult, SinusoidalProbing, Sola, SolaGains
 from symheli.errors import ParameterError, ShapeError
@@ -452,3 +452,103 @@ def test_lemma1_candidate_matters_on_a_non_normal_problem() -> None:
     res = lyap.learn(0.5 * np.ones(3), 400.0)
     assert res.success, res.message
     assert np.abs(res.final_weights - truth).max() / np.abs(truth).max() < 1e-2
+
+
+# ------------------------------------------------------- Bellman-error extrapolation (extension)
+def _lq3() -> tuple[ControlAffine, np.ndarray, ca.SX]:
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -2.0, -1.5]])
+    B = np.array([[0.0], [0.0], [1.0]])
+    Qm, R = np.diag([1.0, 0.5, 0.1]), np.array([[0.5]])
+    x = ca.SX.sym("x", 3)
+    system = ControlAffine(x, ca.DM(A) @ x, ca.DM(B), x.T @ ca.DM(Qm) @ x, R, name="lq3")
+    return system, sl.solve_continuous_are(A, B, Qm, R), x
+
+
+def test_extrapolation_learns_riccati_weights_from_zero_where_the_printed_law_does_not() -> None:
+    """Concurrent learning at 30 fixed points (Kamalapurkar et al. 2016) reaches the CARE solution
+    (scipy) from Γ̂(0) = 0 without probing; the printed law (24) alone, same run, stays far off."""
+    system, P, x = _lq3()
+    G_true = quadratic_weights(P)
+    Z = np.random.default_rng(1).uniform(-1.0, 1.0, size=(3, 30))
+    J1 = 0.5 * x.T @ ca.DM(P) @ x
+    plain = Sola(system, quadratic_basis, alpha1=10.0, alpha2=0.1, J1=J1)
+    ext = Sola(
+        system, quadratic_basis, alpha1=10.0, alpha2=0.1, J1=J1, extrapolation_points=Z, extrapolation_gain=2000.0
+    )
+    r0 = plain.learn([1.0, 0.0, 0.0], 20.0, probing=None)
+    r1 = ext.learn([1.0, 0.0, 0.0], 20.0, probing=None)
+    err0 = np.linalg.norm(r0.final_weights - G_true) / np.linalg.norm(G_true)
+    err1 = np.linalg.norm(r1.final_weights - G_true) / np.linalg.norm(G_true)
+    assert r1.success and err1 < 1e-8
+    assert err0 > 0.5
+
+
+def test_extrapolation_term_matches_numpy_sum() -> None:
+    system, _, _ = _lq3()
+    Z = np.random.default_rng(2).normal(size=(3, 5))
+    gain = 7.0
+    ext = Sola(system, quadratic_basis, extrapolation_points=Z, extrapolation_gain=gain)
+    plain = Sola(system, quadratic_basis)
+    G = np.random.default_rng(3).normal(size=ext.L)
+    x0 = np.array([0.3, -0.2, 0.1])
+    acc = np.zeros(ext.L)
+    for i in range(Z.shape[1]):
+        H = float(plain.H_hat(Z[:, i], G, []))
+        b = np.array(plain.beta_hat(Z[:, i], G, [])).ravel()
+        acc += b * H / (b @ b + 1) ** 2
+    expected = np.array(plain.Gamma_dot(x0, G, [])).ravel() - gain * acc / Z.shape[1]
+    np.testing.assert_allclose(np.array(ext.Gamma_dot(x0, G, [])).ravel(), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_extrapolation_points_are_validated() -> None:
+    system, _, x = _lq3()
+    with pytest.raises(ShapeError, match="extrapolation_points"):
+        Sola(system, quadratic_basis, extrapolation_points=np.zeros((2, 4)), extrapolation_gain=1.0)
+    with pytest.raises(ShapeError, match=r"depend only on system\.p"):
+        Sola(system, quadratic_basis, extrapolation_points=ca.repmat(x, 1, 2), extrapolation_gain=1.0)
+    with pytest.raises(ParameterError, match="extrapolation_gain"):
+        Sola(system, quadratic_basis, extrapolation_points=np.ones((3, 4)))
+
+
+def test_projection_learns_riccati_weights_from_zero() -> None:
+    """Projected value iteration (the Riccati differential equation for an LQ problem) at 30 fixed
+    points reaches the CARE solution (scipy) from Γ̂(0) = 0 without probing."""
+    system, P, x = _lq3()
+    Z = np.random.default_rng(1).uniform(-1.0, 1.0, size=(3, 30))
+    sola = Sola(
+        system, quadratic_basis, alpha1=10.0, alpha2=0.1, J1=0.5 * x.T @ ca.DM(P) @ x,
+        projection_points=Z, projection_gain=5.0,
+    )  # fmt: skip
+    r = sola.learn([1.0, 0.0, 0.0], 20.0, probing=None)
+    G_true = quadratic_weights(P)
+    assert r.success
+    assert np.linalg.norm(r.final_weights - G_true) / np.linalg.norm(G_true) < 1e-10
+
+
+def test_projection_of_the_hamiltonian_matches_least_squares() -> None:
+    """Π Ĥ (the added term / α_p) equals numpy's least-squares fit of Ĥ(z_i) on Φ(z_i) (nonlinear f)."""
+    x = ca.SX.sym("x", 2)
+    system = ControlAffine(
+        x, ca.vertcat(-x[0] + x[1] + 0.3 * x[0] ** 2, -x[1] - 0.2 * x[0] * x[1]), ca.DM([[0.0], [1.0]]),
+        x[0] ** 2 + x[1] ** 2, [[1.0]],
+    )  # fmt: skip
+    Z = np.random.default_rng(4).uniform(-0.5, 0.5, size=(2, 40))
+    plain = Sola(system, quadratic_basis, alpha1=1.0)
+    proj = Sola(system, quadratic_basis, alpha1=1.0, projection_points=Z, projection_gain=1.0)
+    G = np.array([0.7, -0.2, 1.3])
+    Phi = np.array(plain.phi.map(40)(Z)).T
+    H = np.array(plain.H_hat.map(40)(Z, G, np.zeros((0, 40)))).ravel()
+    fit = np.linalg.lstsq(Phi, H, rcond=None)[0]
+    x0 = np.array([0.1, 0.2])
+    term = np.array(proj.Gamma_dot(x0, G, [])).ravel() - np.array(plain.Gamma_dot(x0, G, [])).ravel()
+    np.testing.assert_allclose(term, fit, rtol=1e-6, atol=1e-8)
+
+
+def test_projection_input_is_validated() -> None:
+    system, _, _ = _lq3()
+    with pytest.raises(ShapeError, match="N >= L"):
+        Sola(system, quadratic_basis, projection_points=np.ones((3, 4)), projection_gain=1.0)
+    with pytest.raises(ParameterError, match="quadratic basis"):
+        Sola(system, paper_basis, projection_points=np.ones((3, 40)), projection_gain=1.0)
+    with pytest.raises(ParameterError, match="projection_gain"):
+        Sola(system, quadratic_basis, projection_gain=1.0)

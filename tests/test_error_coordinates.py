@@ -18,7 +18,7 @@ from reference_ocp.helicopter import HelicopterOCP
 from symheli.basis import quadratic_weights
 from symheli.closed_loop import ClosedLoop
 from symheli.error_coordinates import ErrorCoordinates
-from symheli.errors import ScenarioError
+from symheli.errors import ParameterError, ScenarioError
 from symheli.scenario import Scenario, load_scenario
 
 
@@ -188,8 +188,11 @@ def test_scenario_formulation_keys_are_validated() -> None:
     assert base["critic"]["formulation"] == "paper" and base["critic"]["basis"] == "paper"
     for bad, word in (
         ({"formulation": "exact"}, "formulation"),
-        ({"extrapolation_points": 4, "extrapolation_gain": 1.0}, "augmented"),
-        ({"formulation": "augmented", "extrapolation_points": 4}, "extrapolation_gain"),
+        ({"extrapolation_points": 4, "extrapolation_gain": 1.0}, "learning"),
+        ({"learning": "projection", "extrapolation_points": 300, "extrapolation_gain": 1.0}, "augmented"),
+        ({"formulation": "augmented", "learning": "extrapolation", "extrapolation_points": 4}, "extrapolation_gain"),
+        ({"formulation": "augmented", "learning": "projection", "extrapolation_gain": 1.0}, "extrapolation_points"),
+        ({"formulation": "augmented", "learning": "newton"}, "learning"),
         ({"formulation": "augmented", "extrapolation_points": -1}, "extrapolation_points"),
         ({"formulation": "augmented", "extrapolation_scale": [1.0] * 13}, "extrapolation_scale"),
         ({"formulation": "augmented", "basis": "cubic"}, "basis"),
@@ -199,3 +202,13 @@ def test_scenario_formulation_keys_are_validated() -> None:
             Scenario.from_dict(d)
     d = {**base, "critic": {k: v for k, v in base["critic"].items() if k != "basis"} | {"formulation": "augmented"}}
     assert Scenario.from_dict(d).critic.basis == "quadratic"  # the augmented default
+
+
+def test_projection_refuses_a_reference_that_is_not_stationary() -> None:
+    sc = load_scenario("figure_eight")
+    crit = dataclasses.replace(
+        sc.critic, formulation="augmented", basis="quadratic", learning="projection",
+        extrapolation_points=210, extrapolation_gain=1.0,
+    )  # fmt: skip
+    with pytest.raises(ParameterError, match="stationary"):
+        ClosedLoop(sc.replace(critic=crit))

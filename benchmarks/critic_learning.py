@@ -1,0 +1,194 @@
+"""Why the printed tuning law (24) does not learn the augmented critic: measurements.
+
+Usage::
+
+    python -m benchmarks.critic_learning [--scenario hover_augmented ...] [--out reports/augmented_critic]
+
+For each scenario (formulation "augmented") this flies the online-learning run and measures,
+against the Riccati solution P of the linearised error dynamics (the quadratic weights
+Γ_R = quadratic_weights(P) that a quadratic critic should approach near z = 0, and the LQR gain K):
+
+* weight convergence: ‖Γ̂(t) − Γ_R‖/‖Γ_R‖ and the gain error ‖K̂(t) − K‖/‖K‖ with
+  K̂ = B_e⁻¹ g_zᵀ P̂, P̂ the matrix of Γ̂ (at t = 0, ¼, ½, ¾ and the end of the run);
+* excitation: eigenvalues of M = mean β̂β̂ᵀ/(β̂ᵀβ̂ + 1)² (β̂ of (24) at Γ_R) along the flown
+  trajectory z(t), and the same over N extrapolation points z_i(t) of the concurrent-learning
+  option (extrapolation_points_expr) sampled at the same times;
+* |Ĥ| (23) along the run;
+* the flight's speed: simulated seconds per wall second of a second (cached) run.
+
+Writes ``measurements.md`` and ``measurements.json`` (atomically) to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from symheli.basis import quadratic_matrix, quadratic_weights
+from symheli.closed_loop import ClosedLoop, extrapolation_points_expr
+from symheli.io import write_text
+from symheli.scenario import Scenario, available_scenarios, load_scenario
+from symheli.simulation import SimulationResult, simulate
+
+from .machine import machine_line
+
+
+def _excitation(hb: ca.Function, Z: np.ndarray, G: np.ndarray, t: np.ndarray) -> np.ndarray:
+    B = np.array(hb.map(Z.shape[1])(Z, G, t[None, :])[1])
+    rho = np.sum(B**2, axis=0) + 1
+    Bn = B / rho
+    return np.linalg.eigvalsh(Bn @ Bn.T / Z.shape[1])
+
+
+def _timed_flight(sc: Scenario, repeats: int = 3) -> tuple[SimulationResult, float]:
+    """The flight and the median wall time of ``repeats`` runs after a warm-up (compiled loop cached)."""
+    sim = simulate(sc)
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim = simulate(sc)
+        walls.append(time.perf_counter() - t0)
+    return sim, float(np.median(walls))
+
+
+def measure(name: str, n_points: int = 16) -> dict:
+    """All measurements of one augmented scenario (see the module docstring)."""
+    sc = load_scenario(name)
+    cl = ClosedLoop(sc)
+    if cl.error_coordinates is None or sc.critic.basis != "quadratic":
+        raise ValueError(f"{name}: needs formulation = 'augmented' and basis = 'quadratic'")
+    ec = cl.error_coordinates
+    sim, wall = _timed_flight(sc)
+    base = name.removesuffix("_augmented")
+    base_rtf = None
+    if base != name and base in available_scenarios():
+        sc_b = load_scenario(base)
+        base_rtf = sc_b.duration / _timed_flight(sc_b)[1]
+    P, K = ec.riccati(0.0)
+    G_R = quadratic_weights(P)
+    _, Bz, _ = ec.linearize(0.0)
+    R = np.diag(sc.critic.B_e)
+    N = len(sim.t)
+    xa = np.hstack([sim.x, sim.xc])
+    Z = np.array(ec.functions["error_coordinates"].map(N)(xa.T, sim.t[None, :]))
+    zs = ca.SX.sym("z", 14)
+    Gs = ca.SX.sym("G", cl.L)
+    ts = ca.SX.sym("t")
+    tm = cl.critic.expressions(zs, Gs, ts)
+    hb = ca.Function("hb", [zs, Gs, ts], [tm.H_hat, tm.beta_hat])
+    sub = np.linspace(0, N - 1, min(N, 2000)).astype(int)
+    ev_traj = _excitation(hb, Z[:, sub], G_R, sim.t[sub])
+    tsym = ca.SX.sym("t")
+    pts = ca.Function("pts", [tsym], [extrapolation_points_expr(tsym, n_points, sc.critic.extrapolation_scale)])
+    sub_p = sub[:: max(1, len(sub) // 250)]
+    Zp = np.hstack([np.array(pts(sim.t[i])) for i in sub_p])
+    tp = np.repeat(sim.t[sub_p], n_points)
+    ev_box = _excitation(hb, Zp, G_R, tp)
+    checkpoints = [0, N // 4, N // 2, 3 * N // 4, N - 1]
+    conv = []
+    for i in checkpoints:
+        Ph = quadratic_matrix(sim.weights[i], 14)
+        Kh = np.linalg.solve(R, Bz.T @ Ph)
+        conv.append(
+            {
+                "t": float(sim.t[i]),
+                "weight_error": float(np.linalg.norm(sim.weights[i] - G_R) / np.linalg.norm(G_R)),
+                "gain_error": float(np.linalg.norm(Kh - K) / np.linalg.norm(K)),
+            }
+        )
+    H = np.abs(sim.H_hat)
+
+    def spec(ev: np.ndarray) -> dict:
+        return {
+            "min": float(ev[0]),
+            "max": float(ev[-1]),
+            "below_1e-6": int(np.sum(ev < 1e-6)),
+            "below_1e-4": int(np.sum(ev < 1e-4)),
+            "L": int(ev.size),
+        }
+
+    return {
+        "scenario": name,
+        "duration": sc.duration,
+        "dt": sc.dt,
+        "alpha1": sc.critic.alpha1,
+        "extrapolation_points": sc.critic.extrapolation_points,
+        "flight_status": sim.status,
+        "flight_wall_s": wall,
+        "real_time_factor": sc.duration / wall,
+        "paper_formulation_scenario": base if base_rtf is not None else None,
+        "paper_formulation_real_time_factor": base_rtf,
+        "convergence": conv,
+        "excitation_along_run": spec(ev_traj),
+        "excitation_extrapolation_box": {**spec(ev_box), "points": n_points, "samples": int(Zp.shape[1])},
+        "slowest_time_constant_s_along_run": (
+            float(1.0 / (sc.critic.alpha1 * ev_traj[0])) if ev_traj[0] > 1e-15 else None
+        ),
+        "H_hat_abs": {
+            "p50": float(np.median(H)),
+            "max": float(H.max()),
+            "last_half_p50": float(np.median(H[sim.t >= sim.t[-1] / 2])),
+        },
+    }
+
+
+def _tau(x: float | None) -> str:
+    return "∞ (λ_min ≤ 1e-15)" if x is None else f"{x:.3g} s"
+
+
+def _rtf(r: dict) -> str:
+    if r["paper_formulation_real_time_factor"] is None:
+        return "—"
+    return f"paper `{r['paper_formulation_scenario']}`: {r['paper_formulation_real_time_factor']:.0f}"
+
+
+def _markdown(results: list[dict]) -> str:
+    lines = [
+        "# Learning the augmented critic with the printed tuning law (24): measurements",
+        "",
+        f"Machine: {machine_line()}. Regenerate: `python -m benchmarks.critic_learning`.",
+        "Γ_R, K: Riccati weights and LQR gain of the linearised error dynamics (what a quadratic",
+        "critic should approach near z = 0). M = mean β̂β̂ᵀ/(β̂ᵀβ̂+1)² at Γ_R.",
+        "",
+        "Flight RTF: simulated s per wall s, median of 3 cached runs, measured side by side with the paper",
+        "formulation's scenario in the same process (other jobs may share the machine).",
+        "",
+        "| scenario | flight RTF | ‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end | ‖K̂−K‖/‖K‖ at end | eig M along the run "
+        "(min, max, #<1e-6 of L) | eig M over the extrapolation box | slowest 1/(α1 λ_min) | |Ĥ| p50 (last half) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        c = r["convergence"]
+        ea, eb = r["excitation_along_run"], r["excitation_extrapolation_box"]
+        lines.append(
+            f"| {r['scenario']} | {r['real_time_factor']:.0f} ({_rtf(r)}) | {c[1]['weight_error']:.3g}, "
+            f"{c[2]['weight_error']:.3g}, {c[4]['weight_error']:.3g} | {c[4]['gain_error']:.3g} | "
+            f"{ea['min']:.2g}, {ea['max']:.2g}, {ea['below_1e-6']} of {ea['L']} | "
+            f"{eb['min']:.2g}, {eb['max']:.2g}, {eb['below_1e-6']} of {eb['L']} ({eb['points']} points) | "
+            f"{_tau(r['slowest_time_constant_s_along_run'])} | {r['H_hat_abs']['p50']:.3g} "
+            f"({r['H_hat_abs']['last_half_p50']:.3g}) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.critic_learning", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", nargs="+", default=["hover_augmented", "helix_augmented"])
+    ap.add_argument("--out", default="reports/augmented_critic")
+    args = ap.parse_args(argv)
+    results = [measure(s) for s in args.scenario]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "measurements.json", json.dumps(results, indent=2) + "\n")
+    write_text(out / "measurements.md", _markdown(results))
+    print(_markdown(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
