@@ -61,10 +61,12 @@ DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
     grading=10.0,
     tol=1e-10,
     # the KKT matrices of this well-scaled problem need no MUMPS scaling; skipping it saves
-    # ~15 % of a warm re-solve (same iterates: the optimum agrees to 1e-16)
-    ipopt={"mumps_scaling": 0, "mumps_permuting_scaling": 0},
+    # ~15 % of a warm re-solve (same iterates: the optimum agrees to 1e-16). MUMPS's automatic
+    # ordering switches to METIS on the larger meshes (N ≥ 200: the error-estimate problems)
+    # and is then 2-3x slower than AMF, the fill-reducing ordering fixed here (docs/benchmarks.md)
+    ipopt={"mumps_scaling": 0, "mumps_permuting_scaling": 0, "mumps_pivot_order": 2},
 )
-"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, no MUMPS scaling.
+"""Radau IIA degree 3, 100 intervals graded 10:1 toward t0, T = 20 s, IPOPT tol 1e-10, MUMPS unscaled, AMF order.
 
 Measured on the default helix from its initial state: horizon error (T → 2T)
 ≈ 3e-11 and mesh error (bisection) ≈ 4e-8 on a value of 0.24 (see docs/reference_ocp.md)."""
@@ -217,8 +219,13 @@ class HelicopterOCP:
         res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
         he = me = None
+        _refuse_non_finite(res, "the solution")
         if estimate_error and res.success:
             he, me = self._estimate_error(res)
+            for label, est in (("horizon", he), ("mesh", me)):
+                if res.success and not (est.success and np.isfinite(est.value) and np.isfinite(est.u0)):
+                    res["success"], res["status"] = False, "ErrorEstimateFailed"
+                    res["message"] = f"the {label} error estimate failed ({est.status}); {res['message']}"
         res["horizon_error"], res["mesh_error"] = he, me
         res["value_error"] = (
             he.value + me.value if (he is not None and me is not None) else float("nan")
@@ -435,3 +442,10 @@ class HelicopterOCP:
         P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
         K = np.linalg.solve(R, B_d.T @ P)
         return K, P
+
+
+def _refuse_non_finite(res: CollocationResult, what: str) -> None:
+    """A "successful" solve with a non-finite value or u0 is a failed result (never a NaN published)."""
+    if res.success and not (np.isfinite(res.value) and np.all(np.isfinite(np.asarray(res.u0, dtype=float)))):
+        res["success"], res["status"] = False, "NonFinite_Result"
+        res["message"] = f"{what} has a non-finite value or control; {res['message']}"
