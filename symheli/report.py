@@ -201,7 +201,8 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         f"- reference: `{json.dumps(sc['reference'])}`",
         f"- flight: {sc['duration']:g} s at a fixed RK4 step of {sc['dt']:g} s, seed {sc['seed']}",
-        f"- critic: SOLA, basis `{sc['critic']['basis']}`, α1 = {sc['critic']['alpha1']:g}, "
+        f"- critic: SOLA, formulation `{sc['critic'].get('formulation', 'paper')}`, learning "
+        f"`{sc['critic'].get('learning', 'gradient')}`, basis `{sc['critic']['basis']}`, α1 = {sc['critic']['alpha1']:g}, "
         f"α2 = {sc['critic']['alpha2']:g}, Q = diag{tuple(sc['critic']['Q'])}, B_e = diag{tuple(sc['critic']['B_e'])}, "
         f"probing amplitude {tuple(sc['critic']['probing_amplitude'])} decaying with τ = {sc['critic']['probing_decay']:g} s",
         f"- disturbance bounds: force {sc['disturbance']['force_bound']:g} N, torque "
