@@ -273,7 +273,7 @@ class ClosedLoop:
         ctl = (self.controller if controller is None else controller).expressions(xm, xc, t)
         V_d = ctl["V_d"]
         e = xm[6:12] - V_d
-        terms = self.critic_terms(ca.vertcat(xm, xc), t, Gamma)
+        terms = self.critic_terms(ca.vertcat(xm, xc), t, Gamma, controller)
         if use_critic:
             u_e = terms.u_hat + self.probing_expr(t if probing_time is None else probing_time, probing_amplitude)
             Gamma_dot = terms.Gamma_dot
@@ -299,15 +299,17 @@ class ClosedLoop:
             "xc_dot": ctl["xc_dot"],
         }
 
-    def critic_terms(self, xa: ca.SX, t: ca.SX, Gamma: ca.SX) -> SolaTerms:
+    def critic_terms(self, xa: ca.SX, t: ca.SX, Gamma: ca.SX, controller: Any = None) -> SolaTerms:
         """The critic's terms (18)–(25) at closed-loop state ``xa`` = (x, ζ, ζ̇), time ``t``, weights Γ̂.
 
-        Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d); augmented: on z = Ψ(xa, t), p = t.
+        Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d), V_d from ``controller`` (default
+        the scenario's law); augmented: on z = Ψ(xa, t), p = t, with the scenario's reference and
+        gains (the critic's model f_z is built from them).
         """
         if self.error_coordinates is not None:
             z = self.error_coordinates.functions["error_coordinates"](xa, t)
             return self.critic.expressions(z, Gamma, ca.SX(t))
-        V_d = self.controller.expressions(xa[0:12], xa[12:14], t)["V_d"]
+        V_d = (self.controller if controller is None else controller).expressions(xa[0:12], xa[12:14], t)["V_d"]
         e = xa[6:12] - V_d
         return self.critic.expressions(e, Gamma, ca.vertcat(xa[0:6], V_d))
 
