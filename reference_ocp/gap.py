@@ -423,10 +423,10 @@ def compute_gap(
         Gk = sim.weights[i]
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
-        W_hat = float(np.asarray(cl.critic.W_hat(e_k, Gk)).reshape(-1)[0])
-        # û_e at zero error with the same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        V_d = xa[6:12] - e_k
-        bias = np.asarray(cl.critic.u_hat(np.zeros(6), Gk, np.concatenate([xa[0:6], V_d]))).reshape(-1)
+        # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
+        # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
+        cd = cl.critic_diagnostics(xa, tk, Gk)
+        W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
         ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)

@@ -27,6 +27,7 @@ because Σ (25) is discontinuous. See ``docs/critic.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from . import _validation as v
-from .basis import paper_basis
+from .basis import paper_basis, quadratic_basis, quadratic_weights
 from .errors import ParameterError, ShapeError
 from .integrators import FixedStepSimulator, rk4_step
 from .system import ControlAffine
@@ -56,6 +57,8 @@ __all__ = [
 DEFAULT_ALPHA1: float = 100.0
 #: Default gain α2 of the stabilising term of (24).
 DEFAULT_ALPHA2: float = 1.0
+#: Relative size below which entries of the projection's b and Ψ are dropped (see ``projection_points``).
+PROJECTION_DROP_TOLERANCE: float = 1e-6
 #: Default fixed RK4 step of :meth:`Sola.learn` (seconds).
 DEFAULT_DT: float = 0.005
 
@@ -77,17 +80,22 @@ class SolaGains:
         ``None`` (default): Σ is the exact switch (25). A positive ε replaces
         it by the logistic ``1/(1 + exp(−s/ε))`` of s = J1xᵀ(f − C∇ΦᵀΓ̂/2),
         which is smooth and tends to (25) as ε → 0 (an option, not the paper).
+    extrapolation_gain : float
+        α_c ≥ 0, gain of the Bellman-error-extrapolation (concurrent-learning) term added to
+        (24) when extrapolation points are given (an extension beyond the seed; 0 = off).
     """
 
     alpha1: float = DEFAULT_ALPHA1
     alpha2: float = DEFAULT_ALPHA2
     sigma_smoothing: float | None = None
+    extrapolation_gain: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "alpha1", v.positive("alpha1", self.alpha1))
         object.__setattr__(self, "alpha2", v.positive("alpha2", self.alpha2))
         if self.sigma_smoothing is not None:
             object.__setattr__(self, "sigma_smoothing", v.positive("sigma_smoothing", self.sigma_smoothing))
+        object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
 
 
 @dataclass(frozen=True)
@@ -267,6 +275,33 @@ class Sola:
         ``system.x`` with ∇J1(0) = 0. Default ½ xᵀx (so J1x = x), DESIGN item 7.
     sigma_smoothing : float, optional
         Width ε of a logistic approximation of Σ; default ``None`` (exact (25)).
+    extrapolation_points : casadi.SX or array_like, optional
+        Bellman-error extrapolation (concurrent learning; Kamalapurkar, Walters & Dixon,
+        Automatica 2016), an extension beyond the seed: an (n, N) matrix of states x_i —
+        constants, or SX expressions of ``system.p`` only (points that move with a time
+        parameter) — at which the Hamiltonian is evaluated *off* the flown trajectory. The
+        tuning law becomes (24) − α_c/N · Σ_i β̂_i Ĥ_i / (β̂_iᵀβ̂_i + 1)², with Ĥ_i, β̂_i the
+        terms (23), (24) at x_i. Default ``None``: the printed law (24).
+    extrapolation_gain : float
+        α_c > 0 when points are given (default 0: the term is off).
+    projection_points : array_like, optional
+        Projected value iteration (a least-squares critic update on the same basis, an
+        extension beyond the seed; continuous-time value iteration after Bian & Jiang,
+        Automatica 2016): an (n, N) array of fixed states z_i. The tuning law becomes
+        (24) + α_p · Π Ĥ, where Π Ĥ = G⁻¹ (1/N) Σ_i Φ(z_i) Ĥ(z_i) is the least-squares projection
+        of the Hamiltonian (23) onto the basis over the points (G = (1/N) Σ Φ(z_i)Φ(z_i)ᵀ).
+        Because Ŵ grows by the projected Ĥ, the flow is the Riccati differential equation
+        Ṗ = AᵀP + PA + Q − P g R⁻¹ gᵀ P for a linear-quadratic problem, which converges from
+        P = 0 to the stabilising solution. Requires the quadratic basis, a constant g and a
+        system that does not depend on p (or on which p is fixed, ``projection_parameter``):
+        then Π Ĥ = b + Ψ Γ̂ − w(P̂ C P̂) exactly, with b, Ψ computed once from the exact f and Q
+        at the points, P̂ the matrix of Γ̂ and w(·) its weights.
+    projection_gain : float
+        α_p > 0 when projection points are given (default 0: off).
+    projection_parameter : array_like, optional
+        The p at which f, Q are evaluated for the projection (default zeros); the caller
+        asserts the system does not depend on p there (e.g. a reference stationary in the
+        heading frame).
     name : str, optional
         Prefix of the Function names (C symbols); default ``"<system.name>_sola"``.
 
@@ -305,12 +340,19 @@ class Sola:
         J1: ca.SX | None = None,
         *,
         sigma_smoothing: float | None = None,
+        extrapolation_points: ca.SX | np.ndarray | None = None,
+        extrapolation_gain: float = 0.0,
+        projection_points: np.ndarray | None = None,
+        projection_gain: float = 0.0,
+        projection_parameter: np.ndarray | None = None,
         name: str | None = None,
     ) -> None:
         if not isinstance(system, ControlAffine):
             raise TypeError(f"system must be a ControlAffine; got {type(system).__name__}")
         self.system = system
-        self.gains = SolaGains(alpha1=alpha1, alpha2=alpha2, sigma_smoothing=sigma_smoothing)
+        self.gains = SolaGains(
+            alpha1=alpha1, alpha2=alpha2, sigma_smoothing=sigma_smoothing, extrapolation_gain=extrapolation_gain
+        )
         self.name = name if name is not None else f"{system.name}_sola"
         x, p = system.x, system.p
         self.n, self.m, self.np = system.n, system.m, system.np
@@ -318,10 +360,22 @@ class Sola:
         phi = _check_basis(basis, x)
         self.L = phi.numel()
         J1x = _check_J1(J1, x)
+        points = _check_points(extrapolation_points, system)
+        self.n_extrapolation = 0 if points is None else points.shape[1]
+        if self.n_extrapolation and self.gains.extrapolation_gain == 0:
+            raise ParameterError("extrapolation_gain must be > 0 when extrapolation_points are given; got 0")
 
         Gamma = ca.SX.sym("Gamma", self.L)
         self._Gamma = Gamma
-        t = _terms(system, phi, J1x, Gamma, self.gains)
+        t = _terms(system, phi, J1x, Gamma, self.gains, points)
+        self.n_projection = 0
+        if projection_points is not None:
+            proj = _projection_term(system, phi, Gamma, projection_points, projection_parameter)
+            gp = v.positive("projection_gain", projection_gain)
+            self.n_projection = int(np.asarray(projection_points).shape[1])
+            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
+        elif projection_gain:
+            raise ParameterError("projection_gain is set but no projection_points are given")
         self._terms_sx = t
         nm = self.name
         self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
@@ -554,7 +608,7 @@ class Sola:
         g = self.gains
         return (
             f"Sola(system={self.system.name!r}, L={self.L}, alpha1={g.alpha1:g}, alpha2={g.alpha2:g}, "
-            f"sigma_smoothing={g.sigma_smoothing!r})"
+            f"sigma_smoothing={g.sigma_smoothing!r}, extrapolation_points={self.n_extrapolation})"
         )
 
 
@@ -624,8 +678,101 @@ def _check_J1(J1: ca.SX | None, x: ca.SX) -> ca.SX:
     return J1x
 
 
-def _terms(system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: SolaGains) -> SolaTerms:
-    """Build eqs. (18)–(25) on the system's own symbols."""
+def _check_points(points: ca.SX | np.ndarray | None, system: ControlAffine) -> ca.SX | None:
+    if points is None:
+        return None
+    if isinstance(points, ca.MX):
+        raise ShapeError(f"extrapolation_points must be an SX or numeric (n, N) matrix; got {type(points).__name__}")
+    Z = ca.SX(np.asarray(points, dtype=float)) if not isinstance(points, ca.SX) else points
+    if Z.shape[0] != system.n or Z.shape[1] < 1:
+        raise ShapeError(
+            f"extrapolation_points must have shape ({system.n}, N) with N >= 1; got {Z.shape}"
+        )
+    foreign = _foreign_symbols(Z, system.p) if system.np else [s.name() for s in ca.symvar(Z)]
+    if foreign:
+        raise ShapeError(f"extrapolation_points may depend only on system.p; they depend on {foreign}")
+    return Z
+
+
+def _projection_term(
+    system: ControlAffine, phi: ca.SX, Gamma: ca.SX, points: np.ndarray, p0: np.ndarray | None
+) -> ca.SX:
+    """Π Ĥ = G⁻¹ (1/N) Σ_i Φ(z_i) Ĥ(z_i) for the quadratic basis: b + Ψ Γ̂ − w(P̂ C P̂) (see Sola)."""
+    x = system.x
+    n, L = system.n, phi.numel()
+    Z = np.asarray(points, dtype=float)
+    if Z.ndim != 2 or Z.shape[0] != n or Z.shape[1] < L or not np.isfinite(Z).all():
+        raise ShapeError(f"projection_points must be a finite ({n}, N) array with N >= L = {L}; got {Z.shape}")
+    q_basis = quadratic_basis(x)
+    probe = np.random.default_rng(7).normal(size=(n, 3))
+    same = L == q_basis.numel() and np.allclose(
+        np.array(ca.Function("a", [x], [phi]).map(3)(probe)),
+        np.array(ca.Function("b", [x], [q_basis]).map(3)(probe)),
+        rtol=1e-14,
+        atol=1e-14,
+    )
+    if not same:
+        raise ParameterError("projection_points need the quadratic basis (the projection is exact only there)")
+    if ca.depends_on(system.g, x):
+        raise ParameterError("projection_points need an input matrix g that does not depend on the state")
+    p0 = np.zeros(system.np) if p0 is None else v.vector("projection_parameter", p0, system.np)
+    N = Z.shape[1]
+    P0 = np.broadcast_to(p0[:, None], (system.np, N))
+    Phi = np.array(ca.Function("phi", [x], [phi]).map(N)(Z))
+    q = np.array(system.state_cost.map(N)(Z, P0)).reshape(N)
+    F = np.array(system.drift.map(N)(Z, P0))
+    dphi = ca.Function("dphi_f", [x, system.p], [ca.jacobian(phi, x) @ system.f])
+    Afull = np.array(dphi.map(N)(Z, P0))  # a_i = ∇Φ(z_i) f(z_i), L×N
+    del F
+    G = Phi @ Phi.T / N
+    d = np.sqrt(np.diag(G))  # equilibrate: the monomials of a box with unequal sides differ in scale
+    if not (d > 0).all():
+        raise ParameterError("projection_points do not span the basis: a basis function vanishes at every point")
+    Gh = G / np.outer(d, d)
+    cond = np.linalg.cond(Gh)
+    if not np.isfinite(cond) or cond > 1e10:
+        raise ParameterError(f"projection_points do not span the basis: Gram matrix condition {cond:.3g} > 1e10")
+    b = np.linalg.solve(Gh, Phi @ q / N / d) / d
+    Psi = np.linalg.solve(Gh, Phi @ Afull.T / N / d[:, None]) / d[:, None]
+    # entries below PROJECTION_DROP_TOLERANCE · max|Ψ| are dropped: for a linear f, Ψ is the sparse
+    # Lyapunov operator P ↦ AᵀP + PA in weight coordinates, and on a small box the nonlinear part of f
+    # contributes entries of relative size ~(box size)²; dropping them keeps the compiled loop small
+    for arr in (b, Psi):
+        arr[np.abs(arr) < PROJECTION_DROP_TOLERANCE * np.abs(arr).max()] = 0.0
+    g0 = np.array(ca.Function("g", [system.p], [system.g])(p0))
+    C = g0 @ system.R_inv @ g0.T
+    # P̂ from Γ̂ (quadratic_matrix, symbolic) and the weights of P̂ C P̂ (quadratic_weights, symbolic)
+    Ph = ca.SX(n, n)
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            if i == j:
+                Ph[i, i] = Gamma[k]
+            else:
+                Ph[i, j] = Gamma[k] / 2
+                Ph[j, i] = Gamma[k] / 2
+            k += 1
+    M = Ph @ ca.DM(ca.sparsify(ca.DM(C))) @ Ph
+    wM = ca.vertcat(*[M[i, j] if i == j else 2 * M[i, j] for i in range(n) for j in range(i, n)])
+    assert wM.numel() == quadratic_weights(np.eye(n)).size
+    return ca.sparsify(ca.DM(b)) + ca.sparsify(ca.DM(Psi)) @ Gamma - wM
+
+
+def _extrapolation_term(system: ControlAffine, H: ca.SX, beta: ca.SX, Gamma: ca.SX, Z: ca.SX) -> ca.SX:
+    """(1/N) Σ_i β̂_i Ĥ_i / (β̂_iᵀβ̂_i + 1)², the Hamiltonian (23) and β̂ evaluated at the points x_i."""
+    hb = ca.Function("sola_hamiltonian_at", [system.x, Gamma, system.p], [H, beta])
+    acc = ca.SX.zeros(Gamma.numel())
+    N = Z.shape[1]
+    for i in range(N):
+        Hi, bi = hb(Z[:, i], Gamma, system.p)
+        acc = acc + bi * Hi / (bi.T @ bi + 1) ** 2
+    return acc / N
+
+
+def _terms(
+    system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: SolaGains, points: ca.SX | None = None
+) -> SolaTerms:
+    """Build eqs. (18)–(25) on the system's own symbols (plus the optional extrapolation term)."""
     x, f, g = system.x, system.f, system.g
     Rinv = ca.DM(system.R_inv)
     dphi = ca.jacobian(phi, x)  # ∇Φ, L×n (19)
@@ -641,6 +788,8 @@ def _terms(system: ControlAffine, phi: ca.SX, J1x: ca.SX, Gamma: ca.SX, gains: S
         sigma = 0.5 * (1 + ca.tanh(s / (2 * gains.sigma_smoothing)))  # logistic 1/(1+e^{-s/ε})
     rho = beta.T @ beta + 1
     Gamma_dot = -gains.alpha1 * beta / rho**2 * H_hat + sigma * gains.alpha2 / 2 * dphi @ C @ J1x  # (24)
+    if points is not None:  # Bellman-error extrapolation (concurrent learning), beyond the seed
+        Gamma_dot = Gamma_dot - gains.extrapolation_gain * _extrapolation_term(system, H_hat, beta, Gamma, points)
     return SolaTerms(
         phi=phi,
         grad_phi=dphi,

@@ -132,7 +132,9 @@ class CriticSettings:
     B_e : tuple of 4 float
         Diagonal of the input weight B_e (4×4 positive definite), each > 0.
     basis : str
-        ``"paper"`` (the 42-term elementwise basis) or ``"quadratic"`` (21 terms).
+        ``"paper"`` (the elementwise basis, 7 terms per state), ``"quadratic"`` (all
+        quadratic monomials) or ``"quartic"`` (even orders: all monomials of degree 2 and 4).
+        Default: ``"paper"`` for the paper formulation, ``"quadratic"`` for the augmented one.
     probing_amplitude : tuple of 4 float
         Amplitude of the exploration signal added to û_e (thrust [N], torques [N·m]), ≥ 0.
     probing_decay : float
@@ -142,6 +144,25 @@ class CriticSettings:
     sigma_smoothing : float
         0 (default): Σ of (25) is the exact switch. ε > 0: a logistic of width ε
         replaces it (smooth right-hand side; an option, not the paper).
+    formulation : str
+        ``"paper"`` (default): the critic learns on the model error system (10), state
+        e ∈ R⁶. ``"augmented"`` (an extension beyond the seed): on the exact closed-loop
+        error coordinates z ∈ R¹⁴ of :mod:`symheli.error_coordinates`, with J1 = ½zᵀP_εz
+        from the Riccati solution of their linearisation.
+    learning : str
+        ``"gradient"`` (default): the printed tuning law (24). Augmented formulation only,
+        two labelled extensions beyond the seed that add a term to (24) evaluated at N
+        off-trajectory points: ``"extrapolation"`` — Bellman-error extrapolation
+        (concurrent learning) at N points z_i(t) that sweep the box |z_j| ≤ s_j on
+        quasi-periodic paths; ``"projection"`` — projected value iteration (a least-squares
+        critic update on the quadratic basis) at N ≥ L fixed points drawn uniformly in the box.
+    extrapolation_points : int
+        N ≥ 0, the number of off-trajectory points (> 0 for the two extensions).
+    extrapolation_gain : float
+        α_c (extrapolation) or α_p (projection) ≥ 0; > 0 for the two extensions.
+    extrapolation_scale : tuple of 14 float
+        Half-widths s_j > 0 of the box of the points, in the units of z (heading-frame
+        position [m], attitude [rad], body velocity [m/s], rate [rad/s], ζ [N], ζ̇ [N/s]).
     """
 
     enabled: bool = True
@@ -149,11 +170,18 @@ class CriticSettings:
     alpha2: float = 1.0
     Q: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     B_e: tuple[float, ...] = (0.05, 1.0, 1.0, 1.0)
-    basis: str = "paper"
+    basis: str = ""
     probing_amplitude: tuple[float, ...] = (0.5, 0.02, 0.02, 0.02)
     probing_decay: float = 10.0
     weights0: float = 0.0
     sigma_smoothing: float = 0.0
+    formulation: str = "paper"
+    learning: str = "gradient"
+    extrapolation_points: int = 0
+    extrapolation_gain: float = 0.0
+    extrapolation_scale: tuple[float, ...] = (
+        0.5, 0.5, 0.5, 0.1, 0.1, 0.2, 0.5, 0.5, 0.5, 0.3, 0.3, 0.3, 2.0, 5.0,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -168,8 +196,37 @@ class CriticSettings:
         for i, bi in enumerate(b):
             v.positive(f"B_e[{i}]", float(bi))
         object.__setattr__(self, "B_e", tuple(float(x) for x in b))
-        if self.basis not in ("paper", "quadratic"):
-            raise ParameterError(f"basis must be 'paper' or 'quadratic'; got {self.basis!r}")
+        if self.formulation not in ("paper", "augmented"):
+            raise ParameterError(f"formulation must be 'paper' or 'augmented'; got {self.formulation!r}")
+        if self.basis == "":
+            object.__setattr__(self, "basis", "paper" if self.formulation == "paper" else "quadratic")
+        if self.basis not in ("paper", "quadratic", "quartic"):
+            raise ParameterError(f"basis must be 'paper', 'quadratic' or 'quartic'; got {self.basis!r}")
+        n_pts = self.extrapolation_points
+        if isinstance(n_pts, bool) or not isinstance(n_pts, int) or not 0 <= n_pts <= 1000:
+            raise ParameterError(f"extrapolation_points must be an integer in [0, 1000]; got {n_pts!r}")
+        object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
+        if self.learning not in ("gradient", "extrapolation", "projection"):
+            raise ParameterError(
+                f"learning must be 'gradient', 'extrapolation' or 'projection'; got {self.learning!r}"
+            )
+        if self.learning != "gradient":
+            if self.formulation != "augmented":
+                raise ParameterError(
+                    f"learning = {self.learning!r} needs formulation = 'augmented'; got {self.formulation!r}"
+                )
+            if n_pts == 0:
+                raise ParameterError(f"learning = {self.learning!r} needs extrapolation_points > 0; got 0")
+            if self.extrapolation_gain == 0:
+                raise ParameterError(f"learning = {self.learning!r} needs extrapolation_gain > 0; got 0")
+        elif n_pts:
+            raise ParameterError(
+                f"extrapolation_points = {n_pts} needs learning = 'extrapolation' or 'projection'; got 'gradient'"
+            )
+        sc = v.vector("extrapolation_scale", self.extrapolation_scale, 14)
+        for i, si in enumerate(sc):
+            v.positive(f"extrapolation_scale[{i}]", float(si))
+        object.__setattr__(self, "extrapolation_scale", tuple(float(x) for x in sc))
         a = v.vector("probing_amplitude", self.probing_amplitude, 4)
         if (a < 0).any():
             raise ParameterError(f"probing_amplitude must be >= 0; got {a.tolist()}")
