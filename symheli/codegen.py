@@ -21,6 +21,14 @@
   input and output, the work sizes of the generated C, the runtime
   parameters, the scenario and the tool versions.
 
+The folder is written through :func:`symheli.io.output_directory`: whole and
+atomically, and only if it is new, empty or symheli's own output. Its
+ownership manifest declares the Makefile's build products
+(:func:`make_products`) as symheli's, so ``make`` in the folder does not stop
+a regeneration, and records the SHA-256 of every file written, so a file the
+user edited (or any other file put there) is never overwritten: the
+regeneration is refused, naming it (docs/reliability.md).
+
 ``real="float"`` generates single precision throughout: ``casadi_real =
 float``, float literals and the float libm functions (``sinf``…), checked by
 compiling with ``-Wdouble-promotion -Werror``. Time enters the API as an
@@ -55,7 +63,7 @@ import numpy as np
 from .compiled import CompilerUnavailableError, find_compiler
 from .controller_step import SampledDataLoop
 from .errors import ParameterError
-from .io import OutputError, check_writable, write_json, write_text
+from .io import OutputError, check_output_target, output_directory, write_json, write_text
 from .scenario import Scenario, load_scenario
 
 __all__ = [
@@ -67,6 +75,7 @@ __all__ = [
     "GeneratedFunction",
     "codegen_functions",
     "generate",
+    "make_products",
     "register_cli",
     "to_single_precision",
     "validate_name",
@@ -279,7 +288,7 @@ class CodegenResult:
     Attributes
     ----------
     out_dir : Path
-        The output folder.
+        The output folder (as given).
     name : str
         Base name and symbol prefix: ``NAME.h``/``NAME.c`` (API),
         ``NAME_casadi.c``/``.h`` (generated Functions), ``libNAME.a``, ``libNAME.so``.
@@ -378,8 +387,13 @@ def generate(
     Parameters
     ----------
     out_dir : str or Path
-        Output folder, created if needed. Existing files of the same names are
-        replaced (each atomically); other files are left alone.
+        Output folder: missing (created), empty, or a folder symheli generated
+        before (possibly with the Makefile's build products in it, see
+        :func:`make_products`). It is written whole in a hidden sibling and
+        swapped in atomically at the end; on any error or Ctrl-C the previous
+        folder is left exactly as it was. A folder holding any other file, a
+        generated file the user changed, or a regular file is refused before
+        any work.
     scenario : Scenario, str or Path, optional
         Scenario (or shipped name / TOML path); default ``"helix"``. It fixes
         the model, critic settings, the tick ``dt`` and the defaults of the
@@ -404,7 +418,8 @@ def generate(
     Raises
     ------
     OutputError
-        If ``out_dir`` cannot be created or written.
+        If ``out_dir`` is not symheli's to replace (foreign or edited file,
+        regular file, symbolic link) or cannot be created or written.
     CompilerUnavailableError
         If ``build`` and the compiler is missing or fails on the code.
     ParameterError
@@ -414,12 +429,43 @@ def generate(
         raise ParameterError(f"real must be 'double' or 'float'; got {real!r}")
     validate_name(name)
     compiler = _resolve_compiler(cc) if build else None
-    out = check_writable(out_dir)
+    check_output_target(out_dir)  # refuse a foreign folder before any work
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     lp = loop if loop is not None else SampledDataLoop(scenario)
     entries = codegen_functions(lp)
+    final = Path(out_dir)
+    with output_directory(final, products=make_products(name), checksums=True) as out:
+        manifest, written = _write_sources(out, lp, scenario, entries, name=name, real=real)
+        if build:
+            assert compiler is not None
+            written += _build(out, name, real, compiler)
+            manifest["built_with"] = compiler
+        written.append(write_json(out / "manifest.json", manifest))
+        files = tuple(final / p.relative_to(out) for p in written)
+    return CodegenResult(
+        out_dir=final, name=name, real=real, manifest=manifest, files=files, built=build, compiler=compiler
+    )
 
+
+def make_products(name: str) -> tuple[str, ...]:
+    """Every file the generated Makefile (and ``generate(build=True)``) makes in the folder.
+
+    The objects ``NAME_casadi.o``, ``NAME.o``, their ``.pic.o`` twins and
+    ``example_main.o``, ``libNAME.a``, ``libNAME.so`` and ``example_main`` —
+    exactly the files of ``make clean``. They are declared in the folder's
+    ownership manifest, so ``make`` in a generated folder does not make it
+    foreign; they are removed (stale) when the folder is regenerated.
+    """
+    name = validate_name(name)
+    objects = [f"{name}_casadi.o", f"{name}.o", f"{name}_casadi.pic.o", f"{name}.pic.o", "example_main.o"]
+    return (*objects, f"lib{name}.a", f"lib{name}.so", "example_main")
+
+
+def _write_sources(
+    out: Path, lp: SampledDataLoop, scenario: Scenario, entries: dict[str, _Entry], *, name: str, real: Real
+) -> tuple[dict[str, Any], list[Path]]:
+    """Write the C sources, headers and Makefile into ``out``; return the manifest.json data and the files."""
     base = f"{name}_casadi"
     cg = ca.CodeGenerator(f"{base}.c", {"with_header": True, "casadi_real": real, "prefix": name})
     for key, e in entries.items():
@@ -461,6 +507,7 @@ def generate(
             "static_library": f"lib{name}.a",
             "shared_library": f"lib{name}.so",
         },
+        "build_products": list(make_products(name)),
         "cflags": _flags(real, strict=False),
         "cflags_api": _flags(real, strict=True),
         "scenario": scenario.to_dict(),
@@ -473,19 +520,7 @@ def generate(
         "initial_state": {"x": z0[0:12], "xc": z0[12:14], "Gamma": z0[14:]},
         "functions": [_function_info(k, name, e, works[k], lp.L, q_layout) for k, e in entries.items()],
     }
-    for path in written:
-        _chmod_public(path)
-    built = False
-    if build:
-        assert compiler is not None
-        written += _build(out, name, real, compiler)
-        built = True
-        manifest["built_with"] = compiler
-    written.append(write_json(out / "manifest.json", manifest))
-    _chmod_public(written[-1])
-    return CodegenResult(
-        out_dir=out, name=name, real=real, manifest=manifest, files=tuple(written), built=built, compiler=compiler
-    )
+    return manifest, written
 
 
 _STATUS = (
@@ -545,13 +580,6 @@ def _parse_work(source: str, symbol: str) -> dict[str, int]:
 def _flags(real: str, *, strict: bool) -> list[str]:
     fl = [*CFLAGS, *(FLOAT_FLAGS if real == "float" else ())]
     return fl + (list(STRICT_FLAGS) if strict else list(SUPPRESSED_WARNINGS))
-
-
-def _chmod_public(path: Path) -> None:
-    """Give a written file the usual permissions (io.write_text creates 0600 temp files)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
 
 
 def _resolve_compiler(cc: str | None) -> str:
@@ -892,7 +920,12 @@ def register_cli(subparsers: Any, name: str = "codegen") -> argparse.ArgumentPar
         "a Makefile, example_main.c and manifest.json; then build the libraries and example_main "
         "with strict warnings.",
     )
-    p.add_argument("--out", required=True, help="output directory (created if needed)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output folder: new, empty, or generated by symheli before (regenerated whole and atomically; "
+        "a folder holding other files, or a generated file you edited, is refused)",
+    )
     p.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
     p.add_argument("--float", dest="use_float", action="store_true", help="single precision throughout")
     p.add_argument(

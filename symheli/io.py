@@ -22,6 +22,14 @@ else — a folder with other files, a regular file, a symlink — is refused
 with :class:`OutputError` (one line naming the path and the reason), and
 never modified. symheli never deletes a file it did not create.
 
+Two optional declarations in the manifest (used by ``symheli codegen``):
+``products`` — glob patterns of files that programs run *inside* the folder
+make from symheli's files (the generated Makefile's ``*.o``, ``libNAME.a``…);
+they count as symheli's, so building in the folder does not make it foreign;
+``sha256`` — the digest of every file symheli wrote (products excepted); a
+listed file whose bytes changed is the user's edit, and the folder is refused
+until it is moved away. See :func:`output_directory`.
+
 Leftovers of killed runs (``.NAME.partial-*``, ``.NAME.old-*``) carry the
 manifest too; the next run on the same ``NAME`` removes those whose process
 is gone (or restores an ``.old`` folder if ``NAME`` itself is missing).
@@ -38,12 +46,14 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import fnmatch
+import hashlib
 import json
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -212,8 +222,26 @@ def _read_marker(folder: Path) -> dict | None:
     return data
 
 
-def _write_marker(folder: Path, files: list[str], state: str) -> None:
-    write_text(folder / MARKER, dumps_json({"format": MARKER_FORMAT, "state": state, "files": sorted(files)}, indent=1))
+def _write_marker(folder: Path, files: list[str], state: str, extra: dict | None = None) -> None:
+    data = {"format": MARKER_FORMAT, "state": state, "files": sorted(files), **(extra or {})}
+    write_text(folder / MARKER, dumps_json(data, indent=1))
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _is_product(entry: str, patterns: Sequence[str]) -> bool:
+    return any(fnmatch.fnmatchcase(entry, p) for p in patterns)
+
+
+def _marker_products(marker: dict) -> list[str]:
+    products = marker.get("products")
+    return [p for p in products if isinstance(p, str)] if isinstance(products, list) else []
 
 
 def _entries(folder: Path) -> list[str]:
@@ -241,9 +269,25 @@ def _is_ours(folder: Path) -> tuple[bool, str]:
         shown = sorted(names)[0]
         return False, f"holds files symheli did not write (e.g. {shown!r}); choose a new or empty folder"
     listed = set(marker["files"]) | {MARKER}
-    foreign = [e for e in _entries(folder) if e not in listed and not e.endswith(_TMP_SUFFIX)]
+    products = _marker_products(marker)
+    foreign = [
+        e
+        for e in _entries(folder)
+        if e not in listed and not e.endswith(_TMP_SUFFIX) and not (e != MARKER and _is_product(e, products))
+    ]
     if foreign:
         return False, f"holds {foreign[0]!r}, which symheli did not write; move it away or choose another folder"
+    sums = marker.get("sha256")
+    for name, digest in sorted(sums.items()) if isinstance(sums, dict) else ():
+        p = folder / str(name)
+        if not os.path.lexists(p) or _is_product(str(name), products):
+            continue  # deleted by the user (nothing to protect), or a build product (rebuilt at will)
+        try:
+            same = not p.is_symlink() and p.is_file() and _sha256(p) == digest
+        except OSError:
+            same = False
+        if not same:
+            return False, f"holds {str(name)!r}, changed since symheli wrote it; move it away to regenerate"
     return True, ""
 
 
@@ -289,7 +333,10 @@ def check_output_target(target: str | Path, *, what: str = "output folder") -> P
         ok, reason = _is_ours(absolute)
         if not ok:
             raise OutputError(f"{what} {shown!r} {reason}")
-    check_writable(parent, what=f"parent of {what}")
+    try:
+        check_writable(parent, what="parent folder")
+    except OutputError as exc:
+        raise OutputError(f"{what} {shown!r}: {exc}") from None
     return Path(target)
 
 
@@ -369,12 +416,22 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
-def _commit(tmp: Path, target: Path) -> None:
+def _commit(tmp: Path, target: Path, products: Sequence[str] = (), checksums: bool = False) -> None:
     """Put the finished folder ``tmp`` at ``target``; remove what was there."""
     from .interrupt import check_interrupt
 
     check_interrupt()  # an interrupt recorded during the work never publishes its output
-    _write_marker(tmp, [e for e in _entries(tmp) if e != MARKER], state="complete")
+    files = [e for e in _entries(tmp) if e != MARKER]
+    extra: dict[str, Any] = {}
+    if products:
+        extra["products"] = list(products)
+    if checksums:
+        extra["sha256"] = {
+            e: _sha256(tmp / e)
+            for e in files
+            if not e.endswith(os.sep) and not os.path.islink(tmp / e) and not _is_product(e, products)
+        }
+    _write_marker(tmp, files, state="complete", extra=extra)
     if not os.path.lexists(target):
         os.rename(tmp, target)
         return
@@ -397,7 +454,13 @@ def _commit(tmp: Path, target: Path) -> None:
 
 
 @contextmanager
-def output_directory(target: str | Path, *, what: str = "output folder") -> Iterator[Path]:
+def output_directory(
+    target: str | Path,
+    *,
+    what: str = "output folder",
+    products: Sequence[str] = (),
+    checksums: bool = False,
+) -> Iterator[Path]:
     """Write an output folder symheli owns, whole and atomically.
 
     Usage::
@@ -413,13 +476,36 @@ def output_directory(target: str | Path, *, what: str = "output folder") -> Iter
     CasADi swallowed, see :mod:`symheli.interrupt`) ``tmp`` is removed and
     ``target`` is left exactly as it was.
 
+    Parameters
+    ----------
+    target : str or Path
+        The folder to (re)write.
+    what : str
+        How error messages name it.
+    products : sequence of str
+        Glob patterns (:func:`fnmatch.fnmatchcase`, relative paths) of files
+        that programs run in the folder later make from its files, e.g. the
+        targets of a generated Makefile. Recorded in the manifest; such files
+        count as symheli's when the folder is next replaced (and are removed
+        with it), so building in the folder does not make it foreign.
+    checksums : bool
+        Record the SHA-256 of every written file (products excepted) in the
+        manifest. A later replacement refuses the folder while a listed file
+        differs from what was written (the user edited it); a listed file
+        that was deleted is fine.
+
     Raises
     ------
     OutputError
         Before the body runs, if ``target`` is not symheli's to replace (see
-        :func:`check_output_target`).
+        :func:`check_output_target`); at the end, if someone put files there
+        meanwhile (the new output is then discarded).
     """
     target = Path(target)
+    patterns = list(products)
+    for pat in patterns:
+        if not isinstance(pat, str) or not pat or os.path.isabs(pat) or ".." in Path(pat).parts or pat == MARKER:
+            raise ValueError(f"products must be relative glob patterns inside the folder; got {pat!r}")
     check_output_target(target, what=what)
     parent, absolute = _split(target, what)
     _clean_leftovers(parent, absolute.name)
@@ -432,7 +518,7 @@ def output_directory(target: str | Path, *, what: str = "output folder") -> Iter
         _write_marker(tmp, [], state="partial")
         yield tmp
         _fix_modes(tmp)
-        _commit(tmp, absolute)
+        _commit(tmp, absolute, patterns, checksums)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -488,8 +574,13 @@ def _register(folder: Path, name: str) -> None:
     marker = _read_marker(folder)
     if marker is None:
         raise OutputError(f"output folder {str(folder)!r} is not claimed by symheli (no {MARKER}); use claim_directory")
-    if name not in marker["files"]:
-        _write_marker(folder, [*marker["files"], name], state=str(marker.get("state", "append")))
+    extra = {k: v for k, v in marker.items() if k not in ("format", "state", "files")}
+    sums = extra.get("sha256")
+    if isinstance(sums, dict) and name in sums:  # rewritten by symheli: its old digest no longer applies
+        extra["sha256"] = {k: v for k, v in sums.items() if k != name}
+    elif name in marker["files"]:
+        return
+    _write_marker(folder, sorted({*marker["files"], name}), state=str(marker.get("state", "append")), extra=extra)
 
 
 def _owned_path(folder: str | Path, name: str) -> Path:
