@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import math
 import os
 import sys
@@ -24,6 +23,8 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from symheli.io import dumps_json
 
 from .machine import machine, machine_line
 
@@ -495,7 +496,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     d.mkdir(parents=True, exist_ok=True)
     figs = [] if args.no_plots else plot(out, d)
     out["figures"] = [p.name for p in figs]
-    _atomic_write(d / "benchmarks.json", json.dumps(out, indent=1, default=float, allow_nan=True))
+    _atomic_write(d / "benchmarks.json", dumps_json(out, indent=1))
     md = render_markdown(out) + f"\nTotal wall time: {out['total_wall_s']:.0f} s. Figures: " + \
         ", ".join(f"`{p.name}`" for p in figs) + "\n"
     _atomic_write(d / "benchmarks.md", md)

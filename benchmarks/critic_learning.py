@@ -22,7 +22,6 @@ Writes ``measurements.md`` and ``measurements.json`` (atomically) to ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -31,7 +30,7 @@ import numpy as np
 
 from symheli.basis import quadratic_matrix, quadratic_weights
 from symheli.closed_loop import ClosedLoop, extrapolation_points_expr
-from symheli.io import write_text
+from symheli.io import dumps_json, output_directory, write_text
 from symheli.scenario import Scenario, available_scenarios, load_scenario
 from symheli.simulation import SimulationResult, simulate
 
@@ -182,10 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="reports/augmented_critic")
     args = ap.parse_args(argv)
     results = [measure(s) for s in args.scenario]
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "measurements.json", json.dumps(results, indent=2) + "\n")
-    write_text(out / "measurements.md", _markdown(results))
+    with output_directory(Path(args.out)) as tmp:  # replaces only a folder symheli wrote
+        write_text(tmp / "measurements.json", dumps_json(results, indent=2) + "\n")
+        write_text(tmp / "measurements.md", _markdown(results))
     print(_markdown(results))
     return 0
 
