@@ -227,12 +227,19 @@ def _signal_layout(fname: str, name: str, size: int, L: int, q_layout: list[dict
         return per[(name, size)]
     if name == "x" and size == 6:
         return "tracking error e = V_m - V_d (9)", _X12[6:]
+    if name == "x" and size == 14:  # augmented formulation (symheli.error_coordinates)
+        return "exact error coordinates z = Psi(xa, t), reference heading frame", [
+            (f"z_{n}", u) for n, u in _X12 + _XC
+        ]
+    if name == "p" and size == 1:
+        return "exogenous parameter p = t (augmented formulation)", [("t", "s")]
     if name in ("Gamma", "Gamma_next", "Gamma_dot", "beta_hat", "phi") and size == L:
         unit = "1/s" if name == "Gamma_dot" else "-"
         return f"critic {name} (one entry per basis function)", [(f"{name}[{i}]", unit) for i in range(L)]
-    if name == "grad_phi":
-        return "Jacobian of the basis (L x 6, column-major)", [(f"dphi[{i}]/de[{j}]", "-") for j in range(6)
-                                                              for i in range(L)]  # fmt: skip
+    if name == "grad_phi" and size % L == 0:
+        n = size // L
+        return f"Jacobian of the basis (L x {n}, column-major)", [(f"dphi[{i}]/de[{j}]", "-") for j in range(n)
+                                                                 for i in range(L)]  # fmt: skip
     if name in ("W_hat", "H_hat", "sigma"):
         return {"W_hat": "value estimate", "H_hat": "approximate Hamiltonian", "sigma": "switch (0 or 1)"}[name], [
             (name, "-")
@@ -678,6 +685,10 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
         "climb_idx": f"{up}_P_{ref.climb.upper()}" if ref.climb else "0",
         "cz_idx": f"{up}_P_CENTER_Z" if ref.climb else "0",
         "param_index": pidx,
+        "fixed_check": "".join(
+            f"  if (p->q[{rp.index(n)}] != {name}_Q0[{rp.index(n)}]) return 0;  /* {n}: compile-time */\n"
+            for n in rp.fixed
+        ),
         "status_codes": status,
         "sz_arg": str(max(work["sz_arg"], 1)),
         "sz_res": str(max(work["sz_res"], 1)),

@@ -141,6 +141,10 @@ class RuntimeParameters:
     groups: tuple[str, ...]
     defaults: np.ndarray
     reference: ParametricReference = field(repr=False, compare=False)
+    fixed: tuple[str, ...] = ()
+    """Names that must keep their default: the augmented critic's model (f_z, J1, the
+    projection) is built from the scenario's gains and reference, so for that formulation they
+    are compile-time constants (the generated ``NAME_step`` answers ``ERR_INPUT`` if they change)."""
 
     @property
     def size(self) -> int:
@@ -194,22 +198,31 @@ class RuntimeParameters:
     def layout(self) -> list[dict]:
         """JSON rows ``{index, name, unit, group, default}``."""
         return [
-            {"index": i, "name": n, "unit": u, "group": g, "default": float(d)}
+            {"index": i, "name": n, "unit": u, "group": g, "default": float(d), "fixed": n in self.fixed}
             for i, (n, u, g, d) in enumerate(zip(self.names, self.units, self.groups, self.defaults, strict=True))
         ]
 
 
 def runtime_parameters(closed_loop: ClosedLoop) -> RuntimeParameters:
     """The runtime parameter layout and defaults of a scenario's closed loop."""
+    import dataclasses
+
     ref = parametric_reference(closed_loop.reference)
     sc = closed_loop.scenario
     probe = ("probe_thrust", "probe_w1", "probe_w2", "probe_w3")
+    fixed: tuple[str, ...] = ()
+    if closed_loop.error_coordinates is not None:
+        # augmented critic: z = Ψ(xa, t) and its model use the scenario's reference at the true
+        # time, so the reference clock is not wrapped and gains/reference stay at their defaults
+        fixed = (*GAIN_NAMES, *ref.names)
+        ref = dataclasses.replace(ref, period=None, climb=None)
     return RuntimeParameters(
         names=(*GAIN_NAMES, *ref.names, *probe),
         units=(*GAIN_UNITS, *ref.units, "N", "N*m", "N*m", "N*m"),
         groups=("gain",) * len(GAIN_NAMES) + ("reference",) * len(ref.names) + ("probing",) * 4,
         defaults=np.concatenate([sc.gains.vector(), ref.defaults, np.asarray(sc.critic.probing_amplitude)]),
         reference=ref,
+        fixed=fixed,
     )
 
 

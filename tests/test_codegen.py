@@ -412,6 +412,9 @@ def test_runtime_parameters_are_regeneration_for_every_shipped_scenario(scenario
     rp = lp.parameters
     rng = np.random.default_rng(zlib.crc32(scenario.encode()))
     q = rp.defaults * rng.uniform(0.9, 1.1, rp.size) + np.where(rp.defaults == 0, 0.1, 0.0)
+    # the augmented critic's model is built from the gains and reference: those stay compile-time
+    q = np.where([n in rp.fixed for n in rp.names], rp.defaults, q)
+    assert bool(rp.fixed) == (load_scenario(scenario).critic.formulation == "augmented")
     other = SampledDataLoop(rp.scenario_with(lp.scenario, q))
     np.testing.assert_allclose(other.parameters.defaults, q, rtol=1e-15, atol=0)
     z0 = lp.initial_state()

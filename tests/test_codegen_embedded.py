@@ -560,3 +560,23 @@ def test_to_single_precision_rewrites_code_not_comments():
     assert "a0=2.5000000000000000e+00f;" in out
     assert "a1=sinf(a0)*3.f+fabsf(a12)+1e-05f+.5f;" in out
     assert "casadi_fabs(a1)" in out and "atan2f(a1,a2)" in out and "powf(a3,2.f)" in out and "int i=10;" in out
+
+
+def test_augmented_critic_keeps_its_model_parameters_fixed(tmp_path):
+    """Augmented formulation: the critic's model is built from the gains and reference, so the
+    generated step refuses a changed gain/reference (ERR_INPUT, weights kept) but takes a new
+    probing amplitude; the reference clock is not wrapped (Ψ uses the true time)."""
+    loop = SampledDataLoop(load_scenario("hover_augmented"))
+    rp = loop.parameters
+    assert set(rp.fixed) == {n for n, g in zip(rp.names, rp.groups, strict=True) if g in ("gain", "reference")}
+    assert rp.reference.period is None
+    gen = generate(tmp_path / "aug", loop.scenario, name="aug", loop=loop)
+    x = loop.initial_state()[:12]
+    api = _Api(gen)
+    G = api.weights()
+    api.params.q[rp.index("k_v")] *= 1.1
+    assert api.step(x)[0] == api.status["ERR_INPUT"]
+    np.testing.assert_array_equal(api.weights(), G)
+    api = _Api(gen)
+    api.params.q[rp.index("probe_w1")] *= 1.1
+    assert api.step(x)[0] == api.status["OK"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -29,7 +30,8 @@ FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "ep
 def _tiny(tmp_path: Path, sweep: str = "samples = 6\nbatch_size = 2\n", name: str = "tiny") -> Path:
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
     # a coarse mesh with a loose requested tolerance: no refinement loop (issue 11), seconds per run
-    text = text.replace('error_samples = "first"', 'error_samples = "first"\ntol = 0.01\nu_tol = 0.1')
+    text = re.sub(r"(?m)^tol = .*$", "tol = 0.01", re.sub(r"(?m)^u_tol = .*$", "u_tol = 0.1", text))
+    assert "tol = 0.01" in text and "u_tol = 0.1" in text
     path = tmp_path / f"{name}.toml"
     path.write_text(text + "\n[sweep]\n" + sweep)
     return path
