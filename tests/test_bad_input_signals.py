@@ -191,11 +191,15 @@ def test_python_api_solve_is_interruptible(tmp_path):
     path.write_text(TINY)
     offset = (3.0, -2.0, 2.0, 0.2, -0.2, 1.0, 1.0, 0.5, -0.5, 0.2, 0.2, 0.2)  # far off: IPOPT needs iterations
     sc = Scenario.from_toml(path).replace(initial_offset=offset)
-    ocp = HelicopterOCP(sc, options_from_report(sc.report))
+    # a mesh fine enough that one solve lasts long enough to be hit inside IPOPT on a fast machine
+    ocp = HelicopterOCP(sc, options_from_report(sc.report).replace(intervals=300))
     xa0 = ocp.closed_loop.initial_state()[:14]
-    first = ocp.ocp.solve(xa0, 0.0, warm_start=False)  # CasADi's one-time setup; ~0.5 s and 8 iterations here
+    first = ocp.ocp.solve(xa0, 0.0, warm_start=False)  # CasADi's one-time setup
     assert first.success and first.iterations >= 5
-    timer = threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT))
+    t1 = time.monotonic()
+    assert ocp.ocp.solve(xa0, 0.0, warm_start=False).success  # the same solve again: how long it lasts
+    duration = time.monotonic() - t1
+    timer = threading.Timer(duration / 3, os.kill, (os.getpid(), signal.SIGINT))  # a third of the way in
     t0 = time.monotonic()
     timer.start()
     try:
