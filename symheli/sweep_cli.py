@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from .cli import _nonneg_int, _positive_int
 from .errors import ParameterError
 from .scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
 
@@ -426,26 +427,6 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 
 
 # ------------------------------------------------------------------ command line
-def _positive_int(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if val < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {val}")
-    return val
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if val < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {val}")
-    return val
-
-
 def _cmd_sweep(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
