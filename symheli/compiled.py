@@ -44,6 +44,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from .io import sha256_file
+
 __all__ = [
     "CacheError",
     "CacheWarning",
@@ -126,14 +128,6 @@ def find_compiler(cc: str | None = None) -> str:
     )
 
 
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _sidecar_ok(lib: Path, sidecar: Path, key: str) -> dict | None:
     """The sidecar of ``lib`` if it matches ``key`` and ``lib`` is a regular file of the user's, else None."""
     try:
@@ -210,7 +204,7 @@ def _build(source: str, name: str, compiler: str, flags: tuple[str, ...], lib: P
                     f"compiling {name} failed ({' '.join(cmd)}): {proc.stderr.strip()[:2000]}"
                 )
             os.chmod(tmp_lib, 0o755 & ~_umask_bits())
-            digest = _sha256_file(tmp_lib)
+            digest = sha256_file(tmp_lib)
             size = tmp_lib.stat().st_size
             os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial .so
         finally:

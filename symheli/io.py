@@ -73,6 +73,7 @@ __all__ = [
     "json_default",
     "output_directory",
     "read_lines",
+    "sha256_file",
     "strict_json",
     "write_json",
     "write_owned",
@@ -227,7 +228,8 @@ def _write_marker(folder: Path, files: list[str], state: str, extra: dict | None
     write_text(folder / MARKER, dumps_json(data, indent=1))
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -283,7 +285,7 @@ def _is_ours(folder: Path) -> tuple[bool, str]:
         if not os.path.lexists(p) or _is_product(str(name), products):
             continue  # deleted by the user (nothing to protect), or a build product (rebuilt at will)
         try:
-            same = not p.is_symlink() and p.is_file() and _sha256(p) == digest
+            same = not p.is_symlink() and p.is_file() and sha256_file(p) == digest
         except OSError:
             same = False
         if not same:
@@ -427,7 +429,7 @@ def _commit(tmp: Path, target: Path, products: Sequence[str] = (), checksums: bo
         extra["products"] = list(products)
     if checksums:
         extra["sha256"] = {
-            e: _sha256(tmp / e)
+            e: sha256_file(tmp / e)
             for e in files
             if not e.endswith(os.sep) and not os.path.islink(tmp / e) and not _is_product(e, products)
         }
