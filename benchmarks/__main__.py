@@ -3,6 +3,7 @@
 Usage::
 
     python -m benchmarks [--quick] [--only NAME ...] [--repeat N] [--out reports]
+    python -m benchmarks --render-only [--out reports]   # re-render the .md from the .json
 
 Each benchmark module lives in ``benchmarks/`` and exposes a function that
 returns its numbers as a dict (medians of several runs with min and max; each
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import math
 import os
 import sys
@@ -26,7 +28,8 @@ from pathlib import Path
 
 from symheli.io import dumps_json
 
-from .machine import machine, machine_line
+from .machine import machine
+from .tables import DASH, md_table, mmm, mmm_runs, mmm_time, num, ratio, seconds
 
 #: name -> (module, function, kwargs(quick, repeat))
 BENCHMARKS: dict[str, tuple[str, Sequence[str], Callable[[bool, int], dict]]] = {
@@ -102,32 +105,33 @@ def _load() -> float:
 
 # ---------------------------------------------------------------- rendering
 def _f(x: object, unit: str = "") -> str:
-    if isinstance(x, float):
-        if math.isnan(x):
-            return "n/a"
-        return f"{x:.4g}{unit}"
-    return f"{x}{unit}"
+    """A parameter (``:g``), a count, or a short string; "–" for None / NaN."""
+    return num(x, "g", unit) if isinstance(x, (int, float)) or x is None else f"{x}{unit}"
 
 
-def _mmm(s: dict, scale: float = 1.0, unit: str = " s") -> str:
-    return f"{s['median'] * scale:.4g}{unit} [{s['min'] * scale:.4g}, {s['max'] * scale:.4g}]"
+def _mmm(s: dict | None, scale: float = 1.0, unit: str = " s") -> str:
+    """Median [min, max]; a duration (``unit=" s"``, ``scale`` 1) in the unit that suits it."""
+    return mmm_time(s) if unit == " s" and scale == 1.0 else mmm(s, scale, unit)
 
 
 def _md_critic(r: dict) -> list[str]:
-    lines = [f"Sola.learn, 2-state system, {r['steps']} RK4 steps; median [min, max] of the timed runs.", "",
-             "| backend | median [s] | min [s] | max [s] | steps/s | warm-up [s] |", "|---|---|---|---|---|---|"]
+    lines = [f"`Sola.learn`, 2-state system, {_f(r.get('steps'))} RK4 steps ({_f(r.get('duration'))} s at dt = "
+             f"{_f(r.get('dt'))} s); wall time of one call, median [min, max] of the timed runs.", ""]
+    rows = []
     for k, b in r["backends"].items():
         if "unavailable" in b:
-            lines.append(f"| {k} | unavailable: {b['unavailable']} | | | | |")
+            rows.append((k, f"unavailable: {b['unavailable']}", DASH, DASH, DASH))
         else:
-            lines.append(f"| {k} | {b['median_s']:.4g} | {b['min_s']:.4g} | {b['max_s']:.4g} | "
-                         f"{b['steps_per_s']:.3g} | {b['warmup_s']:.3g} |")
-    return lines
+            rows.append((k, _wall(b), num(b.get("steps_per_s"), ",.0f"), seconds(b.get("warmup_s")),
+                         num(b.get("weight_error"))))
+    return lines + md_table(["backend", "wall: median [min, max]", "RK4 steps / s", "first call (warm-up)",
+                             "weight error vs reference"], rows)  # fmt: skip
 
 
 def _md_rockit(r: dict) -> list[str]:
     lines = [r["problem"] + ".", "",
-             "| solver | value | build | cold solve (IPOPT) | cold build+solve | warm re-solve "
+             "| solver | value W* | build | cold solve (IPOPT; guess x ≡ x0, u ≡ 0 unless named) | cold build+solve "
+             "| warm re-solve "
              "| iterations cold/warm |",
              "|---|---|---|---|---|---|---|"]
     for name in ("ours", "ours_nlp", "ours_interval", "rockit_matched", "rockit_native"):
@@ -135,7 +139,7 @@ def _md_rockit(r: dict) -> list[str]:
         if not e:
             continue
         if "unavailable" in e:
-            lines.append(f"| {name} | unavailable: {e['unavailable']} | | | | | |")
+            lines.append(f"| {name} | unavailable: {e['unavailable']} | – | – | – | – | – |")
             continue
         s, r0 = e["stats"], e["runs"][0]
         lines.append(f"| {name} | {e['value']:.12g} | {_mmm(s['build_s'])} | {_mmm(s['cold_solve_s'])} | "
@@ -146,10 +150,10 @@ def _md_rockit(r: dict) -> list[str]:
         if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
             lines.append(
                 f"| {name}, default cold start (feedforward-rollout guess) | "
-                f"{o['runs'][0]['value_feedforward_guess']:.12g} | | "
+                f"{o['runs'][0]['value_feedforward_guess']:.12g} | – | "
                 f"{_mmm(o['stats']['cold_feedforward_guess_s'])} | "
                 f"{_mmm(o['stats']['cold_feedforward_guess_total_s'])} "
-                f"| | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
+                f"| – | {o['runs'][0]['cold_feedforward_guess_iterations']}/– |"
             )
     cc = r.get("ours_cold_cache")
     if cc:
@@ -177,8 +181,8 @@ def _md_rockit(r: dict) -> list[str]:
                   "default guess | build | cold IPOPT | warm re-solve |", "|---|---|---|---|---|---|---|"]
         for name, c in cmp.items():
             lines.append(
-                f"| {name} | {c['relative_difference']:.3g} (default guess: "
-                f"{c.get('relative_difference_default_guess', float('nan')):.3g}) | "
+                f"| {name} | {_f(c.get('relative_difference'))} (default guess: "
+                f"{_f(c.get('relative_difference_default_guess'))}) | "
                 f"{_mmm(c['cold_total_ratio_rockit_over_ours'], unit='×')} | "
                 f"{_mmm(c['cold_total_ratio_rockit_over_ours_default_guess'], unit='×')} | "
                 f"{_mmm(c['build_ratio_rockit_over_ours'], unit='×')} | "
@@ -187,29 +191,39 @@ def _md_rockit(r: dict) -> list[str]:
     return lines
 
 
+def _rtf(e: dict) -> str:
+    """Real-time factor median [min, max] (``rtf``, ``rtf_min``, ``rtf_max``)."""
+    return mmm({"median": e.get("rtf"), "min": e.get("rtf_min"), "max": e.get("rtf_max")}, unit="")
+
+
 def _md_simulation(r: dict) -> list[str]:
     sc = r["scenario"]
-    lines = [f"Scenario `{sc['name']}`, {sc['duration_s']:g} s of flight at dt = {sc['dt_s']:g} s "
-             f"({sc['steps']} steps, state size {sc['state_size']}, {sc['critic_weights']} critic weights); "
-             f"real-time factor (RTF) = simulated time / wall time, target {r.get('target_rtf', float('nan')):g}.",
-             "", "| backend | what | wall: median [min, max] | RTF (median) |", "|---|---|---|---|"]
+    lines = [f"Scenario `{sc['name']}`, {_f(sc.get('duration_s'))} s of flight at dt = {_f(sc.get('dt_s'))} s "
+             f"({_f(sc.get('steps'))} steps, state size {_f(sc.get('state_size'))}, {_f(sc.get('critic_weights'))} "
+             "critic weights); real-time factor (RTF) = simulated time / wall time, target "
+             f"{_f(r.get('target_rtf'))}. `loop`: the compiled `mapaccum` loop in chunks, as `simulate()` runs it; "
+             "`loop_zero_copy`: the same library called through `Function.buffer` on numpy buffers; "
+             "`simulate_integration` / `simulate_total`: `simulate()`'s integration / its whole call (cache lookup, "
+             "disturbances, diagnostics).", ""]
+    rows = []
     for backend in ("compiled", "vm"):
         for what, e in r.get(backend, {}).items():
             if isinstance(e, dict) and "median_s" in e:
-                lines.append(f"| {backend} | {what} | {e['median_s']:.4g} s [{e['min_s']:.4g}, {e['max_s']:.4g}] | "
-                             f"{e.get('rtf', float('nan')):.4g} |")
+                rows.append((backend, f"`{what}`", _wall(e), _rtf(e), num(e.get("runs"), "d")))
     for what, e in r.get("python", {}).items():
-        note = " (extrapolated)" if e.get("extrapolated") else ""
-        lines.append(f"| Python step loop | {what}{note} | {e['full_run_s']:.4g} s | {e['rtf']:.4g} |")
+        note = f" (extrapolated from {_f(e.get('steps_done'))} steps)" if e.get("extrapolated") else ""
+        rows.append(("Python step loop", f"`{what}`{note}", seconds(e.get("full_run_s")), _f(e.get("rtf")), "1"))
+    lines += md_table(["backend", "what", "wall: median [min, max]", "RTF: median [min, max]", "runs"], rows,
+                      align=["l", "l", "r", "r", "r"])  # fmt: skip
     prof = r.get("profile", {})
     if prof.get("loop_variants"):
-        lines += ["", f"Compiler flags of the compiled loop (closed_loop_rhs {prof.get('rhs_instructions')} "
-                  f"SX instructions, RK4 step {prof.get('step_instructions')}):", "",
-                  "| flags | wall: median [min, max] | µs / step | RTF | compile [s] |", "|---|---|---|---|---|"]
-        for flags, e in prof["loop_variants"].items():
-            lines.append(f"| `{flags}` | {e['median_s']:.4g} s [{e['min_s']:.4g}, {e['max_s']:.4g}] | "
-                         f"{e.get('us_per_step', float('nan')):.3g} | {e.get('rtf', float('nan')):.4g} | "
-                         f"{e.get('compile_s', float('nan')):.3g} |")
+        lines += ["", f"Compiler flags of the compiled loop (closed_loop_rhs {_f(prof.get('rhs_instructions'))} "
+                  f"SX instructions, RK4 step {_f(prof.get('step_instructions'))}; one zero-copy chunk; "
+                  "`cse`: CasADi's common-subexpression elimination; compile = generate + compile, fast on a cache "
+                  "hit):", ""]
+        lines += md_table(["flags", "wall: median [min, max]", "per step", "RTF", "compile"],
+                          [(f"`{flags}`", _wall(e), seconds(e.get("us_per_step"), 1e6), _f(e.get("rtf")),
+                            seconds(e.get("compile_s"))) for flags, e in prof["loop_variants"].items()])  # fmt: skip
     return lines
 
 
@@ -235,79 +249,180 @@ def _md_table(r: dict) -> list[str]:
     return ["| quantity | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows[:300]]
 
 
-def _summary(out: dict) -> list[str]:
-    """One table of the headline figures: ours, the peer measured in the same run, the ratio."""
-    rows: list[str] = []
-    b = out["benchmarks"]
+def _met(ok: bool | None) -> str:
+    return DASH if ok is None else ("✔" if ok else "✘")
+
+
+def _med(s: object) -> float | None:
+    """The median of a ``{"median", "min", "max"}`` dict (None if absent)."""
+    return s.get("median") if isinstance(s, dict) else None
+
+
+def _le(x: object, bound: float) -> bool | None:
+    return None if not isinstance(x, (int, float)) or not math.isfinite(x) else x <= bound
+
+
+def _summary_ocp(b: dict) -> list[tuple]:
     oc = b.get("ocp_rockit", {})
     o, rk = oc.get("ours", {}), oc.get("rockit_matched", {})
+    if "stats" not in o:
+        return []
     cmp = oc.get("comparison", {}).get("rockit_matched", {})
-    if "stats" in o:
-        s = o["stats"]
-        peer = "stats" in rk
-        rs = rk.get("stats", {})
-
-        def row(what: str, ours: str, peer_txt: str, ratio: str, target: str) -> None:
-            rows.append(f"| {what} | {ours} | {peer_txt} | {ratio} | {target} |")
-
-        row(f"OCP build, warm compile cache (N = {oc['intervals']}, Radau {oc['degree']})", _mmm(s["build_s"]),
-            f"rockit build {_mmm(rs['build_s'])}" if peer else "–",
-            _mmm(cmp["build_ratio_rockit_over_ours"], unit="×") if cmp else "–", "≤ 1 s")
-        if "ours_cold_cache" in oc:
-            row("OCP first build, empty compile cache", f"{oc['ours_cold_cache']['build_cold_cache_s']:.3g} s",
-                "–", "–", "reported")
-        row("OCP cold build + solve, our default guess", _mmm(s["cold_feedforward_guess_total_s"]),
-            f"rockit (same transcription, its default guess) {_mmm(rs['cold_total_s'])}" if peer else "–",
-            _mmm(cmp["cold_total_ratio_rockit_over_ours_default_guess"], unit="×") if cmp else "–", "≥ 10×")
-        if cmp:
-            rel = max(cmp["relative_difference"], cmp.get("relative_difference_default_guess", 0.0))
-            row("same optimum (relative value difference, ours vs rockit)", f"{rel:.2g}", "", "", "≤ 1e-9")
-        row("OCP warm re-solve from a state 1 cm away", _mmm(s["warm_solve_s"], 1e3, " ms"),
-            f"rockit {_mmm(rs['warm_solve_s'], 1e3, ' ms')}" if peer else "–",
-            _mmm(cmp["warm_solve_ratio_rockit_over_ours"], unit="×") if cmp else "–", "≤ 30 ms and ≥ 5×")
-        if "sample_ratio" in s:
-            row("report sample with both error estimates", _mmm(s["sample_with_estimates_s"], 1e3, " ms"),
-                f"plain warm solve {_mmm(s['sample_plain_s'], 1e3, ' ms')}", _mmm(s["sample_ratio"], unit="×"),
-                "≤ 3× one solve")
+    s, rs = o["stats"], rk.get("stats", {})
+    peer = "rockit (same transcription)"
+    rows = [
+        (f"OCP build, warm compile cache (N = {oc.get('intervals', DASH)}, Radau {oc.get('degree', DASH)})",
+         mmm_time(s.get("build_s")), f"{peer}: {mmm_time(rs.get('build_s'))}" if rs else DASH,
+         f"rockit / ours {mmm(cmp.get('build_ratio_rockit_over_ours'), unit='×')}" if cmp else DASH,
+         "≤ 1 s", _met(_le(_med(s.get("build_s")), 1.0))),
+    ]
+    cc = oc.get("ours_cold_cache")
+    if isinstance(cc, dict):
+        rows.append(("OCP first build, empty compile cache", seconds(cc.get("build_cold_cache_s")), DASH, DASH,
+                     "reported", DASH))
+    cold = _med(cmp.get("cold_total_ratio_rockit_over_ours_default_guess"))
+    rows.append(("OCP cold build + solve, each code's default guess", mmm_time(s.get("cold_feedforward_guess_total_s")),
+                 f"{peer}: {mmm_time(rs.get('cold_total_s'))}" if rs else DASH,
+                 f"rockit / ours {mmm(cmp.get('cold_total_ratio_rockit_over_ours_default_guess'), unit='×')}"
+                 if cmp else DASH, "≥ 10×", _met(None if cold is None else cold >= 10)))  # fmt: skip
+    if cmp:
+        rels = [v for v in (cmp.get("relative_difference"), cmp.get("relative_difference_default_guess"))
+                if isinstance(v, (int, float))]  # fmt: skip
+        rel = max(rels) if rels else None
+        rows.append(("same optimum: relative value difference, ours vs rockit (both guesses)", num(rel), DASH, DASH,
+                     "≤ 1e-9", _met(_le(rel, 1e-9))))
+    warm, wr = _med(s.get("warm_solve_s")), _med(cmp.get("warm_solve_ratio_rockit_over_ours"))
+    ok = None if warm is None else (warm <= 0.030 and (wr is None or wr >= 5))
+    rows.append(("OCP warm re-solve from a state 1 cm away", mmm_time(s.get("warm_solve_s")),
+                 f"{peer}: {mmm_time(rs.get('warm_solve_s'))}" if rs else DASH,
+                 f"rockit / ours {mmm(cmp.get('warm_solve_ratio_rockit_over_ours'), unit='×')}" if cmp else DASH,
+                 "≤ 30 ms and ≥ 5×", _met(ok)))  # fmt: skip
+    if "sample_ratio" in s:
+        rows.append(("report sample with both error estimates (warm, graded mesh)",
+                     mmm_time(s.get("sample_with_estimates_s")),
+                     f"plain warm `HelicopterOCP.solve`: {mmm_time(s.get('sample_plain_s'))}",
+                     f"ours with / without estimates {mmm(s.get('sample_ratio'), unit='×')}", "≤ 3× one solve",
+                     _met(_le(_med(s.get("sample_ratio")), 3.0))))  # fmt: skip
     h = b.get("scaling", {}).get("ocp_helicopter", {})
+    Ns = [r["intervals"] for r in h.get("rows", []) if "intervals" in r]
     for k, f in h.get("fits", {}).items():
-        Ns = [r["intervals"] for r in h["rows"]]
-        rows.append(f"| OCP scaling, helicopter {k}, N = {min(Ns)}…{max(Ns)} | build ∝ N^{f['build_exponent']:.2f}, "
-                    f"cold solve ∝ N^{f['solve_exponent']:.2f}, warm ∝ N^{f.get('warm_exponent', float('nan')):.2f}"
-                    " | | | ∝ N^≤1.1 |")
+        exps = [f.get("build_exponent"), f.get("solve_exponent")]
+        ok = None if any(not isinstance(e, (int, float)) for e in exps) else max(exps) <= 1.1
+        rows.append((f"OCP scaling, helicopter {k.replace('degree', 'Radau ')}, N = {min(Ns, default=DASH)}…"
+                     f"{max(Ns, default=DASH)}", f"build ∝ N^{num(f.get('build_exponent'), '.2f')}, cold solve ∝ "
+                     f"N^{num(f.get('solve_exponent'), '.2f')}, warm ∝ N^{num(f.get('warm_exponent'), '.2f')}",
+                     DASH, DASH, "build, solve ∝ N^≤1.1", _met(ok)))  # fmt: skip
+    return rows
+
+
+def _summary_other(b: dict) -> list[tuple]:
+    rows: list[tuple] = []
     sim = b.get("simulation", {})
-    if "compiled" in sim and "vm" in sim:
-        c, v = sim["compiled"]["loop"], sim["vm"]["loop"]
-        rows.append(f"| closed-loop flight, {sim['scenario']['duration_s']:g} s, compiled loop | "
-                    f"{c['median_s']:.3g} s (RTF {c['rtf']:.3g}) | VM {v['median_s']:.3g} s | "
-                    f"{v['median_s'] / c['median_s']:.3g}× | RTF ≥ {sim.get('target_rtf', 300):g} |")
+    if isinstance(sim.get("compiled"), dict) and isinstance(sim.get("vm"), dict):
+        c, v = sim["compiled"].get("loop", {}), sim["vm"].get("loop", {})
+        rtf, target = c.get("rtf"), sim.get("target_rtf")
+        rows.append((f"closed-loop flight, {num(sim.get('scenario', {}).get('duration_s'), 'g')} s of "
+                     f"`{sim.get('scenario', {}).get('name', DASH)}`, compiled loop",
+                     f"{_wall(c)} (RTF {num(rtf)})", f"SX VM loop: {_wall(v)} (RTF {num(v.get('rtf'))})",
+                     f"VM / compiled {ratio(v.get('median_s'), c.get('median_s'))} (medians)",
+                     f"RTF ≥ {num(target, 'g')}" if target else DASH,
+                     _met(None if not (rtf and target) else rtf >= target)))  # fmt: skip
     cr = b.get("critic", {}).get("backends", {})
     if "median_s" in cr.get("compiled", {}) and "median_s" in cr.get("vm", {}):
-        rows.append(f"| `Sola.learn`, {b['critic'].get('steps', '?')} RK4 steps, compiled | "
-                    f"{cr['compiled']['median_s']:.3g} s | VM {cr['vm']['median_s']:.3g} s | "
-                    f"{cr['vm']['median_s'] / cr['compiled']['median_s']:.3g}× | |")
+        rows.append((f"`Sola.learn`, {num(b['critic'].get('steps'), 'd')} RK4 steps, compiled",
+                     _wall(cr["compiled"]), f"SX VM: {_wall(cr['vm'])}",
+                     f"VM / compiled {ratio(cr['vm']['median_s'], cr['compiled']['median_s'])} (medians)", DASH, DASH))
+    lp = b.get("loop", {}).get("runs", {})
+    on, off = lp.get("critic_on", {}), lp.get("critic_off", {})
+    if "compiled" in on and "vm" in on:
+        rows.append(("closed loop, one RK4 step, critic on, compiled `mapaccum`",
+                     seconds(on["compiled"].get("ns_per_step"), 1e9),
+                     f"SX VM: {seconds(on['vm'].get('ns_per_step'), 1e9)}",
+                     f"VM / compiled {num(on.get('speedup_vs_compiled', {}).get('vm'))}×", DASH, DASH))  # fmt: skip
+    if "compiled" in off and "solve_ivp" in off:
+        sp = off["solve_ivp"]
+        r = off.get("speedup_vs_compiled", {}).get("solve_ivp")
+        rows.append((f"closed loop, {num(b['loop'].get('duration'), 'g')} s, critic off, compiled",
+                     mmm_time(off["compiled"].get("wall")),
+                     f"scipy `solve_ivp` RK45: {seconds(sp.get('wall_s'))}"
+                     + ("" if sp.get("finished") else " (did not finish)"),
+                     f"scipy / compiled {num(r)}×" if r else DASH, DASH, DASH))  # fmt: skip
+    cg = b.get("codegen", {}).get("functions", {})
+    for name in ("closed_loop_rhs", "controller_step"):
+        f = cg.get(name)
+        if isinstance(f, dict):
+            rows.append((f"generated C, `{name}` ({num(f.get('n_instructions'), 'd')} SX instructions), per call",
+                         mmm_runs(f.get("c_loop_runs_ns"), 1e9, "time"),
+                         f"SX VM: {mmm_runs(f.get('sx_vm_runs_ns'), 1e9, 'time')}",
+                         f"VM / C {ratio(f.get('sx_vm_ns'), f.get('c_loop_ns'))} (medians)", DASH, DASH))
+    dp = b.get("tolerance", {}).get("default_problem", {})
+    if "times_s" in dp:
+        t = dp["times_s"]
+        rows.append(("tolerance-driven solve, Vamvoudakis–Lewis default problem (tol 1e-8)",
+                     mmm_time(t.get("adaptive")), f"previous estimate (doubled + bisected): "
+                     f"{mmm_time(t.get('previous_estimate'))}",
+                     f"adaptive / previous {mmm(dp.get('ratio_adaptive_over_previous'), unit='×')}", DASH, DASH))
+    th = b.get("tolerance", {}).get("helicopter", {})
+    if isinstance(th.get("tail"), dict) and isinstance(th.get("doubling"), dict):
+        a, d = _med(th["tail"].get("time_s")), _med(th["doubling"].get("time_s"))
+        rows.append(("tolerance-driven solve, helicopter sample 0, tail horizon estimate (cold)", seconds(a),
+                     f"doubling estimate: {seconds(d)}", f"doubling / tail {ratio(d, a)}", DASH, DASH))
+    sw = b.get("sweep", {})
+    runs = sw.get("runs", {})
+    if len(runs) > 1:
+        ws = sorted(runs, key=int)
+        lo, hi = runs[ws[0]], runs[ws[-1]]
+        rows.append((f"sweep throughput, {num(sw.get('samples'), 'd')} samples of `{sw.get('scenario', DASH)}`, "
+                     f"{ws[-1]} workers", f"{num(hi.get('samples_per_s'))} samples/s",
+                     f"{ws[0]} worker: {num(lo.get('samples_per_s'))} samples/s",
+                     f"{ws[-1]} / {ws[0]} workers {num(sw.get('speedup'))}×", DASH, DASH))
+        rows.append((f"1000-sample sweep, estimated from the {ws[-1]}-worker throughput",
+                     seconds(sw.get("estimate_1000_samples_s")),
+                     f"from CPU time per sample: {seconds(sw.get('estimate_1000_samples_quiet_s'))}", DASH, DASH, DASH))
+    return rows
+
+
+def _wall(e: dict) -> str:
+    """``{"median_s", "min_s", "max_s"}`` as a duration median [min, max]."""
+    return mmm_time({"median": e.get("median_s"), "min": e.get("min_s"), "max": e.get("max_s")})
+
+
+def _summary(out: dict) -> list[str]:
+    """One table of the headline figures: ours, the peer measured in the same run, the ratio, the target."""
+    b = out["benchmarks"]
+    rows: list[tuple] = []
+    for part in (_summary_ocp, _summary_other):
+        try:
+            rows += part(b)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
+            rows.append((f"({part.__name__[9:]} rows unavailable: {exc!r})", DASH, DASH, DASH, DASH, DASH))
     if not rows:
         return []
-    return ["## Summary", "", "| headline | ours | peer, same run | ratio peer / ours | target |",
-            "|---|---|---|---|---|", *rows, ""]
+    return ["## Summary", "",
+            "Each headline figure of this run (median [min, max] over the repeats), the peer measured in the same "
+            "run, and their ratio (its direction named; per-run ratios summarised the same way unless marked "
+            "\"medians\"). ✔ / ✘: the median meets / misses the target; – : no figure or no target.", "",
+            *md_table(["headline", "ours", "peer, same run", "ratio", "target", "met"], rows,
+                      align=["l", "r", "r", "r", "l", "l"]), ""]  # fmt: skip
 
 
 def _md_loop(r: dict) -> list[str]:
-    lines = [f"Scenario `{r['scenario']}`, {r['duration']:g} s of flight at dt = {r['dt']:g} s, held inputs w = 0; "
-             f"scipy RK45 (rtol 1e-8, atol 1e-10) budget {r['scipy_budget_s']:g} s per run.", "",
-             "| run | method | wall: median [min, max] | per step | ratio to compiled |", "|---|---|---|---|---|"]
+    lines = [f"Scenario `{r['scenario']}`, {_f(r.get('duration'))} s of flight at dt = {_f(r.get('dt'))} s, held "
+             f"inputs w = 0; scipy RK45 (rtol 1e-8, atol 1e-10) budget {_f(r.get('scipy_budget_s'))} s per run. "
+             "Ratio = the method's wall time / the compiled loop's (medians).", ""]
+    rows = []
     for label, o in r["runs"].items():
         for k in ("compiled", "vm", "python_loop"):
-            ratio = 1.0 if k == "compiled" else o["speedup_vs_compiled"][k]
-            note = f" (extrapolated from {o[k]['timed_steps']} steps)" if o[k].get("extrapolated") else ""
-            lines.append(f"| {label} | {k}{note} | {_mmm(o[k]['wall'])} | {o[k]['ns_per_step'] / 1e3:.3g} µs | "
-                         f"{ratio:.3g}× |")
+            ratio_k = 1.0 if k == "compiled" else o.get("speedup_vs_compiled", {}).get(k)
+            note = f"extrapolated from {_f(o[k].get('timed_steps'))} steps" if o[k].get("extrapolated") else ""
+            rows.append((label, k, _mmm(o[k].get("wall")), seconds(o[k].get("ns_per_step"), 1e9),
+                         num(ratio_k, unit="×"), note))
         sp = o["solve_ivp"]
-        ratio = o["speedup_vs_compiled"]["solve_ivp"]
-        verdict = _f(ratio) + "×" if ratio else "did not finish"
-        lines.append(f"| {label} | solve_ivp RK45 | {sp['wall_s']:.4g} s (1 run), nfev {sp['nfev']} | | {verdict} |")
-        lines.append(f"| {label} | | {sp['message']} | | |")
-    return lines
+        rt = o.get("speedup_vs_compiled", {}).get("solve_ivp")
+        rows.append((label, "solve_ivp RK45", f"{seconds(sp.get('wall_s'))} (1 run)", DASH,
+                     num(rt, unit="×") if rt else "did not finish", f"nfev {_f(sp.get('nfev'))}; {sp.get('message')}"))
+    return lines + md_table(["run", "method", "wall: median [min, max]", "per step", "ratio to compiled", "note"],
+                            rows, align=["l", "l", "r", "r", "r", "l"])  # fmt: skip
 
 
 def _md_scaling(r: dict) -> list[str]:
@@ -342,15 +457,16 @@ def _md_scaling(r: dict) -> list[str]:
     lines += ["", f"**Simulation**, {s['problem']} (figure `bench_sim_duration.png`)", "",
               "| flight [s] | steps | wall: median [min, max] | ns / step |", "|---|---|---|---|"]
     for row in s["rows"]:
-        lines.append(f"| {row['duration_s']:g} | {row['steps']} | {row['wall_s']:.4g} s [{row['min_s']:.4g}, "
-                     f"{row['max_s']:.4g}] | {row['ns_per_step']:.0f} |")
+        lines.append(f"| {row['duration_s']:g} | {row['steps']} | "
+                     f"{mmm_time({'median': row['wall_s'], 'min': row['min_s'], 'max': row['max_s']})} | "
+                     f"{row['ns_per_step']:.0f} |")
     lines += ["", f"- wall ∝ duration^{s['exponent']:.2f}"]
     c = r["codegen"]
     lines += ["", f"**Code generation**, {c['problem']} (figure `bench_codegen_compile.png`)", "",
               "| basis | critic | L | SX instructions | compile: median [min, max] |", "|---|---|---|---|---|"]
     for row in c["rows"]:
-        lines.append(f"| {row['basis']} | {row['critic']} | {row['L']} | {row['instructions']} | "
-                     f"{row['compile_s']:.3g} s [{row['min_s']:.3g}, {row['max_s']:.3g}] |")
+        lines.append(f"| {row['basis']} | {'on' if row['critic'] else 'off'} | {row['L']} | {row['instructions']} | "
+                     f"{mmm_time({'median': row['compile_s'], 'min': row['min_s'], 'max': row['max_s']})} |")
     lines += ["", f"- compile time ∝ instructions^{c['exponent']:.2f}"]
     return lines
 
@@ -358,39 +474,86 @@ def _md_scaling(r: dict) -> list[str]:
 _RENDER = {"critic": _md_critic, "ocp_rockit": _md_rockit, "loop": _md_loop, "scaling": _md_scaling,
            "simulation": _md_simulation}
 
+#: section titles of the report (the benchmark's name follows in backticks)
+_TITLES = {
+    "critic": "Critic learning: `Sola.learn`, compiled vs SX VM",
+    "simulation": "Closed-loop flight: compiled vs SX VM vs Python step loop",
+    "codegen": "Generated C: C loop vs SX VM vs Python call; stack and code size",
+    "ocp_rockit": "Reference OCP: ours vs rockit",
+    "loop": "Closed-loop integration: compiled vs SX VM vs Python loop vs scipy",
+    "scaling": "Scaling with problem size",
+    "tolerance": "Tolerance-driven reference solve",
+    "sweep": "Sweep throughput on Dask",
+}
+
+
+def _renderer(name: str) -> Callable[[dict], list[str]]:
+    """The section renderer of a benchmark: here, or ``markdown_lines`` of its module, else the plain table."""
+    if name in _RENDER:
+        return _RENDER[name]
+    mod = BENCHMARKS.get(name, (None,))[0]
+    if mod:
+        try:
+            fn = getattr(importlib.import_module(f"benchmarks.{mod}"), "markdown_lines", None)
+        except ImportError:
+            fn = None
+        if callable(fn):
+            return fn
+    return _md_table
+
+
+def _machine_lines(m: dict) -> list[str]:
+    keys = [("CPU", "cpu"), ("logical cores", "cores"), ("OS", "platform"), ("Python", "python"),
+            ("CasADi", "casadi"), ("numpy", "numpy"), ("scipy", "scipy"), ("C compiler", "gcc"), ("rockit", "rockit")]
+    present = [(label, m[k]) for label, k in keys if k in m]
+    return ["**Machine**", "", *md_table([label for label, _ in present], [[v for _, v in present]],
+                                         align=["l"] * len(present))]
+
+
+def _load_line(out: dict, m: dict) -> list[str]:
+    if "load_note" in out:
+        note = out["load_note"]
+    elif "load_average_start" in out:
+        note = (f"1-minute load average {num(out.get('load_average_start'), '.1f')} at the start, "
+                f"{num(out.get('load_average_end'), '.1f')} at the end, on {m.get('cores', DASH)} logical cores")
+    else:
+        return []
+    return [f"**Load:** {note} (a load above the core count slows every absolute figure; "
+            "the same-run ratios are less affected).", ""]
+
 
 def render_markdown(out: dict) -> str:
-    """The report as Markdown."""
+    """The report as Markdown: header (machine, load), the summary table, one section per benchmark."""
     m = out["machine"]
+    cmd = "python -m benchmarks" + (" --quick" if out.get("mode") == "quick" else "")
+    if out.get("repeat") not in (None, 3):
+        cmd += f" --repeat {out['repeat']}"
     lines = ["# symheli benchmarks", "",
-             f"Generated by `python -m benchmarks{' --quick' if out['mode'] == 'quick' else ''}` on {m['date']}.", "",
-             f"**Machine:** {machine_line(m)}; {m['platform']}; scipy {m['scipy']}; rockit {m['rockit']}.", "",
+             f"Generated by `{cmd}` on {m.get('date', DASH)}.", "",
+             *_machine_lines(m), "",
              "Timings are wall-clock medians with [min, max] over the repeats; ratios are per run "
-             "(both sides measured in the same run), then summarised the same way. Benchmarks are not tests.", ""]
-    if "load_average_start" in out or "load_note" in out:
-        note = out.get("load_note") or (
-            f"1-minute load average {out.get('load_average_start', float('nan')):.1f} at the start, "
-            f"{out.get('load_average_end', float('nan')):.1f} at the end, on {m.get('cores', '?')} logical cores")
-        lines += [f"**Load:** {note} (a load above the core count slows every absolute figure; "
-                  "the same-run ratios are less affected).", ""]
+             "(both sides measured in the same run), then summarised the same way. Benchmarks are not tests.", "",
+             *_load_line(out, m)]  # fmt: skip
     try:
         lines += _summary(out)
-    except (KeyError, TypeError, ValueError) as exc:  # a benchmark changed its dict: the sections still render
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
         lines += [f"(summary table unavailable: {exc!r})", ""]
     for name, r in out["benchmarks"].items():
-        lines += [f"## {name}", ""]
+        lines += [f"## {_TITLES.get(name, name)} (`{name}`)", ""]
         if "skipped" in r:
             lines += [f"Skipped: {r['skipped']}", ""]
             continue
         if "error" in r:
             lines += [f"Failed: `{r['error']}`", ""]
             continue
-        fn = _RENDER.get(name, _md_table)
         try:
-            lines += fn(r)
-        except (KeyError, TypeError, ValueError) as exc:  # a sibling changed its dict: a plain table of it
+            lines += _renderer(name)(r)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a sibling changed its dict
             lines += [f"(could not tabulate as designed: {exc!r})", "", *_md_table(r)]
-        lines += ["", f"_wall time of this benchmark: {r['_wall_s']:.1f} s_", ""]
+        lines += ["", f"_wall time of this benchmark: {seconds(r.get('_wall_s'))}_", ""]
+    if "total_wall_s" in out:
+        lines += [f"Total wall time: {seconds(out['total_wall_s'])}. Figures: "
+                  + (", ".join(f"`{p}`" for p in out.get("figures", [])) or DASH)]
     return "\n".join(lines) + "\n"
 
 
@@ -478,6 +641,23 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def render_only(directory: Path) -> Path:
+    """Re-render ``directory/benchmarks.md`` from ``directory/benchmarks.json`` (nothing is re-run or re-plotted).
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        If the JSON file is missing, not JSON, or not a benchmark result.
+    """
+    src = directory / "benchmarks.json"
+    out = json.loads(src.read_text(encoding="utf-8"))
+    if not isinstance(out, dict) or not isinstance(out.get("benchmarks"), dict) or "machine" not in out:
+        raise ValueError(f"{src} is not a benchmark result (expected keys 'machine' and 'benchmarks')")
+    dst = directory / "benchmarks.md"
+    _atomic_write(dst, render_markdown(out))
+    return dst
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
@@ -486,20 +666,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="timed runs per figure (default 3)")
     ap.add_argument("--out", default="reports", help="output directory (default: reports)")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--render-only", action="store_true",
+                    help="re-render OUT/benchmarks.md from OUT/benchmarks.json without running anything")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error(f"--repeat must be >= 1; got {args.repeat}")
+    d = Path(args.out)
+    if args.render_only:
+        try:
+            dst = render_only(d)
+        except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
+            print(f"python -m benchmarks: --render-only: cannot read {d / 'benchmarks.json'}: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {dst} from {d / 'benchmarks.json'}")
+        return 0
     t0 = time.perf_counter()
     out = run_all(args.quick, args.only, args.repeat)
     out["total_wall_s"] = time.perf_counter() - t0
-    d = Path(args.out)
     d.mkdir(parents=True, exist_ok=True)
     figs = [] if args.no_plots else plot(out, d)
     out["figures"] = [p.name for p in figs]
     _atomic_write(d / "benchmarks.json", dumps_json(out, indent=1))
-    md = render_markdown(out) + f"\nTotal wall time: {out['total_wall_s']:.0f} s. Figures: " + \
-        ", ".join(f"`{p.name}`" for p in figs) + "\n"
-    _atomic_write(d / "benchmarks.md", md)
+    _atomic_write(d / "benchmarks.md", render_markdown(out))
     print(f"wrote {d / 'benchmarks.md'}, {d / 'benchmarks.json'} ({out['total_wall_s']:.0f} s)")
     return 0
 

@@ -40,9 +40,10 @@ from symheli.compiled import find_compiler
 from symheli.controller_step import SampledDataLoop
 from symheli.scenario import load_scenario
 
-from .machine import machine
+from .machine import machine, machine_line
+from .tables import DASH, md_table, mmm_runs, num, ratio
 
-__all__ = ["bench_codegen", "machine", "main"]
+__all__ = ["bench_codegen", "cli_text", "machine", "main", "markdown_lines"]
 
 _HARNESS = r"""
 #include <stdio.h>
@@ -255,24 +256,47 @@ def _resources(d: Path, name: str, functions: list[str], cc: str) -> dict[str, d
 
 
 def _resource_table(res: dict[str, object]) -> str:
-    rows = ["| Function | stack [bytes] | code [bytes] |", "|---|---:|---:|"]
-    for name, r in res["resources"].items():  # type: ignore[union-attr]
-        st = "n/a" if r["stack_bytes"] is None else str(r["stack_bytes"])
-        rows.append(f"| `{name}` | {st} | {r['code_bytes']} |")
-    return "\n".join(rows)
+    """Stack and code bytes per generated Function (and ``NAME_step``) as a Markdown table."""
+    rows = [(f"`{name}`", num(r.get("stack_bytes"), "d"), num(r.get("code_bytes"), "d"))
+            for name, r in res.get("resources", {}).items()]  # type: ignore[union-attr]  # fmt: skip
+    return "\n".join(md_table(["Function", "stack [bytes]", "code [bytes]"], rows))
 
 
 def _table(res: dict[str, object]) -> str:
-    rows = [
-        "| Function | n_instructions | generated C, C loop [ns] | SX VM, map [ns] | Python call [ns] |",
-        "|---|---:|---:|---:|---:|",
-    ]
+    """ns per call of each method (median [min, max] of the runs) and the speed-ups, as a Markdown table."""
+    rows = []
     for name, r in res["functions"].items():  # type: ignore[union-attr]
-        rows.append(
-            f"| `{name}` | {r['n_instructions']} | {r['c_loop_ns']:.0f} | {r['sx_vm_ns']:.0f} | "
-            f"{r['python_call_ns']:.0f} |"
-        )
-    return "\n".join(rows)
+        rows.append((
+            f"`{name}`", num(r.get("n_instructions"), "d"),
+            mmm_runs(r.get("c_loop_runs_ns"), 1e9, "time"), mmm_runs(r.get("sx_vm_runs_ns"), 1e9, "time"),
+            mmm_runs(r.get("python_call_runs_ns"), 1e9, "time"),
+            ratio(r.get("sx_vm_ns"), r.get("c_loop_ns")), ratio(r.get("python_call_ns"), r.get("c_loop_ns")),
+        ))  # fmt: skip
+    header = ["Function", "SX instructions", "generated C, C loop", "SX VM (`map`)", "Python call",
+              "C speed-up over the VM", "C speed-up over a Python call"]  # fmt: skip
+    return "\n".join(md_table(header, rows))
+
+
+def markdown_lines(res: dict[str, object]) -> list[str]:
+    """The benchmark's section of ``reports/benchmarks.md``: the timing table, then the resources table."""
+    lines = [
+        f"Scenario `{res.get('scenario', DASH)}`; time per call, median [min, max] of {res.get('repeats', DASH)} runs: "
+        "the generated C called in a C loop (`-O2` harness, inputs changed every call), CasADi's SX virtual "
+        "machine (one `map(N)` evaluation / N) and one Python-level call. Speed-ups are ratios of the medians, "
+        "measured in the same run.",
+        "",
+        _table(res),
+    ]
+    if res.get("resources"):
+        lines += ["", "Resources a firmware engineer budgets: stack (gcc `-fstack-usage`, `-O2`, this host; the "
+                  "exported function plus the static one it forwards to) and code (`nm -S` text size, `-O2` object); "
+                  "`NAME_step (API)` includes the `controller_tick` it calls.", "", _resource_table(res)]
+    return lines
+
+
+def cli_text(res: dict[str, object]) -> str:
+    """What ``python -m benchmarks.bench_codegen`` prints: the machine line, then :func:`markdown_lines`."""
+    return "\n".join([f"machine: {machine_line(res['machine'])}", "", *markdown_lines(res)])  # type: ignore[arg-type]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -284,13 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     kw = dict(n_c=2000, n_map=200, n_py=50, repeats=3) if args.quick else {}
     res = bench_codegen(args.scenario, **kw)
-    m = res["machine"]
-    print(f"machine: {m['cpu']}, {m['cores']} cores, {m['gcc']}, CasADi {m['casadi']}, Python {m['python']}")
-    print(f"scenario: {res['scenario']}; medians of {res['repeats']} runs")
-    print(_table(res))
-    print()
-    print("stack usage (gcc -fstack-usage, -O2, this host) and code size (nm -S, -O2 object):")
-    print(_resource_table(res))
+    print(cli_text(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     return 0

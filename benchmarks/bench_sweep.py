@@ -22,7 +22,6 @@ Run ``python -m benchmarks.bench_sweep [--samples K] [--full]``.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import tempfile
 import time
@@ -30,9 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .machine import machine
+from symheli.io import dumps_json
 
-__all__ = ["bench_sweep", "main"]
+from .machine import machine, machine_line
+from .tables import DASH, md_table, num, seconds, yes_no
+
+__all__ = ["bench_sweep", "main", "markdown_lines"]
 
 
 def _build(builder, item) -> bool:
@@ -180,6 +182,57 @@ def bench_sweep(
     return out
 
 
+def _rss(mb: object) -> str:
+    """Worker RSS in MB: one figure, or "min–max" over the workers."""
+    xs = [v for v in (mb if isinstance(mb, list) else [mb]) if num(v) != DASH]
+    if not xs:
+        return DASH
+    return f"{num(min(xs), '.0f')} MB" if len(xs) == 1 else f"{num(min(xs), '.0f')}–{num(max(xs), '.0f')} MB"
+
+
+def markdown_lines(res: dict) -> list[str]:
+    """The benchmark's section of ``reports/benchmarks.md``: one row per worker count, then the estimates."""
+    fl = res.get("flight") or {}
+    lines = [
+        f"Scenario `{res.get('scenario', DASH)}`: the same {num(res.get('samples'), 'd')} samples of Υ on a Dask "
+        f"`LocalCluster` of W worker processes (1 thread each), batches of {num(res.get('batch_size'), 'd')}, "
+        f"error estimates {'on' if res.get('error_estimates') else 'off'}; one run per worker count, side by side. "
+        "Build = the OCP and its error-estimate problems built on every worker (once per worker); sweep = "
+        "submission to the last row; CPU = the workers' user + system time during the sweep (psutil); "
+        "RSS = resident memory per worker after the sweep.",
+        "",
+    ]
+    body = []
+    for w, r in (res.get("runs") or {}).items():
+        body.append((num(r.get("workers", w), "d"), seconds(r.get("cluster_start_s")), seconds(r.get("build_s")),
+                     seconds(r.get("sweep_s")), num(r.get("samples"), "d"), num(r.get("succeeded"), "d"),
+                     num(r.get("samples_per_s")), seconds(r.get("worker_cpu_s")), seconds(r.get("cpu_s_per_sample")),
+                     _rss(r.get("worker_rss_mb"))))  # fmt: skip
+    lines += md_table(["workers", "cluster start", "build", "sweep wall", "samples", "succeeded", "samples / s",
+                       "worker CPU", "CPU / sample", "RSS per worker"], body)  # fmt: skip
+    ws = sorted((res.get("runs") or {}), key=int)
+    lines += [""]
+    if len(ws) > 1:
+        lines.append(f"- **Speed-up** {ws[-1]} workers / {ws[0]} worker (throughput ratio, same run): "
+                     f"{num(res.get('speedup'))}×; rows identical across worker counts: "
+                     f"{yes_no(res.get('identical_rows_across_worker_counts'))}.")
+    lines += [
+        f"- The flight that learns the SOLA controller's weights Γ̂ (before the sweep): {seconds(res.get('flight_s'))} "
+        f"(status {fl.get('status', DASH)}, ‖Γ̂‖ = {num(fl.get('final_weights_norm'))}).",
+        f"- **1000 samples, estimated** from the {ws[-1] if ws else DASH}-worker throughput (+ flight, cluster start "
+        f"and build): {seconds(res.get('estimate_1000_samples_s'))} "
+        f"({seconds(res.get('seconds_per_sample_per_worker'))} per sample per worker); from the workers' CPU time per "
+        f"sample (what a quiet machine with {ws[-1] if ws else DASH} free cores would take): "
+        f"{seconds(res.get('estimate_1000_samples_quiet_s'))}. An extrapolation, not a measured run.",
+    ]
+    fr = res.get("full_run")
+    if isinstance(fr, dict):
+        lines.append(f"- **Measured end to end** (`symheli sweep --samples {num(fr.get('samples'), 'd')}`, "
+                     f"{num(fr.get('workers'), 'd')} workers): {seconds(fr.get('wall_s'))}, "
+                     f"{num(fr.get('succeeded'), 'd')} succeeded.")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, default=48)
@@ -190,10 +243,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="write the JSON result here")
     a = p.parse_args(argv)
     res = bench_sweep(samples=a.samples, scenario=a.scenario, full=a.full, quick=a.quick, batch_size=a.batch_size)
-    text = json.dumps(res, indent=2, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o))
     if a.out:
-        Path(a.out).write_text(text + "\n")
-    print(text)
+        Path(a.out).write_text(dumps_json(res, indent=2) + "\n")
+    print(f"machine: {machine_line(res['machine'])}\n")
+    print("\n".join(markdown_lines(res)))
     return 0
 
 

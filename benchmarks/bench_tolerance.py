@@ -25,9 +25,9 @@ Run ``python -m benchmarks.bench_tolerance`` (``--quick`` for a smoke test).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -35,10 +35,12 @@ import numpy as np
 from reference_ocp import CollocationOCP, CollocationOptions, InfiniteHorizonOCP
 from reference_ocp.adaptive import ToleranceOptions
 from reference_ocp.validation import slow_decay_problems, vamvoudakis_lewis
+from symheli.io import dumps_json
 
-from .machine import machine
+from .machine import machine, machine_line
+from .tables import DASH, md_table, mmm, mmm_time, num, ratio, seconds, yes_no
 
-__all__ = ["bench_tolerance", "main", "time_map_solve"]
+__all__ = ["bench_tolerance", "main", "markdown_lines", "time_map_solve"]
 
 
 def _stats(xs: list[float]) -> dict[str, float]:
@@ -187,12 +189,110 @@ def bench_tolerance(quick: bool = False, repeats: int = 3) -> dict:
     return out
 
 
+def _x0(x0: object) -> str:
+    """An initial state as "(5)" or "(-10, 1)"."""
+    xs = x0 if isinstance(x0, (list, tuple)) else [x0]
+    return "(" + ", ".join(num(v, "g") for v in xs) + ")"
+
+
+def _default_lines(d: dict) -> list[str]:
+    t = d.get("times_s", {})
+    ra, rb = d.get("ratio_adaptive_over_previous"), d.get("ratio_adaptive_over_bare")
+    return [
+        f"**Already-accurate default problem**: {d.get('problem', DASH)}; wall time per call, median [min, max]; "
+        "ratios per run, then summarised the same way.", "",
+        *md_table(["solve", "wall: median [min, max]", "adaptive / this (per run)"], [
+            ("bare solve (no estimate)", mmm_time(t.get("bare")), mmm(rb, unit="×")),
+            ("previous default: solve + doubled-horizon + bisected-mesh estimate", mmm_time(t.get("previous_estimate")),
+             mmm(ra, unit="×")),
+            ("adaptive, tol 1e-8 (solve + bisected + tail estimate)", mmm_time(t.get("adaptive")), "1×"),
+        ], align=["l", "r", "r"]), "",
+        f"Adaptive result: {num(d.get('refinements'), 'd')} refinement(s), tolerance met: "
+        f"{yes_no(d.get('tolerance_met'))}; true relative value error {num(d.get('value_rel_error_true'))}, "
+        f"its estimate {num(d.get('value_error_estimate_rel'))}.",
+    ]  # fmt: skip
+
+
+def _slow_lines(rows: list[dict]) -> list[str]:
+    body = []
+    for r in rows:
+        f, ta, db = r.get("fixed", {}), r.get("tail", {}), r.get("doubling", {})
+        cells = [r.get("problem"), _x0(r.get("x0")), num(f.get("rel_error")), seconds(f.get("time_s"))]
+        for m in (ta, db):
+            cells += [num(m.get("rel_error")), num(m.get("estimate_rel")), yes_no(m.get("tolerance_met")),
+                      num(m.get("horizon")), num(m.get("intervals"), "d"), mmm_time(m.get("time_s"))]
+        body.append(cells)
+    header = ["problem", "x0", "fixed: error", "fixed: time",
+              "tail: error", "tail: estimate", "tail: met", "tail: horizon", "tail: N", "tail: time",
+              "doubling: error", "doubling: estimate", "doubling: met", "doubling: horizon", "doubling: N",
+              "doubling: time"]  # fmt: skip
+    lines = ["**Slowly decaying closed-form problems**: relative value error against the closed-form V(x0); the "
+             "fixed default transcription against the adaptive solve with each horizon estimate (tail, the default, "
+             "and doubling); estimate = the adaptive solve's own relative error estimate, met = within tol 1e-8; "
+             "horizon and N of the final transcription; wall time including the builds of refined problems.", "",
+             *md_table(header, body, align=["l", "l", *["r"] * 14])]
+    maps = [(r, m) for r in rows for m in r.get("time_map", [])]
+    if maps:
+        lines += ["", "**Semi-infinite time map** t = a·s/(1 − s) on s ∈ [0, 1], Gauss–Legendre degree 5, uniform "
+                  "mesh (the alternative to a finite horizon, measured for comparison):", "",
+                  *md_table(["problem", "x0", "N", "relative error", "build", "solve"],
+                            [(r.get("problem"), _x0(r.get("x0")), num(m.get("intervals"), "d"), num(m.get("rel_error")),
+                              seconds(m.get("build_s")), seconds(m.get("solve_s"))) for r, m in maps],
+                            align=["l", "l", "r", "r", "r", "r"])]  # fmt: skip
+    return lines
+
+
+def _helicopter_lines(h: dict) -> list[str]:
+    lines = [f"**Helicopter**, {h.get('problem', DASH)}: bare cold solve {seconds(h.get('bare_cold_s'))}; "
+             "the adaptive solve (cold, with error estimates) with each horizon estimate:", ""]
+    body = []
+    for m in ("tail", "doubling"):
+        e = h.get(m)
+        if not isinstance(e, dict):
+            continue
+        he, me = e.get("horizon_error", {}), e.get("mesh_error", {})
+        body.append((m, mmm_time(e.get("time_s")), ratio((e.get("time_s") or {}).get("median"), h.get("bare_cold_s")),
+                     yes_no(e.get("tolerance_met")), num(e.get("value"), ".10g"), num(he.get("value")),
+                     num(me.get("value")), num(e.get("intervals"), "d"), num(len(e.get("refinements", [])), "d")))
+    lines += md_table(["horizon estimate", "wall", "/ bare cold solve", "tolerance met", "value W*",
+                       "horizon error estimate", "mesh error estimate", "final N", "transcriptions solved"], body)
+    steps = [(m, s) for m in ("tail", "doubling") for s in (h.get(m) or {}).get("refinements", [])]
+    if steps:
+        lines += ["", "Refinement steps (each transcription solved, its estimates against the allowed error):", "",
+                  *md_table(["horizon estimate", "horizon", "N", "degree", "value", "horizon estimate (value)",
+                             "mesh estimate (value)", "allowed (value)", "horizon estimate (u0)", "mesh estimate (u0)",
+                             "allowed (u0)", "action"],
+                            [(m, num(s.get("horizon")), num(s.get("intervals"), "d"), num(s.get("degree"), "d"),
+                              num(s.get("value"), ".10g"), num(s.get("horizon_value")), num(s.get("mesh_value")),
+                              num(s.get("allowed_value")), num(s.get("horizon_u0")), num(s.get("mesh_u0")),
+                              num(s.get("allowed_u0")), s.get("action")) for m, s in steps],
+                            align=["l", *["r"] * 10, "l"])]  # fmt: skip
+    return lines
+
+
+def markdown_lines(res: dict) -> list[str]:
+    """The benchmark's section of ``reports/benchmarks.md`` (one table per measurement)."""
+    lines: list[str] = []
+    if "default_problem" in res:
+        lines += _default_lines(res["default_problem"])
+    if res.get("slow_decay"):
+        lines += ["", *_slow_lines(res["slow_decay"])]
+    if isinstance(res.get("helicopter"), dict):
+        lines += ["", *_helicopter_lines(res["helicopter"])]
+    return lines[1:] if lines[:1] == [""] else lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_tolerance", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     args = p.parse_args(argv)
-    print(json.dumps(bench_tolerance(args.quick, args.repeat), indent=1, default=str))
+    res = bench_tolerance(args.quick, args.repeat)
+    print(f"machine: {machine_line(res['machine'])}\n")
+    print("\n".join(markdown_lines(res)))
+    if args.json:
+        Path(args.json).write_text(dumps_json(res, indent=1) + "\n")
     return 0
 
 
