@@ -254,8 +254,9 @@ def _met(ok: bool | None) -> str:
 
 
 def _med(s: object) -> float | None:
-    """The median of a ``{"median", "min", "max"}`` dict (None if absent)."""
-    return s.get("median") if isinstance(s, dict) else None
+    """The median of a ``{"median", "min", "max"}`` dict (None if absent or not finite)."""
+    m = s.get("median") if isinstance(s, dict) else None
+    return float(m) if isinstance(m, (int, float)) and math.isfinite(m) else None
 
 
 def _le(x: object, bound: float) -> bool | None:
@@ -369,7 +370,7 @@ def _summary_other(b: dict) -> list[tuple]:
                      f"doubling estimate: {seconds(d)}", f"doubling / tail {ratio(d, a)}", DASH, DASH))
     sw = b.get("sweep", {})
     runs = sw.get("runs", {})
-    if len(runs) > 1:
+    if isinstance(runs, dict) and len(runs) > 1:
         ws = sorted(runs, key=int)
         lo, hi = runs[ws[0]], runs[ws[-1]]
         rows.append((f"sweep throughput, {num(sw.get('samples'), 'd')} samples of `{sw.get('scenario', DASH)}`, "
@@ -394,7 +395,7 @@ def _summary(out: dict) -> list[str]:
     for part in (_summary_ocp, _summary_other):
         try:
             rows += part(b)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
+        except (LookupError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
             rows.append((f"({part.__name__[9:]} rows unavailable: {exc!r})", DASH, DASH, DASH, DASH, DASH))
     if not rows:
         return []
@@ -536,7 +537,7 @@ def render_markdown(out: dict) -> str:
              *_load_line(out, m)]  # fmt: skip
     try:
         lines += _summary(out)
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
+    except (LookupError, TypeError, ValueError, AttributeError) as exc:  # a benchmark changed its dict
         lines += [f"(summary table unavailable: {exc!r})", ""]
     for name, r in out["benchmarks"].items():
         lines += [f"## {_TITLES.get(name, name)} (`{name}`)", ""]
@@ -548,7 +549,7 @@ def render_markdown(out: dict) -> str:
             continue
         try:
             lines += _renderer(name)(r)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a sibling changed its dict
+        except (LookupError, TypeError, ValueError, AttributeError) as exc:  # a sibling changed its dict
             lines += [f"(could not tabulate as designed: {exc!r})", "", *_md_table(r)]
         lines += ["", f"_wall time of this benchmark: {seconds(r.get('_wall_s'))}_", ""]
     if "total_wall_s" in out:

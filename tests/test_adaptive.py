@@ -233,6 +233,10 @@ def test_bench_tolerance_quick_runs():
     for method in ("tail", "doubling"):
         assert row[method]["tolerance_met"] and row[method]["rel_error"] <= 1e-8
     assert row["time_map"] and np.isfinite(row["time_map"][0]["build_s"])
+    from benchmarks.bench_tolerance import markdown_lines
+
+    md = "\n".join(markdown_lines(r))  # the report section, from this real result
+    assert f"| {row['problem']} | (" in md and "| bare solve (no estimate) |" in md and "nan" not in md.lower()
 
 
 @pytest.mark.parametrize("case", range(4))

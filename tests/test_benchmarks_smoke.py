@@ -64,7 +64,7 @@ def test_runner_writes_report_and_skips_missing(tmp_path, monkeypatch):
     data = json.loads((tmp_path / "benchmarks.json").read_text())
     assert "loop" in data["benchmarks"] and data["machine"]["cpu"]
     md = (tmp_path / "benchmarks.md").read_text()
-    assert "Machine:" in md and "## loop" in md
+    assert "**Machine**" in md and "(`loop`)\n" in md and "| run | method | wall: median [min, max] |" in md
     assert (tmp_path / "bench_loop.png").stat().st_size > 0
     out = runner.run_all(quick=True, only=["absent"])
     assert "skipped" in out["benchmarks"]["absent"]
@@ -83,11 +83,22 @@ def test_simulation_quick():
 
 
 def test_codegen_quick():
-    """The code-generation benchmark compiles its C harness and times every method."""
+    """The code-generation benchmark compiles its C harness and times every method.
+
+    Its ``--quick`` output (``cli_text``, what ``main(["--quick"])`` prints; once a KeyError 'compiler')
+    and its report section are formatted from this real result.
+    """
     from benchmarks.__main__ import BENCHMARKS, _call
-    from benchmarks.bench_codegen import bench_codegen
+    from benchmarks.bench_codegen import bench_codegen, cli_text
 
     r = _call(bench_codegen, BENCHMARKS["codegen"][2](True, 1))
     for row in r["functions"].values():
         assert row["c_loop_ns"] > 0 and row["sx_vm_ns"] > 0 and row["python_call_ns"] > 0
         assert row["n_instructions"] > 0
+    text = cli_text(r)
+    assert text.startswith(f"machine: {r['machine']['cpu']}")
+    for name, row in r["functions"].items():
+        assert f"| `{name}` | {row['n_instructions']} | " in text
+    for name in r["resources"]:
+        assert f"| `{name}` | " in text
+    assert "NAME_step (API)" in r["resources"] and "nan" not in text.lower()

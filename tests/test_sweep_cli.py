@@ -205,3 +205,9 @@ def test_bench_sweep_quick_runs():
     assert r["identical_rows_across_worker_counts"]
     for run in r["runs"].values():
         assert run["succeeded"] == run["samples"] == 8 and run["samples_per_s"] > 0 and run["cpu_s_per_sample"] > 0
+    from benchmarks.bench_sweep import markdown_lines
+
+    md = "\n".join(markdown_lines(r))  # the report section, from this real result
+    for w in r["runs"]:
+        assert f"\n| {w} | " in md
+    assert "nan" not in md.lower() and "Speed-up" in md
