@@ -182,7 +182,7 @@ def bench_sweep(
     return out
 
 
-def _rss(mb: object) -> str:
+def _rss_cell(mb: object) -> str:
     """Worker RSS in MB: one figure, or "min–max" over the workers."""
     xs = [v for v in (mb if isinstance(mb, list) else [mb]) if num(v) != DASH]
     if not xs:
@@ -207,7 +207,7 @@ def markdown_lines(res: dict) -> list[str]:
         body.append((num(r.get("workers", w), "d"), seconds(r.get("cluster_start_s")), seconds(r.get("build_s")),
                      seconds(r.get("sweep_s")), num(r.get("samples"), "d"), num(r.get("succeeded"), "d"),
                      num(r.get("samples_per_s")), seconds(r.get("worker_cpu_s")), seconds(r.get("cpu_s_per_sample")),
-                     _rss(r.get("worker_rss_mb"))))  # fmt: skip
+                     _rss_cell(r.get("worker_rss_mb"))))  # fmt: skip
     lines += md_table(["workers", "cluster start", "build", "sweep wall", "samples", "succeeded", "samples / s",
                        "worker CPU", "CPU / sample", "RSS per worker"], body)  # fmt: skip
     ws = sorted((res.get("runs") or {}), key=int)
