@@ -279,8 +279,10 @@ def _summary_ocp(b: dict) -> list[tuple]:
     ]
     cc = oc.get("ours_cold_cache")
     if isinstance(cc, dict):
-        rows.append(("OCP first build, empty compile cache", seconds(cc.get("build_cold_cache_s")), DASH, DASH,
-                     "reported", DASH))
+        first, rb = cc.get("build_cold_cache_s"), _med(rs.get("build_s"))
+        rows.append(("OCP first build, empty compile cache (generate + compile the pieces)", seconds(first),
+                     f"{peer}, which has no compile cache: {mmm_time(rs.get('build_s'))}" if rs else DASH,
+                     f"rockit / ours {ratio(rb, first)} (medians)" if rs else DASH, "reported", DASH))
     cold = _med(cmp.get("cold_total_ratio_rockit_over_ours_default_guess"))
     rows.append(("OCP cold build + solve, each code's default guess", mmm_time(s.get("cold_feedforward_guess_total_s")),
                  f"{peer}: {mmm_time(rs.get('cold_total_s'))}" if rs else DASH,
@@ -377,9 +379,12 @@ def _summary_other(b: dict) -> list[tuple]:
                      f"{ws[-1]} workers", f"{num(hi.get('samples_per_s'))} samples/s",
                      f"{ws[0]} worker: {num(lo.get('samples_per_s'))} samples/s",
                      f"{ws[-1]} / {ws[0]} workers {num(sw.get('speedup'))}×", DASH, DASH))
-        rows.append((f"1000-sample sweep, estimated from the {ws[-1]}-worker throughput",
-                     seconds(sw.get("estimate_1000_samples_s")),
-                     f"from CPU time per sample: {seconds(sw.get('estimate_1000_samples_quiet_s'))}", DASH, DASH, DASH))
+        fr = sw.get("full_run") if isinstance(sw.get("full_run"), dict) else {}
+        rows.append((f"1000-sample sweep, {ws[-1]} workers, estimated from the throughput (from the CPU time per "
+                     "sample, for a quiet machine)", f"{seconds(sw.get('estimate_1000_samples_s'))} "
+                     f"({seconds(sw.get('estimate_1000_samples_quiet_s'))})",
+                     f"measured end to end, {num(fr.get('samples'), 'd')} samples: {seconds(fr.get('wall_s'))}"
+                     if fr else DASH, DASH, DASH, DASH))  # fmt: skip
     return rows
 
 
@@ -402,7 +407,9 @@ def _summary(out: dict) -> list[str]:
     return ["## Summary", "",
             "Each headline figure of this run (median [min, max] over the repeats), the peer measured in the same "
             "run, and their ratio (its direction named; per-run ratios summarised the same way unless marked "
-            "\"medians\"). ✔ / ✘: the median meets / misses the target; – : no figure or no target.", "",
+            "\"medians\"). ✔ / ✘: the median meets / misses the target; – : no figure or no target."
+            + (" **Quick run**: tiny sizes; the targets are for the full sizes." if out.get("mode") == "quick" else ""),
+            "",
             *md_table(["headline", "ours", "peer, same run", "ratio", "target", "met"], rows,
                       align=["l", "r", "r", "r", "l", "l"]), ""]  # fmt: skip
 

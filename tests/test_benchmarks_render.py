@@ -203,6 +203,8 @@ def test_summary_has_the_peer_and_the_ratio_of_every_headline():
     build = rows["OCP build, warm compile cache (N = 100, Radau 3)"]
     assert "| 164 ms [153, 168] | rockit (same transcription): 6.44 s [5.59, 7.17] |" in build
     assert "rockit / ours 42.2× [34.0, 42.7]" in build and build.endswith("| ≤ 1 s | ✔ |")
+    first = rows["OCP first build, empty compile cache (generate + compile the pieces)"]
+    assert "| 3.97 s |" in first and "6.44 s [5.59, 7.17]" in first and "rockit / ours 1.62× (medians)" in first
     warm = rows["OCP warm re-solve from a state 1 cm away"]
     assert "206 ms [170, 235]" in warm and "rockit / ours 5.08× [4.14, 5.67]" in warm and warm.endswith("✘ |")
     assert rows["report sample with both error estimates (warm, graded mesh)"].endswith("| ≤ 3× one solve | ✘ |")
