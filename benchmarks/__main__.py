@@ -164,16 +164,26 @@ def _md_rockit(r: dict) -> list[str]:
     o = r.get("ours", {})
     if "runs" in o and "sample_ratio" in o["stats"]:
         s = o["stats"]
+        r0 = o["runs"][0]
+        rows = [("first sample with estimates (builds the two auxiliary problems, refines)",
+                 _mmm(s.get("sample_first_s"))),
+                ("plain warm solve, the scenario's mesh (`HelicopterOCP.solve`)", _mmm(s.get("sample_plain_s"))),
+                ("sample with both estimates", _mmm(s.get("sample_with_estimates_s"))),
+                ("ratio (with estimates / plain)", _mmm(s.get("sample_ratio"), unit="×"))]
+        if "sample_reported_plain_s" in s:  # the plain warm solve of the problem the sample reports
+            rows += [("plain warm solve of the problem the sample reports (its bisected adapted mesh)",
+                      _mmm(s.get("sample_reported_plain_s"))),
+                     ("ratio (with estimates / that solve)", _mmm(s.get("sample_ratio_reported"), unit="×"))]
+        mesh = ""
+        if "sample_intervals" in r0:
+            mesh = (f" The sample's mesh: {_f(r0.get('sample_intervals'))} intervals (the scenario's: "
+                    f"{_f(r0.get('sample_scenario_intervals'))}); {_f(r0.get('sample_solves'))} solves in the sample.")
         lines += ["", "**Report sample** (ours, the scenario's default graded mesh): a warm solve with the error "
                   "estimates (and the refinement to the `[report]` tolerance they drive), as "
                   "`HelicopterOCP.solve(..., estimate_error=True)` in a report.", "",
-                  "| what | wall: median [min, max] |", "|---|---|",
-                  f"| first sample with estimates (builds the two auxiliary problems) | {_mmm(s['sample_first_s'])} |",
-                  f"| plain warm solve (`HelicopterOCP.solve`) | {_mmm(s['sample_plain_s'], 1e3, ' ms')} |",
-                  f"| sample with both estimates | {_mmm(s['sample_with_estimates_s'], 1e3, ' ms')} |",
-                  f"| ratio (with estimates / plain) | {_mmm(s['sample_ratio'], unit='×')} |",
-                  "", f"Estimates of that sample: mesh error {o['runs'][0]['sample_mesh_error']:.3g}, "
-                  f"horizon error {o['runs'][0]['sample_horizon_error']:.3g}."]
+                  *md_table(["what", "wall: median [min, max]"], rows), "",
+                  f"Estimates of that sample: mesh error {num(r0.get('sample_mesh_error'))}, "
+                  f"horizon error {num(r0.get('sample_horizon_error'))}.{mesh}"]
     cmp = r.get("comparison", {})
     if cmp:
         lines += ["", "Same-run ratios rockit / ours (ours = the default, compiled), median [min, max]:", "",
@@ -306,6 +316,12 @@ def _summary_ocp(b: dict) -> list[tuple]:
                      f"plain warm `HelicopterOCP.solve`: {mmm_time(s.get('sample_plain_s'))}",
                      f"ours with / without estimates {mmm(s.get('sample_ratio'), unit='×')}", "≤ 3× one solve",
                      _met(_le(_med(s.get("sample_ratio")), 3.0))))  # fmt: skip
+    if "sample_ratio_reported" in s:
+        rows.append(("report sample, against a plain warm solve of the problem it reports (bisected adapted mesh)",
+                     mmm_time(s.get("sample_with_estimates_s")),
+                     f"plain warm solve of that problem: {mmm_time(s.get('sample_reported_plain_s'))}",
+                     f"ours with estimates / that solve {mmm(s.get('sample_ratio_reported'), unit='×')}",
+                     "≤ 3× one solve", _met(_le(_med(s.get("sample_ratio_reported")), 3.0))))  # fmt: skip
     h = b.get("scaling", {}).get("ocp_helicopter", {})
     Ns = [r["intervals"] for r in h.get("rows", []) if "intervals" in r]
     for k, f in h.get("fits", {}).items():

@@ -216,6 +216,22 @@ def test_summary_has_the_peer_and_the_ratio_of_every_headline():
     assert "1 worker: 0.734 samples/s" in sweep and "2 / 1 workers 2.01×" in sweep
 
 
+def test_report_sample_against_the_reported_problem_when_measured():
+    """The keys of the report-sample benchmark's second comparison (the plain solve of the reported mesh)."""
+    oc = _ocp()
+    oc["ours"]["stats"] |= {"sample_reported_plain_s": _mm(0.3, 0.28, 0.35),
+                            "sample_ratio_reported": _mm(2.6, 2.2, 3.1)}
+    oc["ours"]["runs"][0] |= {"sample_intervals": 214, "sample_scenario_intervals": 100, "sample_solves": 6}
+    md = runner.render_markdown(_out(ocp_rockit=oc))
+    _no_dump_no_nan(md)
+    row = next(r for r in md.splitlines() if r.startswith("| report sample, against a plain warm solve"))
+    assert "| 782 ms [731, 866] | plain warm solve of that problem: 300 ms [280, 350] |" in row
+    assert "ours with estimates / that solve 2.60× [2.20, 3.10] | ≤ 3× one solve | ✔ |" in row
+    sec = _section(md, "ocp_rockit")
+    assert "| ratio (with estimates / that solve) | 2.60× [2.20, 3.10] |" in sec
+    assert "The sample's mesh: 214 intervals (the scenario's: 100); 6 solves in the sample." in sec
+
+
 def test_summary_without_the_peer_renders_dashes():
     oc = _ocp()
     del oc["rockit_matched"], oc["comparison"]
