@@ -357,7 +357,8 @@ def _summary_other(b: dict) -> list[tuple]:
         rows.append(("closed loop, one RK4 step, critic on, compiled `mapaccum`",
                      seconds(on["compiled"].get("ns_per_step"), 1e9),
                      f"SX VM: {seconds(on['vm'].get('ns_per_step'), 1e9)}",
-                     f"VM / compiled {num(on.get('speedup_vs_compiled', {}).get('vm'))}×", DASH, DASH))  # fmt: skip
+                     f"VM / compiled {num(on.get('speedup_vs_compiled', {}).get('vm'))}× (medians)",
+                     DASH, DASH))  # fmt: skip
     if "compiled" in off and "solve_ivp" in off:
         sp = off["solve_ivp"]
         r = off.get("speedup_vs_compiled", {}).get("solve_ivp")
@@ -365,7 +366,8 @@ def _summary_other(b: dict) -> list[tuple]:
                      mmm_time(off["compiled"].get("wall")),
                      f"scipy `solve_ivp` RK45: {seconds(sp.get('wall_s'))}"
                      + ("" if sp.get("finished") else " (did not finish)"),
-                     f"scipy / compiled {num(r)}×" if r else DASH, DASH, DASH))  # fmt: skip
+                     f"scipy / compiled {num(r)}× (1 scipy run / median)" if r else "scipy did not finish", DASH,
+                     DASH))  # fmt: skip
     cg = b.get("codegen", {}).get("functions", {})
     for name in ("closed_loop_rhs", "controller_step"):
         f = cg.get(name)
