@@ -24,9 +24,10 @@ through an MX ``map`` when not), this module
    contributions.
 
 The assembled Functions are passed to ``nlpsol`` as ``grad_f``, ``jac_g`` and
-``hess_lag``. The NLP's own f and g are the ``map`` of the SX constraint/cost
-piece: ``nlpsol`` always differentiates its oracle once (for the multipliers),
-which a compiled Function without derivatives would not allow. The
+``hess_lag``. The NLP's own f and g are the ``map`` of the compiled
+constraint/cost piece, which carries its reverse derivative in the same library
+(``nlpsol`` always differentiates its oracle once, when it builds the multiplier
+Function; a compiled Function without derivatives would not allow it). The
 multipliers of the NLP parameters (x0, t0, p), from which the value gradient
 ∂W/∂x0 is read, come from a fifth piece, ∂(σ c_k + λ_kᵀ g_k)/∂(x_{k,0}, t_k, p),
 evaluated after the solve (``calc_lam_p`` is off).
@@ -75,7 +76,8 @@ class IntervalPieces:
     Attributes
     ----------
     eval : casadi.Function
-        ``(v, q) -> (g, c)``: constraints g_k (defects, then continuity) and cost c_k.
+        ``(v, q) -> (g, c)``: constraints g_k (defects, then continuity) and cost c_k
+        (compiled with its reverse derivative ``adj1_…``, so CasADi can differentiate through it).
     eval_sx : casadi.Function
         The same as ``eval``, in SX (never compiled: nlpsol differentiates it).
     grad : casadi.Function
@@ -168,12 +170,19 @@ def _build(ie: ca.Function, n: int, key: str, compile: bool) -> IntervalPieces:
         ca.Function(f"{tag}_sens", [v, q, lam, sigma], [ca.densify(sens)], ["v", "q", "lam", "sigma"], ["s"]),
     ]
     eval_sx = fns[0]
+    # the eval piece carries its reverse derivative in the same library (``adj1_<name>``, the
+    # name CasADi's external looks up): nlpsol differentiates its oracle f, g once when it is
+    # built, so the NLP's f and g can then run compiled too
+    rev = eval_sx.reverse(1)
+    rev = ca.Function(f"adj1_{eval_sx.name()}", rev.sx_in(), rev.call(rev.sx_in()), rev.name_in(), rev.name_out())
+    extras: list[tuple[ca.Function, ...]] = [(rev,)] + [()] * (len(fns) - 1)
     compiled = False
     if compile:
         try:
             # gcc runs in subprocesses: compile the pieces concurrently
             with ThreadPoolExecutor(max_workers=len(fns)) as pool:
-                fns = list(pool.map(lambda f: compile_function(f, flags=COMPILE_FLAGS), fns))
+                fns = list(pool.map(lambda fe: compile_function(fe[0], flags=COMPILE_FLAGS, extra=fe[1]),
+                                    zip(fns, extras)))
             compiled = True
         except CompilerUnavailableError:
             compiled = False
@@ -271,10 +280,9 @@ def assemble_nlp(
     xN = Xm[:, N - 1]
     tN = t0 + float(mesh[-1])
 
-    # f and g: the map of the SX piece (IPOPT's f and g callbacks run it in CasADi's virtual
-    # machine; nlpsol differentiates the oracle once, for the multipliers, which an external
-    # Function without derivatives would not allow)
-    g_all, c_all = pieces.eval_sx.map(N)(V, Q)
+    # f and g: the map of the eval piece (compiled with its reverse derivative, which nlpsol
+    # needs to build its multiplier Function; the SX piece when nothing is compiled)
+    g_all, c_all = pieces.eval.map(N)(V, Q)
     f = ca.sum2(c_all)
     if term is not None:
         f = f + term[0](xN, tN, p)[0]

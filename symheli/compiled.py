@@ -236,6 +236,7 @@ def compile_function(
     flags: tuple[str, ...] = ("-O2",),
     cc: str | None = None,
     directory: Path | None = None,
+    extra: tuple[ca.Function, ...] = (),
 ) -> ca.Function:
     """Generate C for ``fun``, compile it to a shared library (cached, verified) and load it.
 
@@ -249,6 +250,10 @@ def compile_function(
         Compiler to use (default: :func:`find_compiler`).
     directory : Path, optional
         Cache directory (default: :func:`cache_dir`).
+    extra : tuple of casadi.Function
+        Further Functions generated into the same library, e.g. a derivative named
+        as CasADi's ``external`` looks it up (``adj1_<name>``: reverse mode, so that
+        CasADi can differentiate an expression that calls the compiled ``fun``).
 
     Returns
     -------
@@ -273,6 +278,8 @@ def compile_function(
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{fun.name()}.c", {"with_header": False})
         cg.add(fun)
+        for f in extra:
+            cg.add(f)
         src_path = Path(cg.generate(tmp + os.sep))
         source = src_path.read_text()
     key = hashlib.sha256(

@@ -73,6 +73,14 @@ def test_compiled_pieces_equal_their_sx_versions():
             args = [rng.normal(size=b.size_in(i)) for i in range(b.n_in())]
             for oa, ob in zip(a.call(args), b.call(args), strict=True):
                 np.testing.assert_allclose(np.array(oa), np.array(ob), rtol=1e-14, atol=1e-14)
+    # the eval piece's compiled reverse derivative (adj1_…, generated into the same library so that
+    # nlpsol can differentiate the NLP's f and g) against CasADi's reverse mode of the SX piece
+    ra, rb = ocp.pieces.eval.reverse(1), sx.eval.reverse(1)
+    assert ra.class_name() == "External" and ra.name().startswith("adj1_")
+    for _ in range(3):
+        args = [rng.normal(size=rb.size_in(i)) for i in range(rb.n_in())]
+        for oa, ob in zip(ra.call(args), rb.call(args), strict=True):
+            np.testing.assert_allclose(np.array(oa), np.array(ob), rtol=1e-14, atol=1e-14)
 
 
 @pytest.mark.parametrize("bounded", [False, True])
