@@ -182,7 +182,7 @@ def _build(ie: ca.Function, n: int, key: str, compile: bool) -> IntervalPieces:
             # gcc runs in subprocesses: compile the pieces concurrently
             with ThreadPoolExecutor(max_workers=len(fns)) as pool:
                 fns = list(pool.map(lambda fe: compile_function(fe[0], flags=COMPILE_FLAGS, extra=fe[1]),
-                                    zip(fns, extras)))
+                                    zip(fns, extras, strict=True)))
             compiled = True
         except CompilerUnavailableError:
             compiled = False
