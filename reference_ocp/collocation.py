@@ -36,6 +36,7 @@ from symheli.errors import ParameterError, ShapeError
 from symheli.interrupt import call_interruptibly, check_interrupt
 
 from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces
+from .newton_kkt import NewtonKKT
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
 from .scheme import CollocationScheme
@@ -46,7 +47,10 @@ __all__ = ["CollocationOCP", "Guess"]
 #: an array of absolute times (K,) returning arrays (n, K) and (m, K).
 Guess = CollocationResult | tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]
 
-_SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+#: Status of a warm re-solve converged by the Newton–Riccati solver (:mod:`reference_ocp.newton_kkt`).
+NEWTON_CONVERGED = "Newton_Converged"
+
+_SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", NEWTON_CONVERGED}
 
 
 class CollocationOCP:
@@ -197,6 +201,13 @@ class CollocationOCP:
             self._nlp, self._callbacks, self._lag_p = asm.nlp, asm.callbacks, asm.lagrangian_p_gradient
         else:
             self._nlp = self._mapped_nlp()
+        # warm re-solves of an unbounded Radau NLP: Newton–Riccati on the KKT conditions, with the
+        # same compiled pieces (reference_ocp.newton_kkt); IPOPT is the fallback
+        self._newton: NewtonKKT | None = None
+        if (self.pieces is not None and s.name == "radau" and not self._bounded
+                and self.options.warm_solver == "newton"):
+            self._newton = NewtonKKT(self.pieces, n=n, m=m, degree=d, mesh=self.mesh, npar=self.np,
+                                     terminal_cost=self.terminal_cost)
         self.solver = self._make_solver(warm=False)
         # with compiled pieces a second solver costs ~10 ms: build it now, so that warm
         # re-solves (which start IPOPT from the given multipliers) never pay for it
@@ -342,17 +353,29 @@ class CollocationOCP:
                     self._warm_solver = self._make_solver(warm=True)
                 solver = self._warm_solver
         t_solve = time.perf_counter()
+        newton = None
+        if dual is not None and self._newton is not None:
+            newton = self._newton.solve(np.asarray(args["x0"], dtype=float), np.asarray(dual[1], dtype=float),
+                                        x0, t0, pv, tol=self.options.tol)
+            check_interrupt()
         try:
-            sol = call_interruptibly(solver, **args)  # Ctrl-C inside IPOPT is not swallowed (symheli.interrupt)
-            stats = solver.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iters = int(stats.get("iter_count", -1))
-            w = np.array(sol["x"]).ravel()
-            lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
-            lam_p = (np.array(sol["lam_p"]).ravel() if self._lag_p is None
-                     else -np.array(self._lag_p(w, args["p"], 1.0, lam_g)).ravel())
-            value = float(sol["f"])
-            error = ""
+            if newton is not None and newton.converged:
+                status, iters, value = NEWTON_CONVERGED, newton.iterations, newton.value
+                w, lam_g = newton.w, newton.lam_g
+                lam_x = np.zeros(self._nw)
+                lam_p = -np.array(self._lag_p(w, args["p"], 1.0, lam_g)).ravel()
+                error = f" (Newton–Riccati on the KKT conditions, residual {newton.residual:.1e})"
+            else:
+                sol = call_interruptibly(solver, **args)  # Ctrl-C inside IPOPT is not swallowed (symheli.interrupt)
+                stats = solver.stats()
+                status = str(stats.get("return_status", "unknown"))
+                iters = int(stats.get("iter_count", -1))
+                w = np.array(sol["x"]).ravel()
+                lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
+                lam_p = (np.array(sol["lam_p"]).ravel() if self._lag_p is None
+                         else -np.array(self._lag_p(w, args["p"], 1.0, lam_g)).ravel())
+                value = float(sol["f"])
+                error = "" if newton is None else f" (IPOPT after the Newton–Riccati re-solve stopped: {newton.reason})"
         except RuntimeError as exc:  # evaluation errors inside CasADi/IPOPT: a failed result
             status, iters, error = "Exception", -1, f": {exc}"
             w = np.full(self._nw, np.nan)
@@ -367,7 +390,8 @@ class CollocationOCP:
         res = CollocationResult(
             success=success,
             status=status,
-            message=f"IPOPT returned {status} after {iters} iterations{error}",
+            message=(f"converged after {iters} Newton steps{error}" if status == NEWTON_CONVERGED
+                     else f"IPOPT returned {status} after {iters} iterations{error}"),
             iterations=iters,
             value=value,
             value_gradient=-lam_p[: self.n],

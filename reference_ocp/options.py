@@ -19,10 +19,13 @@ import numpy as np
 
 from symheli.errors import ParameterError
 
-__all__ = ["EXPAND_MODES", "SCHEMES", "CollocationOptions", "graded_mesh"]
+__all__ = ["EXPAND_MODES", "SCHEMES", "WARM_SOLVERS", "CollocationOptions", "graded_mesh"]
 
 #: Collocation schemes understood by :class:`~reference_ocp.collocation.CollocationOCP`.
 SCHEMES: tuple[str, ...] = ("radau", "legendre")
+
+#: Solvers of a warm re-solve (see :class:`CollocationOptions`).
+WARM_SOLVERS: tuple[str, ...] = ("newton", "ipopt")
 
 #: How much of the NLP is expanded from MX to SX (see :class:`CollocationOptions`).
 EXPAND_MODES: tuple[str, ...] = ("compiled", "nlp", "interval", "none")
@@ -85,6 +88,15 @@ class CollocationOptions:
         in MX — cheap build, each iteration ~2–3× slower than ``'nlp'``.
         ``'none'``: pure MX (for F, L that cannot be expanded, e.g. external
         or compiled Functions).
+    warm_solver : {'newton', 'ipopt'}
+        Solver of a warm re-solve (a start from a previous primal-dual solution
+        of the same problem). ``'newton'`` (default): Newton's method on the
+        KKT conditions with a Riccati recursion over the mesh
+        (:mod:`reference_ocp.newton_kkt`), used when the pieces are compiled
+        (``expand='compiled'``), the scheme is Radau and there are no bounds;
+        it stops when the unscaled KKT residual is ≤ ``tol`` and hands the
+        solve to IPOPT (same warm start) whenever it cannot converge.
+        ``'ipopt'``: always IPOPT.
     ipopt : mapping
         Further IPOPT options passed verbatim, e.g. ``{"linear_solver": "ma57"}``;
         they override the defaults of :attr:`ipopt_options` (``sb``, and MUMPS's
@@ -111,6 +123,7 @@ class CollocationOptions:
     print_level: int = 0
     warm_start: bool = True
     expand: str = "compiled"
+    warm_solver: str = "newton"
     ipopt: Any = field(default=())
 
     def __post_init__(self) -> None:
@@ -131,6 +144,8 @@ class CollocationOptions:
         object.__setattr__(self, "print_level", _integer("print_level", self.print_level, 0, 12))
         if self.expand not in EXPAND_MODES:
             raise ParameterError(f"expand must be one of {list(EXPAND_MODES)}; got {self.expand!r}")
+        if self.warm_solver not in WARM_SOLVERS:
+            raise ParameterError(f"warm_solver must be one of {list(WARM_SOLVERS)}; got {self.warm_solver!r}")
         for name in ("warm_start",):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be a bool; got {getattr(self, name)!r}")

@@ -114,7 +114,11 @@ def test_pieces_are_shared_across_meshes_and_keyed_by_content(tmp_path, monkeypa
     shift = float(np.random.default_rng().uniform(1e-3, 1e-2))  # content nobody compiled before
     ocp = _problem(shift=shift)
     libs = sorted(tmp_path.glob("[!.]*.so"))
-    assert len(libs) == 5  # eval, grad, jac, hess, sens
+    pieces_libs = [p for p in libs if p.name.startswith("ocp_iv_")]
+    assert len(pieces_libs) == 5  # eval, grad, jac, hess, sens
+    # anything else is a Newton–Riccati stage step of the warm re-solve (sizes only; once per process)
+    assert {p.name.split("_step_")[0] for p in libs if p not in pieces_libs} <= {"newton_riccati", "newton_sweep"}
+    libs = pieces_libs
     # the error-estimate problems (other meshes, other names) reuse the same pieces
     assert ocp.refined().pieces is ocp.pieces and ocp.extended().pieces is ocp.pieces
     # a fresh process (empty table) finds the compiled libraries on disk: nothing recompiled
@@ -122,11 +126,11 @@ def test_pieces_are_shared_across_meshes_and_keyed_by_content(tmp_path, monkeypa
     mtimes = {p: p.stat().st_mtime_ns for p in libs}
     again = _problem(shift=shift)
     assert again.pieces is not ocp.pieces and again.pieces.digest == ocp.pieces.digest
-    assert {p: p.stat().st_mtime_ns for p in sorted(tmp_path.glob("[!.]*.so"))} == mtimes
+    assert {p: p.stat().st_mtime_ns for p in sorted(tmp_path.glob("ocp_iv_*.so"))} == mtimes
     # other content -> another key and other libraries
     other = _problem(shift=2 * shift)
     assert other.pieces.digest != ocp.pieces.digest
-    assert len(list(tmp_path.glob("[!.]*.so"))) == 10
+    assert len(list(tmp_path.glob("ocp_iv_*.so"))) == 10
     x0 = np.array([0.5, 0.0])
     assert abs(again.solve(x0, p=[1.0]).value - ocp.solve(x0, p=[1.0]).value) <= 1e-14
 
