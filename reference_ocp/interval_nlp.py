@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -65,7 +66,7 @@ __all__ = [
 #: for no measurable gain in a solve.
 COMPILE_FLAGS: tuple[str, ...] = ("-O1",)
 
-_TABLE: dict[str, IntervalPieces] = {}
+_TABLE: dict[str, object] = {}
 _LOCK = threading.Lock()
 
 
@@ -113,6 +114,19 @@ def clear_loaded_pieces() -> None:
     """Forget the pieces loaded in this process (the on-disk cache is kept): as in a new process."""
     with _LOCK:
         _TABLE.clear()
+
+
+def loaded(key: str, build: Callable[[], object]) -> object:
+    """The object stored under ``key`` in this process's table of loaded pieces, built once by ``build()``.
+
+    Also used for other compiled Functions of the NLP's solvers (the Newton–Riccati stage
+    steps), so that :func:`clear_loaded_pieces` makes a build measure what a new process pays.
+    """
+    with _LOCK:
+        hit = _TABLE.get(key)
+        if hit is None:
+            hit = _TABLE[key] = build()
+        return hit
 
 
 def interval_pieces(interval: ca.Function, n: int, *, compile: bool = True) -> IntervalPieces:

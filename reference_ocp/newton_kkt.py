@@ -47,7 +47,6 @@ against a dense solve of the KKT matrix).
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -55,7 +54,7 @@ import numpy as np
 
 from symheli.compiled import CompilerUnavailableError, compile_function
 
-from .interval_nlp import COMPILE_FLAGS, IntervalPieces
+from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded
 
 __all__ = ["NewtonKKT", "NewtonOutcome"]
 
@@ -287,8 +286,12 @@ def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     return (A @ x[:, :, None])[:, :, 0]
 
 
-@functools.lru_cache(maxsize=32)
 def _stage_functions(n: int, mu: int) -> tuple[ca.Function, ca.Function]:
+    """The compiled stage steps for state size n and stage-control size mu (once per process)."""
+    return loaded(f"newton_stage_steps_{n}_{mu}", lambda: _build_stage_functions(n, mu))  # type: ignore[return-value]
+
+
+def _build_stage_functions(n: int, mu: int) -> tuple[ca.Function, ca.Function]:
     """One step of the backward Riccati recursion and of the forward sweep (compiled if possible).
 
     Riccati step (LQ stage ½sᵀQs + uᵀSs + ½uᵀRu + qᵀs + rᵀu, s⁺ = As + Bu + a, V⁺ = ½s⁺ᵀPs⁺ + pᵀs⁺)::
