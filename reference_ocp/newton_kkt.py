@@ -175,12 +175,6 @@ class NewtonKKT:
         self._jidx, self._hidx = (jr, jc), (hr, hc)
         self._e = np.arange(n, n + ne)  # local order v = (s_k | X_k, s_{k+1} | U_k)
         self._f = np.concatenate([np.arange(n), np.arange(n + ne, nv)])
-        nf = n + mu
-        # work arrays of fixed pattern, allocated once (the scatters overwrite the same entries)
-        self._J = np.zeros((N, ne, nv))
-        self._H = np.zeros((N, nv, nv))
-        self._T = np.zeros((N, nv, nf))  # Δv = T Δf + t: identity in the free rows, M in the eliminated
-        self._T[:, self._f, np.arange(nf)] = 1.0
         step, fwd = _stage_functions(n, mu)
         self._riccati = _Buffered(step.mapaccum("kkt_riccati", N, 2))
         self._sweep = _Buffered(fwd.mapaccum("kkt_sweep", N, 1))
@@ -209,6 +203,19 @@ class NewtonKKT:
         N, ne = self.N, self.ne
         P = np.concatenate([np.asarray(x0, dtype=float), [float(t0)], np.asarray(p, dtype=float).reshape(-1)])
         w, lam = np.array(w, dtype=float), np.array(lam_g, dtype=float)
+        # work arrays of fixed pattern for this solve (the scatters overwrite the same entries each
+        # step); not kept between solves: at N = 4000 they would hold ~0.2 GB per problem
+        nv, nf = self.nv, self.n + self.mu
+        self._J, self._H = np.zeros((N, ne, nv)), np.zeros((N, nv, nv))
+        self._T = np.zeros((N, nv, nf))  # Δv = T Δf + t: identity in the free rows, M in the eliminated
+        self._T[:, self._f, np.arange(nf)] = 1.0
+        try:
+            return self._iterate(w, lam, P, tol, max_iter)
+        finally:
+            self._J = self._H = self._T = None
+
+    def _iterate(self, w: np.ndarray, lam: np.ndarray, P: np.ndarray, tol: float, max_iter: int) -> NewtonOutcome:
+        N, ne = self.N, self.ne
         prev = np.inf
         for it in range(max_iter + 1):
             f, g, Jnz, dc, dphi = self._first(w, P)
