@@ -14,7 +14,11 @@ against the Riccati solution P of the linearised error dynamics (the quadratic w
   trajectory z(t), and the same over N extrapolation points z_i(t) of the concurrent-learning
   option (extrapolation_points_expr) sampled at the same times;
 * |Ĥ| (23) along the run;
-* the flight's speed: simulated seconds per wall second of a second (cached) run.
+* the flight's speed, as real-time factors (simulated s per wall s, medians of 3 runs after a warm-up),
+  side by side in one process: the compiled learning loop alone (``SimulationResult.wall_time``), the
+  whole ``simulate()`` when it builds the scenario's ClosedLoop (the first call for a scenario in a
+  process; what every call cost before closed loops were shared) and the whole repeated
+  ``simulate()`` (closed loop and RK4 loop reused).
 
 Writes ``measurements.md`` and ``measurements.json`` (atomically) to ``--out``.
 """
@@ -29,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from symheli.basis import quadratic_matrix, quadratic_weights
-from symheli.closed_loop import ClosedLoop, extrapolation_points_expr
+from symheli.closed_loop import ClosedLoop, closed_loop_for, extrapolation_points_expr
 from symheli.io import dumps_json, output_directory, write_text
 from symheli.scenario import Scenario, available_scenarios, load_scenario
 from symheli.simulation import SimulationResult, simulate
@@ -44,15 +48,27 @@ def _excitation(hb: ca.Function, Z: np.ndarray, G: np.ndarray, t: np.ndarray) ->
     return np.linalg.eigvalsh(Bn @ Bn.T / Z.shape[1])
 
 
-def _timed_flight(sc: Scenario, repeats: int = 3) -> tuple[SimulationResult, float]:
-    """The flight and the median wall time of ``repeats`` runs after a warm-up (compiled loop cached)."""
-    sim = simulate(sc)
-    walls = []
+def _timed_flight(sc: Scenario, repeats: int = 3) -> tuple[SimulationResult, dict]:
+    """The flight and the median wall times [s] of ``repeats`` runs after a warm-up (compiled loop cached).
+
+    ``loop``: the compiled learning loop alone; ``first``: the whole ``simulate()`` building a fresh
+    ClosedLoop of the scenario (the first call in a process); ``repeat``: the whole repeated
+    ``simulate()`` (the process-wide closed loop of :func:`~symheli.closed_loop.closed_loop_for`).
+    """
+    sim = simulate(sc, closed_loop=closed_loop_for(sc))
+    walls: dict[str, list[float]] = {"loop": [], "first": [], "repeat": []}
     for _ in range(repeats):
         t0 = time.perf_counter()
+        first = simulate(sc, closed_loop=ClosedLoop(sc))
+        walls["first"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
         sim = simulate(sc)
-        walls.append(time.perf_counter() - t0)
-    return sim, float(np.median(walls))
+        walls["repeat"].append(time.perf_counter() - t0)
+        walls["loop"].append(sim.wall_time)
+        if not (np.array_equal(first.x, sim.x) and np.array_equal(first.weights, sim.weights)
+                and np.array_equal(first.H_hat, sim.H_hat)):
+            raise AssertionError(f"{sc.name}: the shared closed loop changed the flight")
+    return sim, {k: float(np.median(w)) for k, w in walls.items()}
 
 
 def measure(name: str, n_points: int = 16) -> dict:
@@ -67,7 +83,7 @@ def measure(name: str, n_points: int = 16) -> dict:
     base_rtf = None
     if base != name and base in available_scenarios():
         sc_b = load_scenario(base)
-        base_rtf = sc_b.duration / _timed_flight(sc_b)[1]
+        base_rtf = sc_b.duration / _timed_flight(sc_b)[1]["loop"]
     P, K = ec.riccati(0.0)
     G_R = quadratic_weights(P)
     _, Bz, _ = ec.linearize(0.0)
@@ -118,8 +134,11 @@ def measure(name: str, n_points: int = 16) -> dict:
         "alpha1": sc.critic.alpha1,
         "extrapolation_points": sc.critic.extrapolation_points,
         "flight_status": sim.status,
-        "flight_wall_s": wall,
-        "real_time_factor": sc.duration / wall,
+        "flight_wall_s": wall["loop"],
+        "real_time_factor": sc.duration / wall["loop"],
+        "simulate_wall_s": {"first_call": wall["first"], "repeated": wall["repeat"]},
+        "simulate_real_time_factor": {"first_call": sc.duration / wall["first"],
+                                      "repeated": sc.duration / wall["repeat"]},
         "paper_formulation_scenario": base if base_rtf is not None else None,
         "paper_formulation_real_time_factor": base_rtf,
         "convergence": conv,
@@ -154,18 +173,23 @@ def _markdown(results: list[dict]) -> str:
         "Γ_R, K: Riccati weights and LQR gain of the linearised error dynamics (what a quadratic",
         "critic should approach near z = 0). M = mean β̂β̂ᵀ/(β̂ᵀβ̂+1)² at Γ_R.",
         "",
-        "Flight RTF: simulated s per wall s, median of 3 cached runs, measured side by side with the paper",
-        "formulation's scenario in the same process (other jobs may share the machine).",
+        "Flight RTF: simulated s per wall s, median of 3 runs after a warm-up (compiled loops cached), measured",
+        "side by side in one process (other jobs may share the machine): the compiled learning loop (with the",
+        "paper formulation's scenario), the whole `simulate()` building the ClosedLoop (first call for a",
+        "scenario in a process) and the whole repeated `simulate()`.",
         "",
-        "| scenario | flight RTF | ‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end | ‖K̂−K‖/‖K‖ at end | eig M along the run "
+        "| scenario | learning loop RTF | simulate() RTF, first call / repeated | "
+        "‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end | ‖K̂−K‖/‖K‖ at end | eig M along the run "
         "(min, max, #<1e-6 of L) | eig M over the extrapolation box | slowest 1/(α1 λ_min) | |Ĥ| p50 (last half) |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         c = r["convergence"]
         ea, eb = r["excitation_along_run"], r["excitation_extrapolation_box"]
         lines.append(
-            f"| {r['scenario']} | {r['real_time_factor']:.0f} ({_rtf(r)}) | {c[1]['weight_error']:.3g}, "
+            f"| {r['scenario']} | {r['real_time_factor']:.0f} ({_rtf(r)}) | "
+            f"{r['simulate_real_time_factor']['first_call']:.0f} / {r['simulate_real_time_factor']['repeated']:.0f} | "
+            f"{c[1]['weight_error']:.3g}, "
             f"{c[2]['weight_error']:.3g}, {c[4]['weight_error']:.3g} | {c[4]['gain_error']:.3g} | "
             f"{ea['min']:.2g}, {ea['max']:.2g}, {ea['below_1e-6']} of {ea['L']} | "
             f"{eb['min']:.2g}, {eb['max']:.2g}, {eb['below_1e-6']} of {eb['L']} ({eb['points']} points) | "

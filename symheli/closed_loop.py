@@ -20,6 +20,7 @@ system on which the reference optimal-control problem poses cost (11)
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,13 +31,14 @@ from .basis import paper_basis, polynomial_basis, quadratic_basis
 from .critic import Sola, SolaTerms
 from .error_coordinates import J1_REGULARISATION, ErrorCoordinates
 from .errors import ParameterError
+from .integrators import Backend, FixedStepSimulator, rk4_step
 from .model import HelicopterModel
 from .reference import Reference
 from .scenario import Scenario
 from .system import ControlAffine
 from .tracking import TrackingController
 
-__all__ = ["OUTPUT_NAMES", "ClosedLoop", "extrapolation_points_expr", "helicopter_error_system"]
+__all__ = ["OUTPUT_NAMES", "ClosedLoop", "closed_loop_for", "extrapolation_points_expr", "helicopter_error_system"]
 
 OUTPUT_NAMES = (
     "e",
@@ -159,6 +161,7 @@ class ClosedLoop:
     critic: Sola = field(init=False)
     functions: dict[str, ca.Function] = field(init=False, repr=False)
     _diag: ca.Function | None = field(init=False, repr=False, default=None)
+    _simulators: dict = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -383,6 +386,18 @@ class ClosedLoop:
         return fns
 
     # ----------------------------------------------------------------- numeric
+    def simulator(self, chunk: int = 5000, backend: Backend = "auto") -> FixedStepSimulator:
+        """The fixed-step RK4 loop of ``closed_loop_rhs`` at the scenario's dt, built once per (chunk, backend).
+
+        Building the step and hashing it for the compiled-loop cache costs ~25 ms; a repeated
+        :func:`~symheli.simulation.simulate` of the same closed loop reuses it.
+        """
+        key = (chunk, backend)
+        if key not in self._simulators:
+            step = rk4_step(self.functions["closed_loop_rhs"], self.scenario.dt, name="closed_loop_rk4")
+            self._simulators[key] = FixedStepSimulator(step, self.scenario.dt, chunk=chunk, backend=backend)
+        return self._simulators[key]
+
     def initial_state(self) -> np.ndarray:
         """s(0) = (x_ref(0) + offset, ζ(0) = m‖ḡe3 − ρ̈_d(0)‖, ζ̇ = 0, Γ̂(0), J = 0)."""
         x0 = self.controller.state_on_reference(0.0) + np.asarray(self.scenario.initial_offset)
@@ -413,3 +428,29 @@ class ClosedLoop:
         b = ds.noise_bounds
         out[:, 6:18] = rng.uniform(-1.0, 1.0, size=(n_steps, 12)) * b
         return out
+
+
+#: Closed loops built by :func:`closed_loop_for`, most recently used last.
+_CLOSED_LOOPS: OrderedDict[Scenario, ClosedLoop] = OrderedDict()
+_CLOSED_LOOPS_MAX = 8
+
+
+def closed_loop_for(scenario: Scenario) -> ClosedLoop:
+    """The :class:`ClosedLoop` of a scenario, built once per process (the last 8 scenarios are kept).
+
+    A ClosedLoop is a pure function of its (frozen, hashable) scenario and is not modified after
+    construction, so equal scenarios share one. Building it (symbolic closed loop, error
+    coordinates, critic terms, common-subexpression elimination) takes 0.2–0.7 s for an augmented
+    scenario, several times the compiled flight itself (docs/critic.md, "Flight speed").
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario; got {type(scenario).__name__}")
+    cl = _CLOSED_LOOPS.get(scenario)
+    if cl is None:
+        cl = ClosedLoop(scenario)
+        _CLOSED_LOOPS[scenario] = cl
+        while len(_CLOSED_LOOPS) > _CLOSED_LOOPS_MAX:
+            _CLOSED_LOOPS.popitem(last=False)
+    else:
+        _CLOSED_LOOPS.move_to_end(scenario)
+    return cl

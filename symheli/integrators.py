@@ -229,6 +229,19 @@ class FixedStepSimulator:
 
 
 _MAPS: dict[tuple[str, int, str], tuple[ca.Function, object, list[np.ndarray], list[np.ndarray]]] = {}
+_DIGESTS: dict[int, tuple[ca.Function, str]] = {}
+"""sha256 of a Function's serialisation by id (the Function is kept alive so its id is not reused)."""
+
+
+def _digest(fun: ca.Function) -> str:
+    """sha256 of ``fun.serialize()``, computed once per Function object (it costs ~10 ms for a large loop)."""
+    hit = _DIGESTS.get(id(fun))
+    if hit is None or hit[0] is not fun:
+        if len(_DIGESTS) >= 64:
+            _DIGESTS.clear()
+        hit = (fun, hashlib.sha256(fun.serialize().encode()).hexdigest())
+        _DIGESTS[id(fun)] = hit
+    return hit[1]
 
 
 def map_over_trajectory(
@@ -249,7 +262,7 @@ def map_over_trajectory(
     N = len(columns[0])
     cols = [np.asarray(c, dtype=float).reshape(N, -1) for c in columns]
     chunk = max(1, min(chunk, N))
-    key = (hashlib.sha256(fun.serialize().encode()).hexdigest(), chunk, backend)
+    key = (_digest(fun), chunk, backend)
     if key not in _MAPS:
         mf = fun.map(f"{fun.name()}_map{chunk}", "serial", chunk, [], [])
         if backend in ("auto", "compiled"):

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .closed_loop import OUTPUT_NAMES, ClosedLoop
-from .integrators import Backend, FixedStepSimulator, map_over_trajectory, rk4_step
+from .closed_loop import OUTPUT_NAMES, ClosedLoop, closed_loop_for
+from .integrators import Backend, map_over_trajectory
 from .io import dumps_json, write_text
 from .scenario import Scenario, load_scenario
 
@@ -184,7 +184,8 @@ def simulate(
     chunk : int
         Steps per compiled loop call (NaN/singularity checks between chunks).
     closed_loop : ClosedLoop, optional
-        Pre-built closed loop of the same scenario (saves building it again).
+        Pre-built closed loop of the same scenario; default the process-wide one of
+        :func:`~symheli.closed_loop.closed_loop_for` (built on the first call for a scenario).
     critic : bool, optional
         Override ``scenario.critic.enabled`` (False: feedforward only, û_e ≡ 0).
 
@@ -199,10 +200,9 @@ def simulate(
 
         scenario = scenario.replace(critic=dataclasses.replace(scenario.critic, enabled=bool(critic)))
         closed_loop = None
-    cl = closed_loop if closed_loop is not None else ClosedLoop(scenario)
+    cl = closed_loop if closed_loop is not None else closed_loop_for(scenario)
     n = scenario.n_steps
-    step = rk4_step(cl.functions["closed_loop_rhs"], scenario.dt, name="closed_loop_rk4")
-    sim = FixedStepSimulator(step, scenario.dt, chunk=chunk, backend=backend)
+    sim = cl.simulator(chunk, backend)
     w = cl.held_inputs(n)
     s0 = cl.initial_state()
     t0 = time.perf_counter()

@@ -280,3 +280,22 @@ def test_scenario_sigma_smoothing_reaches_the_critic() -> None:
     s_smooth = float(smooth.critic.sigma(e, G, p))
     assert s_exact in (0.0, 1.0)
     assert 0.0 < s_smooth < 1.0
+
+
+def test_closed_loop_for_shares_one_loop_per_scenario_and_simulate_is_unchanged() -> None:
+    """simulate() reuses the process-wide ClosedLoop; the flight equals one with a freshly built loop, bit for bit."""
+    from symheli.closed_loop import closed_loop_for
+    from symheli.simulation import simulate
+
+    sc = load_scenario("small")
+    assert closed_loop_for(sc) is closed_loop_for(load_scenario("small"))
+    other = sc.replace(seed=sc.seed + 1)
+    assert closed_loop_for(other) is not closed_loop_for(sc)
+    with pytest.raises(TypeError, match="scenario must be a Scenario"):
+        closed_loop_for("small")
+    fresh = simulate(sc, closed_loop=ClosedLoop(sc))
+    shared1, shared2 = simulate(sc), simulate(sc)  # the second reuses the loop's RK4 simulator
+    for name in ("x", "xc", "weights", "cost", *OUTPUT_NAMES):
+        assert np.array_equal(getattr(fresh, name), getattr(shared1, name)), name
+        assert np.array_equal(getattr(shared1, name), getattr(shared2, name)), name
+    assert fresh.success and shared2.success
