@@ -441,7 +441,8 @@ def closed_loop_for(scenario: Scenario) -> ClosedLoop:
     A ClosedLoop is a pure function of its (frozen, hashable) scenario and is not modified after
     construction, so equal scenarios share one. Building it (symbolic closed loop, error
     coordinates, critic terms, common-subexpression elimination) takes 0.2–0.7 s for an augmented
-    scenario, several times the compiled flight itself (docs/critic.md, "Flight speed").
+    scenario, several times the compiled flight itself (docs/critic.md, "Flight speed"); one takes
+    ~4 MB of memory.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario; got {type(scenario).__name__}")
