@@ -49,12 +49,17 @@ from .machine import machine_line
 
 RAY = (-1.0, -0.5, 0.1, 0.25, 0.5, 0.75, 1.0)
 BASES = {"quadratic (shipped)": (2, 2, False), "even 2 + 4 (quartic)": (2, 4, True), "degree 2–4": (2, 4, False)}
+NO_RATES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 13)
+"""The components of z without the body rates (the rates carry little of the non-quadratic part)."""
 BOXES = (100.0, 1000.0)
 """Projection boxes (multiples of the scenario's) for the quadratic basis: up to about the visited region."""
 
 
-def _basis(z: ca.SX, lo: int, hi: int, even: bool) -> ca.SX:
-    return ca.vertcat(*[polynomial_basis(z, d, d) for d in range(lo, hi + 1) if not (even and d % 2)])
+def _basis(z: ca.SX, lo: int, hi: int, even: bool, subset: tuple[int, ...] | None = None) -> ca.SX:
+    """Monomials of degree lo … hi (even degrees only if ``even``); degrees > 2 on ``subset`` of z only."""
+    zs = z if subset is None else ca.vertcat(*[z[i] for i in subset])
+    return ca.vertcat(*[polynomial_basis(z if d == 2 else zs, d, d) for d in range(lo, hi + 1)
+                        if not (even and d % 2)])
 
 
 def projected_fixed_point(
@@ -171,6 +176,11 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
             "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
             "wall_s": time.perf_counter() - t0,
         }
+    if not skip_degree_4:
+        fp = projected_fixed_point(cl, _basis(zsym, 2, 4, False, NO_RATES))
+        Wf, Gv = fp.pop("W"), fp.pop("weights")
+        out["variants"]["projected fixed point, degree 2 on z, 3–4 on z without the body rates"] = {
+            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)]}
     return out
 
 

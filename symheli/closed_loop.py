@@ -386,16 +386,17 @@ class ClosedLoop:
         return fns
 
     # ----------------------------------------------------------------- numeric
-    def simulator(self, chunk: int = 5000, backend: Backend = "auto") -> FixedStepSimulator:
-        """The fixed-step RK4 loop of ``closed_loop_rhs`` at the scenario's dt, built once per (chunk, backend).
+    def simulator(self, dt: float | None = None, chunk: int = 5000, backend: Backend = "auto") -> FixedStepSimulator:
+        """The RK4 loop of ``closed_loop_rhs`` at step ``dt`` (default the scenario's), built once per argument set.
 
         Building the step and hashing it for the compiled-loop cache costs ~25 ms; a repeated
         :func:`~symheli.simulation.simulate` of the same closed loop reuses it.
         """
-        key = (chunk, backend)
+        dt = self.scenario.dt if dt is None else float(dt)
+        key = (dt, chunk, backend)
         if key not in self._simulators:
-            step = rk4_step(self.functions["closed_loop_rhs"], self.scenario.dt, name="closed_loop_rk4")
-            self._simulators[key] = FixedStepSimulator(step, self.scenario.dt, chunk=chunk, backend=backend)
+            step = rk4_step(self.functions["closed_loop_rhs"], dt, name="closed_loop_rk4")
+            self._simulators[key] = FixedStepSimulator(step, dt, chunk=chunk, backend=backend)
         return self._simulators[key]
 
     def initial_state(self) -> np.ndarray:

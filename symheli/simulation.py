@@ -202,7 +202,7 @@ def simulate(
         closed_loop = None
     cl = closed_loop if closed_loop is not None else closed_loop_for(scenario)
     n = scenario.n_steps
-    sim = cl.simulator(chunk, backend)
+    sim = cl.simulator(scenario.dt, chunk, backend)
     w = cl.held_inputs(n)
     s0 = cl.initial_state()
     t0 = time.perf_counter()
