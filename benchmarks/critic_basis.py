@@ -22,6 +22,8 @@ states and the collocation ground truth W*), this measures:
   (the shipped one), even 2 + 4 (``basis = "quartic"``), all monomials of degree 2–4;
 * **the Riccati quadratic in velocity-error coordinates** y = (z_ρ, z_Θ, e(z), z_ζ, z_ζ̇) (the cost
   (11) is exactly quadratic in e): Ŵ = yᵀ P_y y with P_y = T⁻ᵀ P T⁻¹, T = ∂y/∂z(0);
+* the cost J (11) of each variant's frozen law û_e = −½B_e⁻¹g_zᵀ∇Ŵ from every sample state over the
+  report's horizon (RK4 at 1 ms, as the report's J_SOLA), divided by W*;
 * the size of the projection's linear operator Ψ for each basis (nonzeros above 1e-6 of its largest
   equilibrated entry), which the compiled learning loop would multiply in every RK4 stage.
 
@@ -120,6 +122,33 @@ def projected_fixed_point(
     }
 
 
+def frozen_rollout(cl: ClosedLoop, phi: ca.SX, weights: np.ndarray, dt: float = 1e-3):
+    """The cost (11) of the frozen critic law û_e = −½B_e⁻¹g_zᵀ∇Φ(z)ᵀΓ: ``cost(xa0, t0, horizon) -> J``.
+
+    As ``HelicopterOCP.rollout(policy="sola")`` (same dynamics ``tracking_rhs``, cost ``tracking_cost``,
+    RK4 at 1 ms, loop in compiled CasADi), for a basis that is not the scenario's.
+    """
+    from symheli.integrators import FixedStepSimulator, rk4_step
+
+    ec = cl.error_coordinates
+    sz = ec.system
+    g = np.array(ca.Function("g", [sz.x, sz.p], [sz.g])(np.zeros(14), 0.0))
+    grad = ca.jacobian(phi, sz.x).T @ ca.DM(weights)  # ∇ΦᵀΓ with the weights as constants
+    law = ca.Function("law", [sz.x], [-0.5 * ca.DM(sz.R_inv @ g.T) @ grad])
+    s = ca.SX.sym("s", 15)
+    t = ca.SX.sym("t")
+    u = law(ec.functions["error_coordinates"](s[:14], t))
+    F, Lc = cl.functions["tracking_rhs"], cl.functions["tracking_cost"]
+    rhs = ca.Function("rollout_basis", [s, t, ca.SX.sym("w", 0)], [ca.vertcat(F(s[:14], u, t), Lc(s[:14], u, t))])
+    sim = FixedStepSimulator(rk4_step(rhs, dt), dt, chunk=5000)
+
+    def cost(xa0: np.ndarray, t0: float, horizon: float) -> float:
+        res = sim.run(np.concatenate([xa0, [0.0]]), t0, round(horizon / dt))
+        return float(res.x[-1, 14]) if res.success else float("nan")
+
+    return cost
+
+
 def measure(name: str, skip_degree_4: bool = False) -> dict:
     """All measurements of one augmented scenario with a committed report (see the module docstring)."""
     sc = load_scenario(name)
@@ -127,7 +156,7 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
     ec = cl.error_coordinates
     if ec is None:
         raise ValueError(f"{name}: needs formulation = 'augmented'")
-    data = json.loads(Path(f"reports/{name}/data.json").read_text())
+    data = json.loads((Path(__file__).resolve().parents[1] / "reports" / name / "data.json").read_text())
     psi = ec.functions["error_coordinates"]
     samples = [s for s in data["samples"] if s.get("success")]
     zs = [np.array(psi(np.array(s["state"]), s["t"])).ravel() for s in samples]
@@ -135,9 +164,18 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
     shipped = np.array([s["W_hat"] for s in samples]) / Wstar
     P, _ = ec.riccati(0.0)
     out: dict = {"scenario": name, "t": [s["t"] for s in samples], "W_star": Wstar.tolist(),
-                 "shipped_flight": shipped.tolist(), "variants": {}}
+                 "shipped_flight": shipped.tolist(), "shipped_flight_J_ratio": [s["ratio_sola"] for s in samples],
+                 "variants": {}}
+    zsym = ec.system.x
+
+    def j_ratios(phi: ca.SX, weights: np.ndarray) -> list[float]:
+        """J of the frozen law from every sample state over the report's horizon, divided by W*."""
+        cost = frozen_rollout(cl, phi, weights)
+        return [cost(np.array(s["state"]), s["t"], s["ocp_horizon"]) / w for s, w in zip(samples, Wstar, strict=True)]
+
     out["variants"]["Riccati zᵀPz (any quadratic critic near z = 0)"] = {
-        "ratio": [float(z @ P @ z / w) for z, w in zip(zs, Wstar, strict=True)], "L": 105}
+        "ratio": [float(z @ P @ z / w) for z, w in zip(zs, Wstar, strict=True)], "L": 105,
+        "J_ratio": j_ratios(_basis(zsym, 2, 2, False), quadratic_weights(P))}
     # the ray to the worst sample after the first
     k = 1 + int(np.argmax(np.abs(shipped[1:] - 1)))
     ocp = HelicopterOCP(sc, closed_loop=cl)
@@ -155,33 +193,47 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
     Tz = np.array(ca.Function("Tz", [z], [ca.jacobian(y, z)])(np.zeros(14)))
     Py = np.linalg.solve(Tz.T, np.linalg.solve(Tz.T, P).T).T
     Py = (Py + Py.T) / 2
+    ysym = ca.vertcat(zsym[0:6], ec.functions["velocity_error"](zsym, 0.0), zsym[12:14])
     out["variants"]["Riccati yᵀP_y y, y = (z_ρ, z_Θ, e(z), z_ζ) (velocity-error coordinates)"] = {
         "ratio": [float(np.array(T(zk)).ravel() @ Py @ np.array(T(zk)).ravel() / w)
-                  for zk, w in zip(zs, Wstar, strict=True)], "L": 105}
-    zsym = ec.system.x
+                  for zk, w in zip(zs, Wstar, strict=True)], "L": 105,
+        "J_ratio": j_ratios(ysym.T @ ca.DM(Py) @ ysym, np.ones(1))}
     for m in BOXES:
-        fp = projected_fixed_point(cl, _basis(zsym, 2, 2, False), box=m)
+        phi = _basis(zsym, 2, 2, False)
+        fp = projected_fixed_point(cl, phi, box=m)
         Wf, Gv = fp.pop("W"), fp.pop("weights")
         out["variants"][f"projected fixed point, quadratic, box × {m:g}"] = {
-            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)]}
+            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
+            "J_ratio": j_ratios(phi, Gv)}
     for label, (lo, hi, even) in BASES.items():
         if skip_degree_4 and hi == 4:
             continue
         t0 = time.perf_counter()
-        fp = projected_fixed_point(cl, _basis(zsym, lo, hi, even))
+        phi = _basis(zsym, lo, hi, even)
+        fp = projected_fixed_point(cl, phi)
         Wf = fp.pop("W")
         Gv = fp.pop("weights")
         out["variants"][f"projected fixed point, {label}"] = {
             **fp,
             "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
+            "J_ratio": j_ratios(phi, Gv),
             "wall_s": time.perf_counter() - t0,
         }
     if not skip_degree_4:
-        fp = projected_fixed_point(cl, _basis(zsym, 2, 4, False, NO_RATES))
+        phi = _basis(zsym, 2, 4, False, NO_RATES)
+        fp = projected_fixed_point(cl, phi)
         Wf, Gv = fp.pop("W"), fp.pop("weights")
         out["variants"]["projected fixed point, degree 2 on z, 3–4 on z without the body rates"] = {
-            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)]}
+            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
+            "J_ratio": j_ratios(phi, Gv)}
     return out
+
+
+def _jr(j: list[float], k: int) -> str:
+    fin = [x for x in j if np.isfinite(x)]
+    med = f"{np.median(fin):.4f}" if fin else "—"
+    jk = f"{j[k]:.4f}" if np.isfinite(j[k]) else "diverged"
+    return f"{med}; {jk}" + (f" ({len(j) - len(fin)} diverged)" if len(fin) < len(j) else "")
 
 
 def _markdown(results: list[dict]) -> str:
@@ -205,13 +257,16 @@ def _markdown(results: list[dict]) -> str:
             + ", ".join(f"{s:g}: {w:.4g}" for s, w in zip(ray["s"], ray["W_star"], strict=True))
             + f". Fit a s² + b s³ + c s⁴: a = {a:.4g} (zᵀPz = {ray['zPz']:.4g}), b = {b:.3g}, c = {c:.4g}.",
             "",
-            "| variant | L | Ψ nonzeros | Ŵ/W* at t = " + ", ".join(f"{t:g}" for t in r["t"]) + " |",
-            "|---|---|---|---|",
-            f"| flown, shipped scenario (report) | 105 | — | {', '.join(f'{x:.4f}' for x in r['shipped_flight'])} |",
+            "| variant | L | Ψ nonzeros | Ŵ/W* at t = " + ", ".join(f"{t:g}" for t in r["t"])
+            + " | J/J* of the frozen law (median; at t = " + f"{r['t'][ray['sample']]:g}) |",
+            "|---|---|---|---|---|",
+            f"| flown, shipped scenario (report) | 105 | — | {', '.join(f'{x:.4f}' for x in r['shipped_flight'])} | "
+            f"{_jr(r['shipped_flight_J_ratio'], ray['sample'])} |",
         ]
         for label, v in r["variants"].items():
             nz = v.get("psi_nonzeros", "—")
-            lines.append(f"| {label} | {v['L']} | {nz} | {', '.join(f'{x:.4f}' for x in v['ratio'])} |")
+            lines.append(f"| {label} | {v['L']} | {nz} | {', '.join(f'{x:.4f}' for x in v['ratio'])} | "
+                         f"{_jr(v['J_ratio'], ray['sample'])} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -35,3 +35,27 @@ def test_quadratic_projected_fixed_point_is_the_riccati_solution() -> None:
     assert phi.size == 105 + 2380
     assert phi[0] == pytest.approx(z[0] ** 2) and phi[105] == pytest.approx(z[0] ** 4)
     assert phi[-1] == pytest.approx(z[13] ** 4)
+
+
+def test_frozen_rollout_of_the_riccati_quadratic_is_the_lqr_rollout() -> None:
+    """û_e = −½B_e⁻¹g_zᵀ∇(zᵀPz) = −Kz: the rollout cost equals HelicopterOCP.rollout(policy="linear", gain=K)."""
+    import json
+    from pathlib import Path
+
+    from benchmarks.critic_basis import _basis, frozen_rollout
+    from reference_ocp.helicopter import HelicopterOCP
+    from symheli.basis import quadratic_weights
+    from symheli.closed_loop import closed_loop_for
+    from symheli.scenario import load_scenario
+
+    cl = closed_loop_for(load_scenario("hover_augmented"))
+    P, K = cl.error_coordinates.riccati(0.0)
+    data = Path(__file__).resolve().parents[1] / "reports" / "hover_augmented" / "data.json"
+    s1 = json.loads(data.read_text())["samples"][1]
+    xa0 = np.array(s1["state"])
+    J = frozen_rollout(cl, _basis(cl.error_coordinates.system.x, 2, 2, False), quadratic_weights(P))(
+        xa0, s1["t"], 5.0
+    )
+    ref = HelicopterOCP(cl.scenario, closed_loop=cl).rollout(xa0, s1["t"], policy="linear", gain=K, horizon=5.0)
+    assert J == pytest.approx(ref.value, rel=1e-10)
+    assert J > s1["W_star"] * 0.5  # a real cost, of the size of the optimum
