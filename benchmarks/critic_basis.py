@@ -22,10 +22,17 @@ states and the collocation ground truth W*), this measures:
   (the shipped one), even 2 + 4 (``basis = "quartic"``), all monomials of degree 2–4;
 * **the Riccati quadratic in velocity-error coordinates** y = (z_ρ, z_Θ, e(z), z_ζ, z_ζ̇) (the cost
   (11) is exactly quadratic in e): Ŵ = yᵀ P_y y with P_y = T⁻ᵀ P T⁻¹, T = ∂y/∂z(0);
+* **bases on y** (Φ(z) = φ(y(z)); ∇_zΦ by the chain rule, no inverse map needed): the projected
+  fixed point of the quadratic in y (shipped box and × 100), of the union of the quadratics in y and
+  in z (L = 174), of the quadratic in y plus degree 3–4 monomials of a few components of y, of all
+  monomials of degree 2–3 in y (L = 665) and, for comparison, of degree 2–3 in z;
 * the cost J (11) of each variant's frozen law û_e = −½B_e⁻¹g_zᵀ∇Ŵ from every sample state over the
   report's horizon (RK4 at 1 ms, as the report's J_SOLA), divided by W*;
 * the size of the projection's linear operator Ψ for each basis (nonzeros above 1e-6 of its largest
-  equilibrated entry), which the compiled learning loop would multiply in every RK4 stage.
+  equilibrated entry), which the compiled learning loop would multiply in every RK4 stage;
+* the cost of evaluating the whole projection ΠĤ(Γ̂) once (one RK4 stage of a projected-value-
+  iteration critic) for the candidate bases: the shipped specialised form (quadratic on z only) and
+  the general dense form any other basis needs (:func:`general_projection`).
 
 Writes ``basis.md`` and ``basis.json`` (atomically) to ``--out``. The degree-2–4 basis (L = 3045)
 takes several minutes (Newton on 6090 points).
@@ -53,6 +60,10 @@ RAY = (-1.0, -0.5, 0.1, 0.25, 0.5, 0.75, 1.0)
 BASES = {"quadratic (shipped)": (2, 2, False), "even 2 + 4 (quartic)": (2, 4, True), "degree 2–4": (2, 4, False)}
 NO_RATES = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 13)
 """The components of z without the body rates (the rates carry little of the non-quadratic part)."""
+EXTRAPOLATION_SEED_BENCH = 3
+"""Seed of the points of :func:`time_projection`."""
+Y_SAME = (0, 1, 2, 3, 4, 5, 12, 13)
+"""The components of z that y(z) keeps unchanged (position, attitude, ζ, ζ̇)."""
 BOXES = (100.0, 1000.0)
 """Projection boxes (multiples of the scenario's) for the quadratic basis: up to about the visited region."""
 
@@ -64,10 +75,33 @@ def _basis(z: ca.SX, lo: int, hi: int, even: bool, subset: tuple[int, ...] | Non
                         if not (even and d % 2)])
 
 
+def velocity_coordinates(cl: ClosedLoop, z: ca.SX) -> ca.SX:
+    """y(z) = (z_ρ, z_Θ, e(z), z_ζ, z_ζ̇): z with its body-velocity block replaced by the velocity error e (9).
+
+    The cost (11) is exactly quadratic in e. At t = 0 (the hover and the helix are stationary in the
+    heading frame, so e(z, t) does not depend on t there).
+    """
+    e = cl.error_coordinates.functions["velocity_error"](z, 0.0)
+    return ca.vertcat(z[0:6], e, z[12:14])
+
+
+def velocity_riccati(cl: ClosedLoop) -> np.ndarray:
+    """P_y = T⁻ᵀ P T⁻¹ with T = ∂y/∂z(0): the Riccati quadratic zᵀPz written in y (to first order)."""
+    P, _ = cl.error_coordinates.riccati(0.0)
+    z = ca.SX.sym("z", 14)
+    Tz = np.array(ca.Function("Tz", [z], [ca.jacobian(velocity_coordinates(cl, z), z)])(np.zeros(14)))
+    Py = np.linalg.solve(Tz.T, np.linalg.solve(Tz.T, P).T).T
+    return (Py + Py.T) / 2
+
+
 def projected_fixed_point(
-    cl: ClosedLoop, phi: ca.SX, rng_seed: int = 1, max_iter: int = 8, box: float = 1.0
+    cl: ClosedLoop, phi: ca.SX, rng_seed: int = 1, max_iter: int = 8, box: float = 1.0,
+    init: np.ndarray | None = None,
 ) -> dict:
-    """Γ with G⁻¹(1/N)ΣΦ(z_i)Ĥ(z_i; Γ) = 0 on N = 2L points of the scenario's box × ``box`` (Newton from Riccati)."""
+    """Γ with G⁻¹(1/N)ΣΦ(z_i)Ĥ(z_i; Γ) = 0 on N = 2L points of the scenario's box × ``box``.
+
+    Newton from ``init`` (default: the Riccati weights in the degree-2 block, zero elsewhere).
+    """
     ec = cl.error_coordinates
     sz = ec.system
     z, t = sz.x, sz.p
@@ -97,9 +131,12 @@ def projected_fixed_point(
             F += Phi[:, a : a + n] @ Hh.ravel()
         return J / N, F / N
 
-    P, _ = ec.riccati(0.0)
-    Gv = np.zeros(L)
-    Gv[:105] = quadratic_weights(P)  # the degree-2 block comes first in every basis here
+    if init is None:
+        P, _ = ec.riccati(0.0)
+        Gv = np.zeros(L)
+        Gv[:105] = quadratic_weights(P)  # the degree-2 block comes first in every basis here
+    else:
+        Gv = np.array(init, dtype=float)
     steps = []
     for _ in range(max_iter):
         J, F = normal(Gv)
@@ -120,6 +157,87 @@ def projected_fixed_point(
         "psi_nonzeros": int(np.sum(Ps > 1e-6 * Ps.max())),
         "W": fphi,
     }
+
+
+def general_projection(cl: ClosedLoop, phi: ca.SX, points: np.ndarray) -> ca.Function:
+    """Π Ĥ(Γ) = G⁻¹(1/N)Σ_i Φ(z_i)Ĥ(z_i; Γ) for any basis Φ on z, as a dense compiled ``Function(Γ) -> ΠĤ``.
+
+    Ĥ(z_i; Γ) = Q(z_i) + a_iᵀΓ − ¼‖M_iΓ‖² (23) with a_i = ∇Φ(z_i) f_z(z_i), M_i = B_e^{-½} g_zᵀ ∇Φ(z_i)ᵀ
+    (g_z constant), so Π Ĥ = b + ΨΓ − ¼ G⁻¹(1/N) Φ (‖M_iΓ‖²)_i. For the quadratic basis the last term
+    collapses to w(P̂CP̂) (a 14 × 14 product, :func:`symheli.critic._projection_term`); for any other
+    basis it needs the 4N × L matrix of the M_i in every evaluation: this is what a projected-value-
+    iteration critic on that basis would evaluate in every RK4 stage of the learning loop.
+    """
+    sz = cl.error_coordinates.system
+    z = sz.x
+    Z = np.asarray(points, dtype=float)
+    N, L = Z.shape[1], phi.numel()
+    dphi = ca.jacobian(phi, z)
+    g = np.array(ca.Function("g", [z, sz.p], [sz.g])(np.zeros(14), 0.0))
+    Rh = np.diag(1.0 / np.sqrt(np.diag(np.linalg.inv(sz.R_inv))))  # B_e^{-1/2} (diagonal B_e)
+    pts = ca.Function("pts", [z, sz.p], [phi, dphi @ sz.f, sz.Q, ca.DM(Rh @ g.T) @ dphi.T]).map(N)
+    Phi, A, q, M = (np.array(x) for x in pts(Z, np.zeros((1, N))))
+    M = M.reshape(4, N, L).transpose(1, 0, 2).reshape(4 * N, L)  # rows 4i … 4i+3: M_i
+    Gram = Phi @ Phi.T / N
+    d = np.sqrt(np.diag(Gram))
+    Gh = Gram / np.outer(d, d)
+    proj = np.linalg.solve(Gh, Phi / N / d[:, None]) / d[:, None]  # G⁻¹(1/N)Φ, L × N
+    b, Psi = proj @ q.ravel(), proj @ A.T
+    G = ca.MX.sym("Gamma", L)
+    u = ca.reshape(ca.mtimes(ca.DM(M), G), 4, N)
+    out = ca.DM(b) + ca.mtimes(ca.DM(Psi), G) - 0.25 * ca.mtimes(ca.DM(proj), ca.sum1(u**2).T)
+    fn = ca.Function("general_projection", [G], [out], ["Gamma"], ["Pi_H"])
+    fn.dense = (b, Psi, proj, M)  # the same operator as numpy arrays (for the BLAS timing)
+    return fn
+
+
+def _numpy_projection(dense: tuple, G: np.ndarray) -> np.ndarray:
+    b, Psi, proj, M = dense
+    u = (M @ G).reshape(-1, 4)
+    return b + Psi @ G - 0.25 * proj @ np.sum(u**2, axis=1)
+
+
+def _loop_time(fn: ca.Function, L: int, G: np.ndarray, steps: int = 200, repeats: int = 5) -> float:
+    """Seconds per evaluation of ``fn`` inside a CasADi loop (``mapaccum`` of Γ ← Γ + 10⁻⁹ ΠĤ(Γ)).
+
+    The loop runs in CasADi's virtual machine, so Python's call overhead (~20 µs) is not counted,
+    as in the compiled learning loop.
+    """
+    g = ca.MX.sym("g", L)
+    step = ca.Function("projection_step", [g], [g + 1e-9 * fn(g)])
+    loop = step.mapaccum(steps)
+    loop(G)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        loop(G)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) / steps
+
+
+def time_projection(cl: ClosedLoop, phi: ca.SX, repeats: int = 21) -> dict:
+    """Median wall time of one :func:`general_projection` evaluation on N = 2L points (one RK4 stage's worth)."""
+    L = phi.numel()
+    rng = np.random.default_rng(EXTRAPOLATION_SEED_BENCH)
+    pts = np.asarray(cl.scenario.critic.extrapolation_scale)[:, None] * rng.uniform(-1, 1, size=(14, 2 * L))
+    fn = general_projection(cl, phi, pts)
+    G = rng.normal(size=L)
+
+    def median(f) -> float:
+        f()
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    stage = _loop_time(fn, L, G)
+    stage_np = median(lambda: _numpy_projection(fn.dense, G))
+    dt = cl.scenario.dt
+    N = 2 * L
+    return {"L": L, "points": N, "stage_s": stage, "stage_numpy_s": stage_np, "macs": 4 * N * L + L * L + L * N,
+            "rtf_bound": dt / (4 * min(stage, stage_np))}
 
 
 def frozen_rollout(cl: ClosedLoop, phi: ca.SX, weights: np.ndarray, dt: float = 1e-3):
@@ -187,13 +305,9 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
     out["ray"] = {"sample": k, "s": list(RAY), "W_star": Wray, "fit_a_b_c": coef.tolist(),
                   "zPz": float(zs[k] @ P @ zs[k])}
     # Riccati quadratic in velocity-error coordinates
-    z = ca.SX.sym("z", 14)
-    y = ca.vertcat(z[0:6], ec.functions["velocity_error"](z, 0.0), z[12:14])
-    T = ca.Function("T", [z], [y])
-    Tz = np.array(ca.Function("Tz", [z], [ca.jacobian(y, z)])(np.zeros(14)))
-    Py = np.linalg.solve(Tz.T, np.linalg.solve(Tz.T, P).T).T
-    Py = (Py + Py.T) / 2
-    ysym = ca.vertcat(zsym[0:6], ec.functions["velocity_error"](zsym, 0.0), zsym[12:14])
+    ysym = velocity_coordinates(cl, zsym)
+    T = ca.Function("T", [zsym], [ysym])
+    Py = velocity_riccati(cl)
     out["variants"]["Riccati yᵀP_y y, y = (z_ρ, z_Θ, e(z), z_ζ) (velocity-error coordinates)"] = {
         "ratio": [float(np.array(T(zk)).ravel() @ Py @ np.array(T(zk)).ravel() / w)
                   for zk, w in zip(zs, Wstar, strict=True)], "L": 105,
@@ -219,6 +333,34 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
             "J_ratio": j_ratios(phi, Gv),
             "wall_s": time.perf_counter() - t0,
         }
+    # bases on the velocity-error coordinates y(z) (Φ(z) = φ(y(z)), differentiated by the chain rule)
+    ysym = velocity_coordinates(cl, zsym)
+    qy = polynomial_basis(ysym, 2, 2)
+    wy = quadratic_weights(velocity_riccati(cl))
+    zq_extra = [zsym[i] * zsym[j] for i in range(14) for j in range(i, 14)
+                if not (i in Y_SAME and j in Y_SAME)]  # z-monomials that are not already y-monomials
+
+    def y_sub(sub: tuple[int, ...], lo: int, hi: int) -> ca.SX:
+        return polynomial_basis(ca.vertcat(*[ysym[i] for i in sub]), hi, lo)
+
+    y_variants = [
+        ("quadratic in y", qy, 1.0),
+        ("quadratic in y, box × 100", qy, 100.0),
+        ("quadratic in y ∪ quadratic in z", ca.vertcat(qy, *zq_extra), 1.0),
+        ("quadratic in y ∪ quadratic in z, box × 100", ca.vertcat(qy, *zq_extra), 100.0),
+        ("quadratic in y + degree 3–4 in (y_ρ, y_ζ, y_ζ̇)", ca.vertcat(qy, y_sub((0, 1, 2, 12, 13), 3, 4)), 1.0),
+        ("quadratic in y + degree 3 in (y_ρ, y_Θ, e)", ca.vertcat(qy, y_sub(tuple(range(12)), 3, 3)), 1.0),
+        ("degree 2–3 in y", ca.vertcat(qy, polynomial_basis(ysym, 3, 3)), 1.0),
+        ("degree 2–3 in z", _basis(zsym, 2, 3, False), 1.0),
+    ]
+    for label, phi, m in y_variants:
+        t0 = time.perf_counter()
+        init = None if label.endswith("in z") else np.concatenate([wy, np.zeros(phi.numel() - 105)])
+        fp = projected_fixed_point(cl, phi, box=m, init=init)
+        Wf, Gv = fp.pop("W"), fp.pop("weights")
+        out["variants"][f"projected fixed point, {label}"] = {
+            **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
+            "J_ratio": j_ratios(phi, Gv), "wall_s": time.perf_counter() - t0}
     if not skip_degree_4:
         phi = _basis(zsym, 2, 4, False, NO_RATES)
         fp = projected_fixed_point(cl, phi)
@@ -227,6 +369,36 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
             **fp, "ratio": [float(np.array(Wf(zk)).ravel() @ Gv / w) for zk, w in zip(zs, Wstar, strict=True)],
             "J_ratio": j_ratios(phi, Gv)}
     return out
+
+
+def projection_costs(name: str) -> list[dict]:
+    """Wall time of the projection ΠĤ(Γ) per RK4 stage for the candidate bases (:func:`time_projection`).
+
+    First row: the shipped specialised form for the quadratic basis on z (b + ΨΓ − w(P̂CP̂),
+    :func:`symheli.critic._projection_term`, an SX Function on the scenario's points); then the general
+    form (the only one for a basis that is not quadratic in z), in CasADi and in numpy/BLAS.
+    """
+    from symheli.closed_loop import projection_points
+    from symheli.critic import _projection_term
+
+    cl = ClosedLoop(load_scenario(name))
+    sz = cl.error_coordinates.system
+    z = sz.x
+    y = velocity_coordinates(cl, z)
+    G = ca.SX.sym("G", 105)
+    pts = projection_points(210, cl.scenario.critic.extrapolation_scale)
+    ship = ca.Function("shipped_projection", [G], [_projection_term(sz, _basis(z, 2, 2, False), G, pts, None)])
+    st = _loop_time(ship, 105, np.random.default_rng(EXTRAPOLATION_SEED_BENCH).normal(size=105))
+    rows = [{"basis": "quadratic in z, shipped specialised form", "L": 105, "points": 210, "stage_s": st,
+             "macs": 105 * 105 + 2 * 14**3,
+             "stage_numpy_s": float("nan"), "rtf_bound": cl.scenario.dt / (4 * st)}]
+    zq_extra = [z[i] * z[j] for i in range(14) for j in range(i, 14) if not (i in Y_SAME and j in Y_SAME)]
+    for label, phi in [("quadratic in z, general form", _basis(z, 2, 2, False)),
+                       ("quadratic in y", polynomial_basis(y, 2, 2)),
+                       ("quadratic in y ∪ quadratic in z", ca.vertcat(polynomial_basis(y, 2, 2), *zq_extra)),
+                       ("degree 2–3 in y", polynomial_basis(y, 3, 2))]:
+        rows.append({"basis": label, **time_projection(cl, phi)})
+    return rows
 
 
 def _jr(j: list[float], k: int) -> str:
@@ -271,6 +443,29 @@ def _markdown(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _cost_markdown(rows: list[dict], name: str) -> str:
+    lines = [
+        f"## Cost of the projection ΠĤ(Γ̂) per RK4 stage ({name}, N = 2L points)",
+        "",
+        "CasADi: seconds per evaluation inside a CasADi loop (`mapaccum` over 200 evaluations, median of 5;",
+        "no Python overhead, as in the learning loop); numpy: one BLAS evaluation called from Python (median",
+        "of 21). Machine shared with other jobs: noisy. RTF bound = dt / (4 × the faster time): the real-time",
+        "factor the learning loop could not exceed even if the projection were all it computed (the shipped",
+        "loop's whole right-hand side adds f_z, (24) and the controller). Multiply-adds per evaluation: ΨΓ̂ and",
+        "w(P̂CP̂) for the specialised form (dense count); 4NL (the M_iΓ̂) + L² (ΨΓ̂) + LN (G⁻¹Φ) for the general",
+        "form. The shipped loop is compiled C and runs at RTF ≈ 400 although its projection alone bounds the",
+        "CasADi virtual machine at ~35: compare the rows with each other, not with the compiled loop.",
+        "",
+        "| basis | L | N | multiply-adds | CasADi loop (ms) | numpy / BLAS (ms) | RTF bound |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        npy = f"{1e3 * r['stage_numpy_s']:.3f}" if np.isfinite(r["stage_numpy_s"]) else "—"
+        lines.append(f"| {r['basis']} | {r['L']} | {r['points']} | {r['macs']} | {1e3 * r['stage_s']:.3f} | {npy} | "
+                     f"{r['rtf_bound']:.3g} |")
+    return "\n".join([*lines, ""])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.critic_basis", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", nargs="+", default=["hover_augmented", "helix_augmented"])
@@ -278,10 +473,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-degree-4", action="store_true", help="only the quadratic bases (fast)")
     args = ap.parse_args(argv)
     results = [measure(s, args.skip_degree_4) for s in args.scenario]
+    costs = projection_costs(args.scenario[0])
+    md = _markdown(results) + "\n" + _cost_markdown(costs, args.scenario[0])
     with output_directory(Path(args.out)) as tmp:  # replaces only a folder symheli wrote
-        write_text(tmp / "basis.json", dumps_json(results, indent=2) + "\n")
-        write_text(tmp / "basis.md", _markdown(results))
-    print(_markdown(results))
+        write_text(tmp / "basis.json", dumps_json({"scenarios": results, "projection_cost": costs}, indent=2) + "\n")
+        write_text(tmp / "basis.md", md)
+    print(md)
     return 0
 
 
