@@ -34,8 +34,8 @@ states and the collocation ground truth W*), this measures:
   iteration critic) for the candidate bases: the shipped specialised form (quadratic on z only) and
   the general dense form any other basis needs (:func:`general_projection`).
 
-Writes ``basis.md`` and ``basis.json`` (atomically) to ``--out``. The degree-2–4 basis (L = 3045)
-takes several minutes (Newton on 6090 points).
+Writes ``basis.md`` and ``basis.json`` (atomically) to ``--out``. About 4 minutes on 2 shared cores,
+most of it the degree-2–4 basis (L = 3045, Newton on 6090 points).
 """
 
 from __future__ import annotations
@@ -95,10 +95,10 @@ def velocity_riccati(cl: ClosedLoop) -> np.ndarray:
 
 
 def projected_fixed_point(
-    cl: ClosedLoop, phi: ca.SX, rng_seed: int = 1, max_iter: int = 8, box: float = 1.0,
+    cl: ClosedLoop, phi: ca.SX, rng_seed: int = 1, max_iter: int = 8, box: float | np.ndarray = 1.0,
     init: np.ndarray | None = None,
 ) -> dict:
-    """Γ with G⁻¹(1/N)ΣΦ(z_i)Ĥ(z_i; Γ) = 0 on N = 2L points of the scenario's box × ``box``.
+    """Γ with G⁻¹(1/N)ΣΦ(z_i)Ĥ(z_i; Γ) = 0 on N = 2L points of the scenario's box × ``box`` (scalar or per component).
 
     Newton from ``init`` (default: the Riccati weights in the degree-2 block, zero elsewhere).
     """
@@ -353,9 +353,15 @@ def measure(name: str, skip_degree_4: bool = False) -> dict:
         ("degree 2–3 in y", ca.vertcat(qy, polynomial_basis(ysym, 3, 3)), 1.0),
         ("degree 2–3 in z", _basis(zsym, 2, 3, False), 1.0),
     ]
+    # a box as large as the visited region: half-widths |z_k| of the worst sample (at least the shipped box)
+    visited = np.maximum(np.abs(zs[k]) / np.asarray(sc.critic.extrapolation_scale), 1.0)
+    for f in (0.1, 1.0):
+        y_variants.append((f"quadratic in y, box = {f:g}·abs(z_{k}) per component", qy, f * visited))
+        y_variants.append((f"degree 2–3 in y, box = {f:g}·abs(z_{k}) per component",
+                           ca.vertcat(qy, polynomial_basis(ysym, 3, 3)), f * visited))
     for label, phi, m in y_variants:
         t0 = time.perf_counter()
-        init = None if label.endswith("in z") else np.concatenate([wy, np.zeros(phi.numel() - 105)])
+        init = None if "in z" in label and "in y" not in label else np.concatenate([wy, np.zeros(phi.numel() - 105)])
         fp = projected_fixed_point(cl, phi, box=m, init=init)
         Wf, Gv = fp.pop("W"), fp.pop("weights")
         out["variants"][f"projected fixed point, {label}"] = {
@@ -437,6 +443,9 @@ def _markdown(results: list[dict]) -> str:
         ]
         for label, v in r["variants"].items():
             nz = v.get("psi_nonzeros", "—")
+            steps = v.get("newton_relative_steps", [0.0])
+            if steps[-1] > 1e-6:
+                label = f"{label} (Newton not converged: last relative step {steps[-1]:.2g})"
             lines.append(f"| {label} | {v['L']} | {nz} | {', '.join(f'{x:.4f}' for x in v['ratio'])} | "
                          f"{_jr(v['J_ratio'], ray['sample'])} |")
         lines.append("")
@@ -453,8 +462,8 @@ def _cost_markdown(rows: list[dict], name: str) -> str:
         "factor the learning loop could not exceed even if the projection were all it computed (the shipped",
         "loop's whole right-hand side adds f_z, (24) and the controller). Multiply-adds per evaluation: ΨΓ̂ and",
         "w(P̂CP̂) for the specialised form (dense count); 4NL (the M_iΓ̂) + L² (ΨΓ̂) + LN (G⁻¹Φ) for the general",
-        "form. The shipped loop is compiled C and runs at RTF ≈ 400 although its projection alone bounds the",
-        "CasADi virtual machine at ~35: compare the rows with each other, not with the compiled loop.",
+        "form. The shipped loop is compiled C and runs at RTF ≈ 400, above the first row's bound for the CasADi",
+        "virtual machine: compare the rows with each other, not with the compiled loop.",
         "",
         "| basis | L | N | multiply-adds | CasADi loop (ms) | numpy / BLAS (ms) | RTF bound |",
         "|---|---|---|---|---|---|---|",
