@@ -62,7 +62,7 @@ from .collocation import CollocationOCP, Guess
 from .result import CollocationResult, ErrorEstimate
 from .scheme import lagrange_basis
 
-__all__ = ["HORIZON_METHODS", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance"]
+__all__ = ["HORIZON_METHODS", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance", "starting_problem"]
 
 #: Horizon error estimates understood by :class:`ToleranceOptions`.
 HORIZON_METHODS = ("tail", "doubling")
@@ -100,6 +100,10 @@ class ToleranceOptions:
         Dörfler fraction θ ∈ (0, 1] of the total defect held by the intervals split. Default 0.9.
     horizon_method : {'tail', 'doubling'}
         How the horizon error is estimated (module docstring). Default ``'tail'``.
+    reuse_mesh : bool
+        Start a warm solve (``warm_start`` not False) of the same problem with the same options
+        from the mesh and horizon the previous one ended on (module docstring, *Consecutive
+        solves*). Default True.
 
     Raises
     ------
@@ -115,6 +119,7 @@ class ToleranceOptions:
     safety: float = 4.0
     marking: float = 0.9
     horizon_method: str = "tail"
+    reuse_mesh: bool = True
 
     def __post_init__(self) -> None:
         for name, lo in (("tol", 0.0), ("u_tol", 0.0)):
@@ -128,6 +133,8 @@ class ToleranceOptions:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ParameterError(f"{name} must be an integer >= {lo}; got {val!r}")
+        if not isinstance(self.reuse_mesh, bool):
+            raise ParameterError(f"reuse_mesh must be a bool; got {self.reuse_mesh!r}")
         if self.horizon_method not in HORIZON_METHODS:
             raise ParameterError(f"horizon_method must be one of {list(HORIZON_METHODS)}; got {self.horizon_method!r}")
 
@@ -195,11 +202,22 @@ def solve_to_tolerance(
         raise ParameterError(f"options must be a ToleranceOptions; got {type(opts).__name__}")
     t_start = time.perf_counter()
     pv = p if ocp.np else None
-    base = ocp.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
+    warm = ocp.options.warm_start if warm_start is None else bool(warm_start)
+    start = starting_problem(ocp, opts) if warm else ocp
+    guess_in = guess
+    if start is not ocp and isinstance(guess, CollocationResult) and guess.get("_owner") is not start:
+        # a previous (adapted) result of this chain: its solve on the carried mesh, primal and dual
+        b = guess.get("base")
+        guess = b if isinstance(b, CollocationResult) and b.get("_owner") is start else start._last
+    base = start.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
     if not base.success:
+        if start is not ocp:  # never worse than a fresh start: drop the carried mesh and begin again
+            _CARRY.pop(ocp, None)
+            return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
+                                      guess_fn=guess_fn, p=p)
         base.update(_empty_fields(ocp, opts), base=base)
         return base
-    cur_ocp, cur = ocp, base
+    cur_ocp, cur = start, base
     T_max = opts.max_horizon_factor * ocp.horizon * (1 + 1e-12)
     sens = _SENSITIVITY.get(ocp)
     if sens is None:
@@ -208,7 +226,10 @@ def solve_to_tolerance(
     reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
     while True:
         fine_ocp = cur_ocp.refined()
-        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=cur, warm_start=False)
+        # warm from the bisected problem's own previous solution (primal and dual) when there is one,
+        # else from the coarse polynomials
+        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=fine_ocp._last if fine_ocp._last is not None else cur,
+                              warm_start=False)
         if not fine.success:
             reason = f"the bisected-mesh solve failed ({fine.status})"
             final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
@@ -268,6 +289,13 @@ def solve_to_tolerance(
             break
         cur_ocp, cur = nxt_ocp, nxt
     met = not reason
+    if not met and start is not ocp:
+        # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
+        _CARRY.pop(ocp, None)
+        return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
+                                  guess_fn=guess_fn, p=p)
+    if met and opts.reuse_mesh:
+        _CARRY[ocp] = (opts, cur_ocp)
     final.update(
         tolerance_met=met,
         tolerance={"tol": opts.tol, "u_tol": opts.u_tol, "horizon_method": opts.horizon_method},
@@ -300,6 +328,26 @@ def solve_to_tolerance(
         else:
             final["message"] = f"{final['message']}; error estimate incomplete: {reason}"
     return final
+
+
+#: The problem (mesh and horizon) each initial problem's last adaptive solve ended on, with its options.
+_CARRY: weakref.WeakKeyDictionary[CollocationOCP, tuple[ToleranceOptions, CollocationOCP]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def starting_problem(ocp: CollocationOCP, options: ToleranceOptions | None = None) -> CollocationOCP:
+    """The problem a warm :func:`solve_to_tolerance` of ``ocp`` starts on.
+
+    ``ocp`` itself, or — with ``options.reuse_mesh`` and after a solve of ``ocp`` with the same
+    options that met its tolerance — the refined/extended problem that solve ended on (its
+    coarse mesh: a refinement of ``ocp``'s mesh, on ``ocp``'s horizon or a doubling of it).
+    """
+    opts = ToleranceOptions() if options is None else options
+    carried = _CARRY.get(ocp)
+    if not opts.reuse_mesh or carried is None or carried[0] != opts:
+        return ocp
+    return carried[1]
 
 
 def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]:
@@ -391,12 +439,17 @@ def _horizon_estimate(
             g = _concatenate(res, _guess_at(res, guess_fn))
             ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
             return ErrorEstimate.between(res, ext), None
-        tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=guess_fn(xT, t0 + T) if guess_fn else None,
-                              warm_start=False)
+        prev = fine_ocp._aux_last.get("tail")
+        if prev is not None and abs(float(prev.t0) - (t0 + T)) <= 1e-12 * max(1.0, abs(t0 + T)):
+            g: Guess | None = prev  # the previous tail from the same time: primal and dual
+        else:
+            g = guess_fn(xT, t0 + T) if guess_fn else None
+        tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=g, warm_start=False)
     finally:
         fine_ocp._last = last
     if not tail.success:
         return ErrorEstimate(float("nan"), float("nan"), False, tail.status), None
+    fine_ocp._aux_last["tail"] = tail
     pp = np.asarray(res.p, dtype=float)
     phi, dphi = sens.terminal_gradient(xT, t0 + T, pp)
     dlam = float(np.linalg.norm(np.asarray(tail.value_gradient) - dphi))

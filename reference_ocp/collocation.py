@@ -23,6 +23,7 @@ with x_{0,0} = x0 a parameter.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -47,6 +48,9 @@ __all__ = ["CollocationOCP", "Guess"]
 Guess = CollocationResult | tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+
+#: How many distinct meshes :meth:`CollocationOCP.on_mesh` keeps built per problem.
+ON_MESH_CACHE = 4
 
 
 class CollocationOCP:
@@ -142,7 +146,10 @@ class CollocationOCP:
         self._warm_solver: ca.Function | None = None
         self._build_nlp()
         self._last: CollocationResult | None = None
-        self._derived: dict[str, CollocationOCP] = {}
+        #: previous successful solutions of auxiliary solves on this problem, by role (e.g. 'tail', a
+        #: solve from another initial time): their warm starts, kept apart from ``_last``
+        self._aux_last: dict[str, CollocationResult] = {}
+        self._derived: dict[str, Any] = {}
         self.build_time = time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ build
@@ -417,11 +424,22 @@ class CollocationOCP:
     def on_mesh(self, mesh: Sequence[float] | np.ndarray) -> CollocationOCP:
         """The same problem on other breakpoints ``mesh`` (relative to t0), e.g. a locally refined mesh.
 
-        Not cached (one build per call); the interval Function is expanded as in
-        :meth:`refined`. Solve it with ``guess=`` a result of this problem to
-        warm-start from its polynomials.
+        Cached by the exact breakpoints: the last :data:`ON_MESH_CACHE` distinct meshes asked of
+        this problem are kept (least recently used dropped), so consecutive adaptive solves that
+        refine to the same mesh build it once and keep warm-starting it (and its own
+        :meth:`refined` problem). The interval Function is expanded as in :meth:`refined`. Solve
+        it with ``guess=`` a result of this problem to warm-start from its polynomials.
         """
-        return self._like(_check_mesh(mesh), "adapt")
+        tau = _check_mesh(mesh)
+        key = "adapt:" + hashlib.sha256(tau.tobytes()).hexdigest()
+        cache = self._derived.setdefault("on_mesh", {})
+        prob = cache.pop(key, None)
+        if prob is None:
+            prob = self._like(tau, "adapt")
+        cache[key] = prob  # (re)inserted last: the most recently used
+        while len(cache) > ON_MESH_CACHE:
+            cache.pop(next(iter(cache)))
+        return prob
 
     def estimate_error(
         self, result: CollocationResult, *, horizon: bool = True, mesh: bool = True

@@ -34,7 +34,7 @@ from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.scenario import ReportSettings, Scenario, load_scenario
 
-from .adaptive import ToleranceOptions, solve_to_tolerance
+from .adaptive import ToleranceOptions, solve_to_tolerance, starting_problem
 from .collocation import CollocationOCP
 from .options import CollocationOptions
 from .result import CollocationResult
@@ -72,6 +72,11 @@ DEFAULT_HELICOPTER_OPTIONS = CollocationOptions(
 Measured on the default helix from its initial state: the cost beyond T ≈ 1e-13 (tail solve; the
 older T → 2T difference, 2.6e-11, was the discretisation of the appended window) and mesh error ≈ 4.5e-8
 on a value of 0.24; with tol = 1e-8 the adaptive solve splits 7 intervals (see docs/reference_ocp.md)."""
+
+
+TAIL_GUESS_RADIUS = 1e-3
+"""Max-norm distance from the reference state within which :meth:`HelicopterOCP.tail_guess` guesses the
+reference trajectory instead of a feedforward rollout (x(t0 + T) of a report sample is ~1e-6 away)."""
 
 
 def options_from_report(report: ReportSettings) -> CollocationOptions:
@@ -177,6 +182,7 @@ class HelicopterOCP:
         self.build_time = time.perf_counter() - t_start
         self._rollouts: dict[str, tuple[FixedStepSimulator, ca.Function]] = {}
         self._lin: tuple[ca.Function, ca.Function] | None = None
+        self._xr: ca.Function | None = None
 
     @property
     def horizon(self) -> float:
@@ -236,19 +242,24 @@ class HelicopterOCP:
         """
         xa0 = self.check_state(xa0)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
-        if isinstance(guess, CollocationResult) and isinstance(guess.get("base"), CollocationResult):
-            if guess["base"].get("_owner") is self.ocp:  # an adapted result: warm-start from its base solve
-                guess = guess["base"]
-        if guess is None and not (warm and self.ocp._last is not None):
-            guess = self.feedforward_guess(xa0, float(t0))
+        topts = None
         if estimate_error:
             rs = self.scenario.report
             topts = ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol) if adaptive is None else adaptive
             if not isinstance(topts, ToleranceOptions):
                 raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
             topts = topts.with_tolerances(tol, u_tol)
+        # the problem this solve starts on: the scenario's mesh, or the mesh the previous adaptive
+        # solve ended on (ToleranceOptions.reuse_mesh)
+        first = starting_problem(self.ocp, topts) if (topts is not None and warm) else self.ocp
+        if isinstance(guess, CollocationResult) and isinstance(guess.get("base"), CollocationResult):
+            if guess["base"].get("_owner") is first:  # an adapted result: warm-start from its base solve
+                guess = guess["base"]
+        if guess is None and not (warm and first._last is not None):
+            guess = self.feedforward_guess(xa0, float(t0))
+        if topts is not None:
             res = solve_to_tolerance(self.ocp, xa0, float(t0), options=topts, guess=guess, warm_start=warm_start,
-                                     guess_fn=self.feedforward_guess)
+                                     guess_fn=self.tail_guess)
         else:
             res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
             res.update(horizon_error=None, mesh_error=None, value_error=float("nan"), u0_error=float("nan"),
@@ -274,6 +285,34 @@ class HelicopterOCP:
             return np.zeros((4, np.atleast_1d(t).size))
 
         return x_fn, u_fn
+
+    def tail_guess(self, xa0: np.ndarray, t0: float) -> tuple:
+        """Initial guess for a solve from xa0 at t0 that starts (nearly) on the reference: the tail.
+
+        Within :data:`TAIL_GUESS_RADIUS` of the reference state at t0 (max norm), the reference
+        trajectory itself with u_e ≡ 0 (the zero-error closed loop stays on it; one CasADi call,
+        no rollout); farther, :meth:`feedforward_guess`.
+        """
+        xr = self._reference_function()
+        if float(np.max(np.abs(np.asarray(xa0, dtype=float).reshape(-1) - np.array(xr(t0)).reshape(-1)))) \
+                > TAIL_GUESS_RADIUS:
+            return self.feedforward_guess(xa0, t0)
+
+        def x_fn(t: np.ndarray) -> np.ndarray:
+            t = np.atleast_1d(np.asarray(t, dtype=float)).reshape(1, -1)
+            return np.array(xr.map(t.shape[1])(t))
+
+        def u_fn(t: np.ndarray) -> np.ndarray:
+            return np.zeros((4, np.atleast_1d(t).size))
+
+        return x_fn, u_fn
+
+    def _reference_function(self) -> ca.Function:
+        """``reference_state(t) -> xa_ref`` as one CasADi Function (built once)."""
+        if self._xr is None:
+            ts = ca.SX.sym("t")
+            self._xr = ca.Function("reference_state", [ts], [self._reference_state_expr(ts)], ["t"], ["xa_ref"])
+        return self._xr
 
     def tracking_error(self, result: CollocationResult, t: np.ndarray) -> np.ndarray:
         """e(t) = V − V_d along a solution, at absolute times ``t`` (shape (len(t), 6))."""
