@@ -17,7 +17,9 @@ expanded to SX (the previous default); ``ours_interval`` only the interval
 expanded. ``ours`` also times a *report sample*: on the scenario's own
 transcription (the default graded mesh), a warm solve with the error
 estimates (and the refinement to the ``[report]`` tolerance they drive),
-against the same warm solve without them.
+against the same warm solve without them and against a plain warm solve of
+the problem the sample reports (the bisected mesh of the mesh the adaptation
+settled on, which later samples start from: ``ToleranceOptions.reuse_mesh``).
 
 Control parametrisation. Ours has one control value per collocation point
 (u is a degree-2 polynomial on each interval); rockit's DirectCollocation
@@ -68,6 +70,7 @@ __all__ = ["bench_ocp_rockit", "main"]
 
 _TOL = 1e-10
 _NEARBY = np.r_[0.01, np.zeros(13)]  # 1 cm in x
+_SAMPLES = 3  # report samples with estimates per run (each against a plain warm solve in between)
 
 
 def _stat(v: Sequence[float]) -> dict[str, float]:
@@ -112,19 +115,36 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         # a report sample, as `symheli report` solves one: the scenario's own transcription (the
         # default graded mesh), warm from the previous sample, with the error estimates (and the
         # refinement to the scenario's [report] tolerance they drive); against the same solve
-        # without estimates. The first such call also builds the auxiliary problems.
+        # without estimates, and against a plain warm solve of the problem the sample reports (the
+        # bisected mesh of the mesh the adaptation settled on). The first such call also builds the
+        # auxiliary problems and refines; later samples start on the mesh it settled on
+        # (ToleranceOptions.reuse_mesh). Medians of _SAMPLES interleaved samples, 1 cm apart.
         rep = HelicopterOCP(closed_loop=cl)
         rep.solve(xa0, 0.0)
         t1 = time.perf_counter()
         first = rep.solve(xa0 + _NEARBY, 0.0, estimate_error=True)
         out["sample_first_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        rep.solve(xa0 + 2 * _NEARBY, 0.0)
-        out["sample_plain_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        est = rep.solve(xa0 + 3 * _NEARBY, 0.0, estimate_error=True)
-        out["sample_with_estimates_s"] = time.perf_counter() - t1
+        plain, with_est, reported, k = [], [], [], 2
+        for _ in range(_SAMPLES):
+            t1 = time.perf_counter()
+            rep.solve(xa0 + k * _NEARBY, 0.0)
+            plain.append(time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            est = rep.solve(xa0 + (k + 1) * _NEARBY, 0.0, estimate_error=True, guess=first)
+            with_est.append(time.perf_counter() - t1)
+            fine_ocp = est["_owner"]  # the reported problem, warm from this sample's solution on it
+            t1 = time.perf_counter()
+            fine_ocp.solve(xa0 + (k + 2) * _NEARBY, 0.0, warm_start=True)
+            reported.append(time.perf_counter() - t1)
+            first, k = est, k + 3
+        out["sample_plain_s"] = statistics.median(plain)
+        out["sample_with_estimates_s"] = statistics.median(with_est)
+        out["sample_reported_plain_s"] = statistics.median(reported)
         out["sample_ratio"] = out["sample_with_estimates_s"] / out["sample_plain_s"]
+        out["sample_ratio_reported"] = out["sample_with_estimates_s"] / out["sample_reported_plain_s"]
+        out["sample_intervals"] = int(est["intervals"])
+        out["sample_scenario_intervals"] = int(rep.ocp.intervals)
+        out["sample_solves"] = len(est["refinements"]) * 3  # per step: its solve, the bisected and the tail
         for key in ("mesh_error", "horizon_error"):
             e = est.get(key)
             v = getattr(e, "value", e)
@@ -266,7 +286,7 @@ def bench_ocp_rockit(
         except Exception as exc:  # rockit failure is data, not a crash of the runner
             out[name] = {"unavailable": f"{type(exc).__name__}: {exc}"}
             continue
-        keys = [k for k, v in runs[0].items() if k.endswith("_s") or k == "sample_ratio"]
+        keys = [k for k, v in runs[0].items() if k.endswith("_s") or k.startswith("sample_ratio")]
         out[name] = {"runs": runs, "stats": {k: _stat([r[k] for r in runs]) for k in keys},
                      "value": runs[0]["value"], "success": all(r["success"] for r in runs)}
     cmp: dict = {}

@@ -226,16 +226,18 @@ def solve_to_tolerance(
     reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
     while True:
         fine_ocp = cur_ocp.refined()
-        # warm from the bisected problem's own previous solution (primal and dual) when there is one,
-        # else from the coarse polynomials
-        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=fine_ocp._last if fine_ocp._last is not None else cur,
-                              warm_start=False)
+        # from the coarse solution, primal and dual mapped to the bisected mesh (one IPOPT iteration on
+        # the helicopter, against two from its own previous solution 1 cm away); without a mapping
+        # (bounds, Legendre), from its own previous solution, else the coarse polynomials
+        fine_guess = fine_ocp.transferred_guess(cur) or (fine_ocp._last if (warm and fine_ocp._last is not None)
+                                                          else cur)
+        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=fine_guess, warm_start=False)
         if not fine.success:
             reason = f"the bisected-mesh solve failed ({fine.status})"
             final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
             break
         me = _richardson(cur, fine, cur_ocp, opts.safety)
-        he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv)
+        he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, warm)
         final = fine
         V = abs(float(fine.value))
         allowed_v, allowed_u = opts.tol * V, opts.u_tol
@@ -281,7 +283,7 @@ def solve_to_tolerance(
                 break
             step["action"] = f"split {new_mesh.size - 1 - cur_ocp.intervals} of {cur_ocp.intervals} intervals"
             nxt_ocp = cur_ocp.on_mesh(new_mesh)
-            nxt_guess = fine
+            nxt_guess = nxt_ocp.transferred_guess(fine) or fine
         nxt = nxt_ocp.solve(cur.x0, cur.t0, p=pv, guess=nxt_guess, warm_start=False)
         if not nxt.success:
             reason = f"the refined solve failed ({nxt.status})"
@@ -421,7 +423,7 @@ _SENSITIVITY: weakref.WeakKeyDictionary[CollocationOCP, _Sensitivity] = weakref.
 
 def _horizon_estimate(
     ocp: CollocationOCP, fine_ocp: CollocationOCP, res: CollocationResult, opts: ToleranceOptions,
-    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None,
+    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None, warm: bool = False,
 ) -> tuple[ErrorEstimate, CollocationResult | None]:
     """Truncation estimate of ``res`` (a solution of ``fine_ocp``, the bisection of ``ocp``).
 
@@ -429,7 +431,9 @@ def _horizon_estimate(
     coarser mesh of ``ocp`` the tail's own discretisation error would dominate (the helicopter:
     2.6e-11 on 100 intervals against ~1e-13 on the reported mesh).
     'doubling': solve ``fine_ocp.extended()`` (same mesh density, horizon doubled).
-    Also returns the tail solution ('tail'), the guess for a doubled horizon.
+    Also returns the tail solution ('tail'), the guess for a doubled horizon. ``warm``: start the
+    tail from the previous tail solve on ``fine_ocp`` when it began at the same time (else, and
+    always when not warm, from ``guess_fn``: a cold result depends on its inputs only).
     """
     t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
     xT = np.asarray(res.state(t0 + T)).reshape(-1)
@@ -439,7 +443,7 @@ def _horizon_estimate(
             g = _concatenate(res, _guess_at(res, guess_fn))
             ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
             return ErrorEstimate.between(res, ext), None
-        prev = fine_ocp._aux_last.get("tail")
+        prev = fine_ocp._aux_last.get("tail") if warm else None
         if prev is not None and abs(float(prev.t0) - (t0 + T)) <= 1e-12 * max(1.0, abs(t0 + T)):
             g: Guess | None = prev  # the previous tail from the same time: primal and dual
         else:

@@ -39,7 +39,7 @@ from symheli.interrupt import call_interruptibly, check_interrupt
 from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
-from .scheme import CollocationScheme
+from .scheme import CollocationScheme, lagrange_basis
 
 __all__ = ["CollocationOCP", "Guess"]
 
@@ -440,6 +440,46 @@ class CollocationOCP:
         while len(cache) > ON_MESH_CACHE:
             cache.pop(next(iter(cache)))
         return prob
+
+    def transferred_guess(self, result: CollocationResult) -> CollocationResult | None:
+        """A primal-dual starting point for this problem from a solution of the same problem on another mesh.
+
+        The primal is ``result``'s polynomials sampled at this problem's nodes (as ``guess=result``
+        does); the defect multipliers are mapped through the costate they approximate: the defect
+        of node r is h·(ẋ_poly − F) there, so its multiplier ν_{k,r} ≈ b_r λ(t_{k,r}) (a quadrature
+        weight times the costate, up to one sign common to every mesh). ν/b is interpolated on
+        ``result``'s interval containing each new node (the Lagrange polynomial through its d
+        collocation points) and multiplied by the new b_r. Passed as ``guess=``, the result is
+        used exactly, primal and dual, with the warm-start solver.
+
+        Returns None (use ``guess=result`` instead) unless both problems are Radau of the same
+        degree, without bounds (no bound multipliers to map), over the same window
+        (``result``'s mesh spans this horizon), and ``result`` succeeded.
+        """
+        if not (isinstance(result, CollocationResult) and result.success and "_lam_g" in result):
+            return None
+        owner = result.get("_owner")
+        if (not isinstance(owner, CollocationOCP) or self.scheme.name != "radau" or owner.scheme.name != "radau"
+                or owner.options.degree != self.options.degree or self._bounded or owner._bounded
+                or abs(owner.horizon - self.horizon) > 1e-12 * max(1.0, self.horizon)):
+            return None
+        n, d = self.n, self.options.degree
+        c, b = self.scheme.nodes, self.scheme.b
+        nu = np.asarray(result["_lam_g"], dtype=float)[: n * d * owner.intervals].reshape(owner.intervals, d, n)
+        costate = nu / b[None, :, None]  # (N_src, d, n): λ at the source collocation points
+        tx_rel = self.node_times(0.0)[1]  # (N, d): this problem's collocation times relative to t0
+        src = np.clip(np.searchsorted(owner.mesh, tx_rel.ravel(), side="right") - 1, 0, owner.intervals - 1)
+        h_src = np.diff(owner.mesh)[src]
+        tau = (tx_rel.ravel() - owner.mesh[src]) / h_src  # position in the source interval (0, 1]
+        basis = lagrange_basis(c, tau)  # (N·d, d)
+        lam = np.einsum("kr,krn->kn", basis, costate[src])  # (N·d, n)
+        lam_g = np.zeros(self._ng)
+        lam_g[: n * d * self.intervals] = (lam.reshape(self.intervals, d, n) * b[None, :, None]).ravel()
+        x0 = np.asarray(result.x0, dtype=float)
+        return CollocationResult(
+            success=True, x0=x0, t0=float(result.t0), _owner=self, _w=self._sample_guess(result, float(result.t0)),
+            _lam_x=np.zeros(self._nw), _lam_g=lam_g,
+        )
 
     def estimate_error(
         self, result: CollocationResult, *, horizon: bool = True, mesh: bool = True
