@@ -62,10 +62,18 @@ from .collocation import CollocationOCP, Guess
 from .result import CollocationResult, ErrorEstimate
 from .scheme import lagrange_basis
 
-__all__ = ["HORIZON_METHODS", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance", "starting_problem"]
+__all__ = [
+    "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance",
+    "starting_problem",
+]  # fmt: skip
 
 #: Horizon error estimates understood by :class:`ToleranceOptions`.
-HORIZON_METHODS = ("tail", "doubling")
+HORIZON_METHODS = ("tail", "doubling", "lqr_tail")
+
+#: Safety factor on the quadratic tail model of ``horizon_method='lqr_tail'``. The model's measured
+#: relative error within :data:`reference_ocp.helicopter.LQR_TAIL_RADIUS` is < 1e-4 (value and
+#: costate, against the tail solve: tests/test_helicopter_sample.py), so 1.5 is a wide margin.
+LQR_TAIL_SAFETY = 1.5
 
 #: Status of a result whose estimates did not reach the tolerance before a cap.
 TOLERANCE_NOT_MET = "tolerance_not_met"
@@ -75,6 +83,10 @@ ERROR_ESTIMATE_FAILED = "ErrorEstimateFailed"
 
 #: Callable giving an initial guess for a solve from state x at absolute time t.
 GuessFn = Callable[[np.ndarray, float], Guess | None]
+
+#: ``tail_model(x, t, p) -> (V, ∇V)``: a model of the optimal cost beyond t from x (and its gradient
+#: in x), or None where the model does not apply (``horizon_method='lqr_tail'``).
+TailModel = Callable[[np.ndarray, float, np.ndarray], "tuple[float, np.ndarray] | None"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,8 +110,10 @@ class ToleranceOptions:
         Safety factor S ≥ 1 of the Richardson mesh estimate. Default 4.
     marking : float
         Dörfler fraction θ ∈ (0, 1] of the total defect held by the intervals split. Default 0.9.
-    horizon_method : {'tail', 'doubling'}
-        How the horizon error is estimated (module docstring). Default ``'tail'``.
+    horizon_method : {'tail', 'doubling', 'lqr_tail'}
+        How the horizon error is estimated (module docstring). Default ``'tail'``. ``'lqr_tail'``:
+        the caller's quadratic tail model where it applies and already certifies the tolerance,
+        else the tail solve.
     reuse_mesh : bool
         Start a warm solve (``warm_start`` not False) of the same problem with the same options
         from the mesh and horizon the previous one ended on (module docstring, *Consecutive
@@ -166,6 +180,7 @@ def solve_to_tolerance(
     warm_start: bool | None = None,
     guess_fn: GuessFn | None = None,
     p: np.ndarray | None = None,
+    tail_model: TailModel | None = None,
 ) -> CollocationResult:
     """Solve ``ocp`` from (x0, t0) and refine until the error estimates meet the tolerance.
 
@@ -184,6 +199,9 @@ def solve_to_tolerance(
         ``guess_fn(x, t)``: a guess for a solve from x at absolute time t (the
         tail problems and the appended half of a doubled horizon). Default: none
         (x ≡ x(T), u ≡ 0).
+    tail_model : callable, optional
+        ``tail_model(x, t, p) -> (V, ∇V) or None``: a quadratic model of the cost beyond t, used by
+        ``horizon_method='lqr_tail'`` (module docstring). Without it 'lqr_tail' is 'tail'.
 
     Returns
     -------
@@ -214,7 +232,7 @@ def solve_to_tolerance(
         if start is not ocp:  # never worse than a fresh start: drop the carried mesh and begin again
             _CARRY.pop(ocp, None)
             return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
-                                      guess_fn=guess_fn, p=p)
+                                      guess_fn=guess_fn, p=p, tail_model=tail_model)
         base.update(_empty_fields(ocp, opts), base=base)
         return base
     cur_ocp, cur = start, base
@@ -237,10 +255,14 @@ def solve_to_tolerance(
             final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
             break
         me = _richardson(cur, fine, cur_ocp, opts.safety)
-        he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, warm)
-        final = fine
         V = abs(float(fine.value))
         allowed_v, allowed_u = opts.tol * V, opts.u_tol
+        he, tail = None, None
+        if opts.horizon_method == "lqr_tail" and tail_model is not None:
+            he = _model_estimate(fine, tail_model, sens, me, allowed_v, allowed_u)
+        if he is None:
+            he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, warm)
+        final = fine
         step = {
             "horizon": float(fine_ocp.horizon),
             "intervals": int(fine_ocp.intervals),
@@ -252,6 +274,8 @@ def solve_to_tolerance(
             "mesh_u0": me.u0,
             "allowed_value": allowed_v,
             "allowed_u0": allowed_u,
+            "horizon_estimate": ("tail model" if he.status == LQR_TAIL_STATUS
+                                 else "doubling" if opts.horizon_method == "doubling" else "tail solve"),
             "action": "",
         }
         history.append(step)
@@ -295,7 +319,7 @@ def solve_to_tolerance(
         # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
         _CARRY.pop(ocp, None)
         return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
-                                  guess_fn=guess_fn, p=p)
+                                  guess_fn=guess_fn, p=p, tail_model=tail_model)
     if met and opts.reuse_mesh:
         _CARRY[ocp] = (opts, cur_ocp)
     final.update(
@@ -419,6 +443,44 @@ class _Sensitivity:
 
 #: One _Sensitivity per problem (its Functions are built once, on the first tail estimate).
 _SENSITIVITY: weakref.WeakKeyDictionary[CollocationOCP, _Sensitivity] = weakref.WeakKeyDictionary()
+
+
+#: Status of a horizon estimate from the quadratic tail model (no solve).
+LQR_TAIL_STATUS = "lqr_tail_model"
+
+
+def _model_estimate(
+    res: CollocationResult, tail_model: TailModel, sens: _Sensitivity, me: ErrorEstimate,
+    allowed_v: float, allowed_u: float,
+) -> ErrorEstimate | None:
+    """The horizon estimate from the quadratic tail model, or None (then the tail is solved).
+
+    With (V_m, g_m) = ``tail_model(x(T), t0 + T, p)`` and the safety factor S_m =
+    :data:`LQR_TAIL_SAFETY`: value S_m·V_m + |Φ(x(T))| (≥ |V_tail − Φ| as V_tail ≤ V_∞ ≈ V_m when
+    L ≥ 0), u0 ½‖R⁻¹Gᵀ‖·(S_m‖g_m‖ + ‖∇Φ‖) (≥ the tail method's bound). Used only when the model
+    applies (the model's own conditions, e.g. a radius) and either this estimate plus the mesh
+    estimate already meets the tolerance or it is at most half the budget (the loop then refines
+    the mesh, as it would after a tail solve that small); otherwise None.
+    """
+    t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
+    xT = np.asarray(res.state(t0 + T)).reshape(-1)
+    pp = np.asarray(res.p, dtype=float)
+    model = tail_model(xT, t0 + T, pp)
+    if model is None:
+        return None
+    Vm, gm = float(model[0]), np.asarray(model[1], dtype=float).reshape(-1)
+    if not (math.isfinite(Vm) and np.all(np.isfinite(gm))):
+        return None
+    phi, dphi = sens.terminal_gradient(xT, t0 + T, pp)
+    gain = sens.u_gain(np.asarray(res.x0), np.asarray(res.u0), t0, pp)
+    est = ErrorEstimate(LQR_TAIL_SAFETY * max(Vm, 0.0) + abs(phi),
+                        gain * (LQR_TAIL_SAFETY * float(np.linalg.norm(gm)) + float(np.linalg.norm(dphi))),
+                        True, LQR_TAIL_STATUS)
+    if est.value + me.value <= allowed_v and est.u0 + me.u0 <= allowed_u:
+        return est  # certifies the tolerance together with the mesh estimate
+    if est.value <= 0.5 * allowed_v and est.u0 <= 0.5 * allowed_u:
+        return est  # not met, but the horizon holds at most half the budget: the mesh is refined either way
+    return None
 
 
 def _horizon_estimate(

@@ -79,6 +79,11 @@ TAIL_GUESS_RADIUS = 1e-3
 reference trajectory instead of a feedforward rollout (x(t0 + T) of a report sample is ~1e-6 away)."""
 
 
+LQR_TAIL_RADIUS = 1e-4
+"""Max-norm radius of the heading-frame error δ within which :meth:`HelicopterOCP.lqr_tail_model` applies
+(x(t0 + T) of a report sample is ~1e-6 from the reference)."""
+
+
 def options_from_report(report: ReportSettings) -> CollocationOptions:
     """The transcription a scenario's ``[report]`` table asks for, on top of the defaults."""
     return DEFAULT_HELICOPTER_OPTIONS.replace(
@@ -183,6 +188,8 @@ class HelicopterOCP:
         self._rollouts: dict[str, tuple[FixedStepSimulator, ca.Function]] = {}
         self._lin: tuple[ca.Function, ca.Function] | None = None
         self._xr: ca.Function | None = None
+        self._hf: ca.Function | None = None
+        self._tail_care: tuple[tuple[np.ndarray, ...], np.ndarray] | None = None
 
     @property
     def horizon(self) -> float:
@@ -227,7 +234,11 @@ class HelicopterOCP:
             Relative value and absolute u_e(t0) tolerances; default the
             scenario's ``[report]`` ``tol`` and ``u_tol``.
         adaptive : ToleranceOptions, optional
-            Caps and horizon-estimate method (``tol``/``u_tol`` above override it).
+            Caps and horizon-estimate method (``tol``/``u_tol`` above override it). Default: the
+            ``[report]`` tolerances with ``horizon_method='lqr_tail'`` — the tail's quadratic model
+            (:meth:`lqr_tail_model`) where it applies and already certifies the tolerance, else
+            the tail solve. Warm solves start on the mesh the previous adaptive solve ended on
+            (``ToleranceOptions.reuse_mesh``).
 
         Returns
         -------
@@ -242,13 +253,7 @@ class HelicopterOCP:
         """
         xa0 = self.check_state(xa0)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
-        topts = None
-        if estimate_error:
-            rs = self.scenario.report
-            topts = ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol) if adaptive is None else adaptive
-            if not isinstance(topts, ToleranceOptions):
-                raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
-            topts = topts.with_tolerances(tol, u_tol)
+        topts = self.tolerance_options(tol, u_tol, adaptive) if estimate_error else None
         # the problem this solve starts on: the scenario's mesh, or the mesh the previous adaptive
         # solve ended on (ToleranceOptions.reuse_mesh)
         first = starting_problem(self.ocp, topts) if (topts is not None and warm) else self.ocp
@@ -259,7 +264,7 @@ class HelicopterOCP:
             guess = self.feedforward_guess(xa0, float(t0))
         if topts is not None:
             res = solve_to_tolerance(self.ocp, xa0, float(t0), options=topts, guess=guess, warm_start=warm_start,
-                                     guess_fn=self.tail_guess)
+                                     guess_fn=self.tail_guess, tail_model=self.lqr_tail_model)
         else:
             res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
             res.update(horizon_error=None, mesh_error=None, value_error=float("nan"), u0_error=float("nan"),
@@ -267,6 +272,20 @@ class HelicopterOCP:
         res["e0"] = np.array(self.closed_loop.functions["tracking_error"](xa0, float(t0))).reshape(-1)
         _refuse_non_finite(res, "the solution")
         return res
+
+    def tolerance_options(self, tol: float | None = None, u_tol: float | None = None,
+                          adaptive: ToleranceOptions | None = None) -> ToleranceOptions:
+        """The :class:`ToleranceOptions` :meth:`solve` uses with ``estimate_error=True`` and these arguments.
+
+        Default: the scenario's ``[report]`` ``tol``/``u_tol`` with ``horizon_method='lqr_tail'``;
+        ``tol``/``u_tol`` override ``adaptive``'s.
+        """
+        rs = self.scenario.report
+        topts = (ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol, horizon_method="lqr_tail") if adaptive is None
+                 else adaptive)
+        if not isinstance(topts, ToleranceOptions):
+            raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
+        return topts.with_tolerances(tol, u_tol)
 
     def feedforward_guess(self, xa0: np.ndarray, t0: float) -> tuple:
         """Initial guess for a cold solve: the feedforward-only trajectory (u_e ≡ 0) from xa0.
@@ -461,17 +480,66 @@ class HelicopterOCP:
         quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa) and B_e,
         solved with scipy's CARE. Returns (K, P).
         """
+        A_d, B_d, Q_d, R = self._lq_matrices(t)
+        P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
+        K = np.linalg.solve(R, B_d.T @ P)
+        return K, P
+
+    def _lq_matrices(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A_δ, B_δ, Q_δ, R) of the linearisation on the reference at time t (see :meth:`lqr_gain`)."""
         f, xr_fun = self._linearisation()
         xr = np.array(xr_fun(t)).reshape(-1)
         A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
         Dinv = np.linalg.inv(D)
-        A_d = A @ Dinv
-        B_d = B
         Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
-        R = np.diag(self.scenario.critic.B_e)
+        return A @ Dinv, B, Q_d, np.diag(self.scenario.critic.B_e)
+
+    def lqr_tail_model(self, xa: np.ndarray, t: float, p: np.ndarray | None = None) -> tuple[float, np.ndarray] | None:
+        """Quadratic model of the optimal cost beyond t from xa near the reference (``'lqr_tail'``).
+
+        V ≈ δᵀPδ and ∇V ≈ 2 (∂δ/∂xa)ᵀ P δ, with δ = D(t)(xa − xa_ref(t)) the heading-frame error
+        and P the CARE solution of :meth:`lqr_gain` at t: the Hessian of the infinite-horizon value
+        at the reference when the linearisation does not change along it. Returns None (the tail
+        is then solved) unless ‖δ‖∞ ≤ :data:`LQR_TAIL_RADIUS` and (A_δ, B_δ, Q_δ) at t + s·T for
+        s ∈ {0.13, 0.37, 0.61, 0.89, 1} equal those at t to 1e-8 relative (the helix and hover
+        references are time-invariant in heading-frame coordinates; a figure-eight is not).
+        ``p`` is unused (the problem has no parameters).
+        """
+        if self._hf is None:
+            xs, ts = ca.SX.sym("xa", 14), ca.SX.sym("t")
+            d = self._heading_frame_error(xs, ts)
+            self._hf = ca.Function("heading_frame_error", [xs, ts], [d, ca.jacobian(d, xs)], ["xa", "t"], ["d", "J"])
+        d, J = (np.array(v) for v in self._hf(np.asarray(xa, dtype=float).reshape(-1), float(t)))
+        d = d.reshape(-1)
+        if not np.all(np.isfinite(d)) or float(np.max(np.abs(d))) > LQR_TAIL_RADIUS:
+            return None
+        P = self._tail_riccati(float(t))
+        if P is None:
+            return None
+        return float(d @ P @ d), 2.0 * J.T @ (P @ d)
+
+    def _tail_riccati(self, t: float) -> np.ndarray | None:
+        """P of the linearisation at t if it is time-invariant over [t, t + T] (checked at 5 times), else None.
+
+        The CARE (~60 ms) is solved once per distinct linearisation: the last one is kept and reused
+        while the matrices equal it to the same 1e-8.
+        """
+        ref = self._lq_matrices(t)
+        for s in (0.13, 0.37, 0.61, 0.89, 1.0):
+            if not _same_matrices(ref[:3], self._lq_matrices(t + s * self.horizon)[:3]):
+                return None
+        if self._tail_care is not None and _same_matrices(ref[:3], self._tail_care[0]):
+            return self._tail_care[1]
+        A_d, B_d, Q_d, R = ref
         P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
-        K = np.linalg.solve(R, B_d.T @ P)
-        return K, P
+        self._tail_care = (ref[:3], P)
+        return P
+
+
+def _same_matrices(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], rtol: float = 1e-8) -> bool:
+    """Each pair of matrices equal to ``rtol`` of the first one's largest entry (absolute floor 1)."""
+    return all(float(np.max(np.abs(M - N))) <= rtol * max(1.0, float(np.max(np.abs(M))))
+               for M, N in zip(a, b, strict=True))
 
 
 def _refuse_non_finite(res: CollocationResult, what: str) -> None:
