@@ -167,8 +167,15 @@ def _md_rockit(r: dict) -> list[str]:
                   f"| first sample with estimates (builds the two auxiliary problems) | {_mmm(s['sample_first_s'])} |",
                   f"| plain warm solve (`HelicopterOCP.solve`) | {_mmm(s['sample_plain_s'], 1e3, ' ms')} |",
                   f"| sample with both estimates | {_mmm(s['sample_with_estimates_s'], 1e3, ' ms')} |",
-                  f"| ratio (with estimates / plain) | {_mmm(s['sample_ratio'], unit='×')} |",
-                  "", f"Estimates of that sample: mesh error {o['runs'][0]['sample_mesh_error']:.3g}, "
+                  f"| ratio (with estimates / plain) | {_mmm(s['sample_ratio'], unit='×')} |"]
+        if "sample_ratio_reported" in s:
+            r0 = o["runs"][0]
+            lines += [f"| plain warm solve of the reported problem ({r0['sample_intervals']} intervals, the "
+                      "bisection of the mesh the samples settled on) | "
+                      f"{_mmm(s['sample_reported_plain_s'], 1e3, ' ms')} |",
+                      f"| ratio (with estimates / plain warm solve of the reported problem) | "
+                      f"{_mmm(s['sample_ratio_reported'], unit='×')} |"]
+        lines += ["", f"Estimates of that sample: mesh error {o['runs'][0]['sample_mesh_error']:.3g}, "
                   f"horizon error {o['runs'][0]['sample_horizon_error']:.3g}."]
     cmp = r.get("comparison", {})
     if cmp:
@@ -269,6 +276,11 @@ def _summary(out: dict) -> list[str]:
             row("report sample with both error estimates", _mmm(s["sample_with_estimates_s"], 1e3, " ms"),
                 f"plain warm solve {_mmm(s['sample_plain_s'], 1e3, ' ms')}", _mmm(s["sample_ratio"], unit="×"),
                 "≤ 3× one solve")
+            if "sample_ratio_reported" in s:
+                row("report sample with both error estimates, vs the reported mesh",
+                    _mmm(s["sample_with_estimates_s"], 1e3, " ms"),
+                    f"plain warm solve of the reported problem {_mmm(s['sample_reported_plain_s'], 1e3, ' ms')}",
+                    _mmm(s["sample_ratio_reported"], unit="×"), "≤ 3× one solve")
     h = b.get("scaling", {}).get("ocp_helicopter", {})
     for k, f in h.get("fits", {}).items():
         Ns = [r["intervals"] for r in h["rows"]]

@@ -32,6 +32,21 @@ Unlike a doubled-horizon solve, this does not add the discretisation error of
 a coarse appended window to the estimate. ``horizon_method='doubling'`` keeps
 the older estimate (change when T is doubled by appending the mesh to itself).
 
+``horizon_method='lqr_tail'`` takes the caller's quadratic model of the tail
+(``tail_model``, e.g. :meth:`~reference_ocp.helicopter.HelicopterOCP.lqr_tail_model`)
+instead of the tail solve where the model applies and its bound (safety
+:data:`LQR_TAIL_SAFETY`) meets the tolerance with the mesh estimate or holds at
+most half of each budget; elsewhere the tail is solved (:func:`_model_estimate`).
+
+**Consecutive solves.** With ``reuse_mesh`` (default) a warm solve starts on
+the problem the previous adaptive solve of the same ``ocp`` and options ended
+on (:func:`starting_problem`), so later report samples need no refinement;
+``warm_start=False`` starts from ``ocp`` (a cold result depends on its inputs
+only); a carried start that fails or misses the tolerance is redone from
+``ocp``. The bisected and refined problems start from the coarse solution
+with its multipliers mapped (:meth:`CollocationOCP.transferred_guess`), the
+tail (when warm) from the previous tail at the same time.
+
 **Refinement.** While the estimates exceed the tolerance (value: ``tol·|V|``;
 u0: ``u_tol``, absolute) the horizon is doubled if the horizon estimate is the
 larger half of the budget, else the mesh is h-refined: the local defect
