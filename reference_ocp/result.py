@@ -89,10 +89,8 @@ class PolynomialTrajectory:
         k = np.clip(np.searchsorted(self.mesh, tt, side="right") - 1, 0, N - 1)
         h = self.mesh[k + 1] - self.mesh[k]
         tau = (tt - self.mesh[k]) / h
-        out = np.empty((values.shape[0], tt.size))
-        for kk in np.unique(k):  # one vectorised evaluation per touched interval
-            sel = k == kk
-            out[:, sel] = values[:, kk, :] @ lagrange_basis(nodes, tau[sel]).T
+        # all times at once: the basis at each τ, contracted with the node values of its interval
+        out = np.einsum("nkq,kq->nk", values[:, k, :], lagrange_basis(nodes, tau))
         return out[:, 0] if scalar else out
 
 
