@@ -38,14 +38,16 @@ instead of the tail solve where the model applies and its bound (safety
 :data:`LQR_TAIL_SAFETY`) meets the tolerance with the mesh estimate or holds at
 most half of each budget; elsewhere the tail is solved (:func:`_model_estimate`).
 
-**Consecutive solves.** With ``reuse_mesh`` (default) a warm solve starts on
-the problem the previous adaptive solve of the same ``ocp`` and options ended
-on (:func:`starting_problem`), so later report samples need no refinement;
-``warm_start=False`` starts from ``ocp`` (a cold result depends on its inputs
-only); a carried start that fails or misses the tolerance is redone from
+**Consecutive solves.** With ``reuse_mesh`` (default) a solve that continues a
+previous one (its adapted result given as ``guess``, or warm without a guess:
+:func:`continues`) starts on the problem the previous adaptive solve of the
+same ``ocp`` and options ended on (:func:`starting_problem`), so later report
+samples need no refinement, and takes every warm start from that result (the
+answer is a function of the inputs and the guess); a cold solve starts from
+``ocp``; a carried start that fails or misses the tolerance is redone from
 ``ocp``. The bisected and refined problems start from the coarse solution
 with its multipliers mapped (:meth:`CollocationOCP.transferred_guess`), the
-tail (when warm) from the previous tail at the same time.
+tail from the previous result's tail when it was on the same mesh and time.
 
 **Refinement.** While the estimates exceed the tolerance (value: ``tol·|V|``;
 u0: ``u_tol``, absolute) the horizon is doubled if the horizon estimate is the
@@ -78,8 +80,8 @@ from .result import CollocationResult, ErrorEstimate
 from .scheme import lagrange_basis
 
 __all__ = [
-    "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance",
-    "starting_problem",
+    "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET", "ToleranceOptions", "continues",
+    "solve_to_tolerance", "starting_problem",
 ]  # fmt: skip
 
 #: Horizon error estimates understood by :class:`ToleranceOptions`.
@@ -130,9 +132,9 @@ class ToleranceOptions:
         the caller's quadratic tail model where it applies and already certifies the tolerance,
         else the tail solve.
     reuse_mesh : bool
-        Start a warm solve (``warm_start`` not False) of the same problem with the same options
-        from the mesh and horizon the previous one ended on (module docstring, *Consecutive
-        solves*). Default True.
+        Start a solve that continues a previous one of the same problem with the same options
+        (its result as the guess, or warm without a guess) from the mesh and horizon that one
+        ended on (module docstring, *Consecutive solves*). Default True.
 
     Raises
     ------
@@ -236,17 +238,20 @@ def solve_to_tolerance(
     t_start = time.perf_counter()
     pv = p if ocp.np else None
     warm = ocp.options.warm_start if warm_start is None else bool(warm_start)
-    start = starting_problem(ocp, opts) if warm else ocp
     guess_in = guess
-    if start is not ocp and isinstance(guess, CollocationResult) and guess.get("_owner") is not start:
-        # a previous (adapted) result of this chain: its solve on the carried mesh, primal and dual
-        b = guess.get("base")
-        guess = b if isinstance(b, CollocationResult) and b.get("_owner") is start else start._last
+    # the previous adapted result this solve continues (every warm start below comes from it, so the
+    # result is a function of the inputs and that result): the guess, or — warm, without a guess —
+    # the last adapted solve of ocp with these options
+    adapted = isinstance(guess, CollocationResult) and "_coarse" in guess
+    prev: CollocationResult | None = guess if adapted else (_CARRY.get(ocp) if (warm and guess is None) else None)
+    start = _carried_problem(ocp, opts, prev)
+    if prev is not None:
+        guess = _continuation_guess(start, prev)
     base = start.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
     if not base.success:
         if start is not ocp:  # never worse than a fresh start: drop the carried mesh and begin again
             _CARRY.pop(ocp, None)
-            return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
+            return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
                                       guess_fn=guess_fn, p=p, tail_model=tail_model)
         base.update(_empty_fields(ocp, opts), base=base)
         return base
@@ -261,9 +266,8 @@ def solve_to_tolerance(
         fine_ocp = cur_ocp.refined()
         # from the coarse solution, primal and dual mapped to the bisected mesh (one IPOPT iteration on
         # the helicopter, against two from its own previous solution 1 cm away); without a mapping
-        # (bounds, Legendre), from its own previous solution, else the coarse polynomials
-        fine_guess = fine_ocp.transferred_guess(cur) or (fine_ocp._last if (warm and fine_ocp._last is not None)
-                                                          else cur)
+        # (bounds, Legendre), from the coarse polynomials
+        fine_guess = fine_ocp.transferred_guess(cur) or cur
         fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=fine_guess, warm_start=False)
         if not fine.success:
             reason = f"the bisected-mesh solve failed ({fine.status})"
@@ -276,7 +280,7 @@ def solve_to_tolerance(
         if opts.horizon_method == "lqr_tail" and tail_model is not None:
             he = _model_estimate(fine, tail_model, sens, me, allowed_v, allowed_u)
         if he is None:
-            he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, warm)
+            he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, prev)
         final = fine
         step = {
             "horizon": float(fine_ocp.horizon),
@@ -333,10 +337,12 @@ def solve_to_tolerance(
     if not met and start is not ocp:
         # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
         _CARRY.pop(ocp, None)
-        return solve_to_tolerance(ocp, x0, t0, options=opts, guess=guess_in, warm_start=warm_start,
+        return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
                                   guess_fn=guess_fn, p=p, tail_model=tail_model)
-    if met and opts.reuse_mesh:
-        _CARRY[ocp] = (opts, cur_ocp)
+    # what a solve continuing this one starts from: the final coarse problem and solution, the tail
+    final["_coarse"], final["_tail"], final["_options"], final["_initial"] = cur, tail, opts, ocp
+    if met:
+        _CARRY[ocp] = final
     final.update(
         tolerance_met=met,
         tolerance={"tol": opts.tol, "u_tol": opts.u_tol, "horizon_method": opts.horizon_method},
@@ -372,9 +378,34 @@ def solve_to_tolerance(
 
 
 #: The problem (mesh and horizon) each initial problem's last adaptive solve ended on, with its options.
-_CARRY: weakref.WeakKeyDictionary[CollocationOCP, tuple[ToleranceOptions, CollocationOCP]] = (
-    weakref.WeakKeyDictionary()
-)
+_CARRY: weakref.WeakKeyDictionary[CollocationOCP, CollocationResult] = weakref.WeakKeyDictionary()
+
+
+def _carried_problem(ocp: CollocationOCP, opts: ToleranceOptions, prev: CollocationResult | None) -> CollocationOCP:
+    """The problem a solve of ``ocp`` continuing ``prev`` starts on: ``prev``'s final coarse problem
+    when ``prev`` is an adapted solve of ``ocp`` with the same options that met them, else ``ocp``."""
+    if (not opts.reuse_mesh or not isinstance(prev, CollocationResult) or prev.get("_initial") is not ocp
+            or prev.get("_options") != opts or not prev.get("tolerance_met")):
+        return ocp
+    c = prev.get("_coarse")
+    return c["_owner"] if isinstance(c, CollocationResult) and isinstance(c.get("_owner"), CollocationOCP) else ocp
+
+
+def _plain(guess: Guess | None) -> Guess | None:
+    """A guess that does not continue an adapted solve (its first solve instead): for the fresh redo."""
+    if isinstance(guess, CollocationResult) and "_coarse" in guess:
+        return guess.get("base")
+    return guess
+
+
+def _continuation_guess(start: CollocationOCP, prev: CollocationResult) -> Guess:
+    """The first solve's start from a previous adapted result: its solution on ``start`` itself
+    (the final coarse solve, or its first solve), primal and dual; else ``prev`` mapped to ``start``."""
+    for key in ("_coarse", "base"):
+        r = prev.get(key)
+        if isinstance(r, CollocationResult) and r.get("_owner") is start:
+            return r
+    return start.transferred_guess(prev) or prev
 
 
 def starting_problem(ocp: CollocationOCP, options: ToleranceOptions | None = None) -> CollocationOCP:
@@ -382,13 +413,20 @@ def starting_problem(ocp: CollocationOCP, options: ToleranceOptions | None = Non
 
     ``ocp`` itself, or — with ``options.reuse_mesh`` and after a solve of ``ocp`` with the same
     options that met its tolerance — the refined/extended problem that solve ended on (its
-    coarse mesh: a refinement of ``ocp``'s mesh, on ``ocp``'s horizon or a doubling of it).
+    coarse mesh: a refinement of ``ocp``'s mesh, on ``ocp``'s horizon or a doubling of it). A
+    warm solve without a guess starts there; a solve given an adapted result as ``guess``
+    starts on *that* result's final coarse problem (same conditions).
     """
     opts = ToleranceOptions() if options is None else options
-    carried = _CARRY.get(ocp)
-    if not opts.reuse_mesh or carried is None or carried[0] != opts:
-        return ocp
-    return carried[1]
+    return _carried_problem(ocp, opts, _CARRY.get(ocp))
+
+
+def continues(ocp: CollocationOCP, options: ToleranceOptions, guess: object, warm: bool) -> bool:
+    """Whether :func:`solve_to_tolerance` with this ``guess`` and ``warm`` continues a previous adapted solve
+    (and so starts on :func:`starting_problem` with warm starts from it)."""
+    if isinstance(guess, CollocationResult) and "_coarse" in guess:
+        return True
+    return guess is None and warm and _CARRY.get(ocp) is not None
 
 
 def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]:
@@ -500,7 +538,7 @@ def _model_estimate(
 
 def _horizon_estimate(
     ocp: CollocationOCP, fine_ocp: CollocationOCP, res: CollocationResult, opts: ToleranceOptions,
-    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None, warm: bool = False,
+    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None, prev: CollocationResult | None = None,
 ) -> tuple[ErrorEstimate, CollocationResult | None]:
     """Truncation estimate of ``res`` (a solution of ``fine_ocp``, the bisection of ``ocp``).
 
@@ -508,9 +546,9 @@ def _horizon_estimate(
     coarser mesh of ``ocp`` the tail's own discretisation error would dominate (the helicopter:
     2.6e-11 on 100 intervals against ~1e-13 on the reported mesh).
     'doubling': solve ``fine_ocp.extended()`` (same mesh density, horizon doubled).
-    Also returns the tail solution ('tail'), the guess for a doubled horizon. ``warm``: start the
-    tail from the previous tail solve on ``fine_ocp`` when it began at the same time (else, and
-    always when not warm, from ``guess_fn``: a cold result depends on its inputs only).
+    Also returns the tail solution ('tail'), the guess for a doubled horizon. The tail starts from
+    the tail solve of ``prev`` (the previous adapted result this solve continues), primal and
+    dual, when that was on ``fine_ocp`` at the same time; else from ``guess_fn``.
     """
     t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
     xT = np.asarray(res.state(t0 + T)).reshape(-1)
@@ -520,9 +558,10 @@ def _horizon_estimate(
             g = _concatenate(res, _guess_at(res, guess_fn))
             ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
             return ErrorEstimate.between(res, ext), None
-        prev = fine_ocp._aux_last.get("tail") if warm else None
-        if prev is not None and abs(float(prev.t0) - (t0 + T)) <= 1e-12 * max(1.0, abs(t0 + T)):
-            g: Guess | None = prev  # the previous tail from the same time: primal and dual
+        pt = prev.get("_tail") if prev is not None else None
+        if (isinstance(pt, CollocationResult) and pt.get("_owner") is fine_ocp
+                and abs(float(pt.t0) - (t0 + T)) <= 1e-12 * max(1.0, abs(t0 + T))):
+            g: Guess | None = pt  # the previous tail, on this mesh, from the same time: primal and dual
         else:
             g = guess_fn(xT, t0 + T) if guess_fn else None
         tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=g, warm_start=False)
@@ -530,7 +569,6 @@ def _horizon_estimate(
         fine_ocp._last = last
     if not tail.success:
         return ErrorEstimate(float("nan"), float("nan"), False, tail.status), None
-    fine_ocp._aux_last["tail"] = tail
     pp = np.asarray(res.p, dtype=float)
     phi, dphi = sens.terminal_gradient(xT, t0 + T, pp)
     dlam = float(np.linalg.norm(np.asarray(tail.value_gradient) - dphi))

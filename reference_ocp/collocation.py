@@ -146,9 +146,6 @@ class CollocationOCP:
         self._warm_solver: ca.Function | None = None
         self._build_nlp()
         self._last: CollocationResult | None = None
-        #: previous successful solutions of auxiliary solves on this problem, by role (e.g. 'tail', a
-        #: solve from another initial time): their warm starts, kept apart from ``_last``
-        self._aux_last: dict[str, CollocationResult] = {}
         self._derived: dict[str, Any] = {}
         self.build_time = time.perf_counter() - t_start
 

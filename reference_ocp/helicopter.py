@@ -34,7 +34,7 @@ from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.scenario import ReportSettings, Scenario, load_scenario
 
-from .adaptive import ToleranceOptions, solve_to_tolerance, starting_problem
+from .adaptive import ToleranceOptions, continues, solve_to_tolerance
 from .collocation import CollocationOCP
 from .options import CollocationOptions
 from .result import CollocationResult
@@ -254,13 +254,12 @@ class HelicopterOCP:
         xa0 = self.check_state(xa0)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
         topts = self.tolerance_options(tol, u_tol, adaptive) if estimate_error else None
-        # the problem this solve starts on: the scenario's mesh, or the mesh the previous adaptive
-        # solve ended on (ToleranceOptions.reuse_mesh)
-        first = starting_problem(self.ocp, topts) if (topts is not None and warm) else self.ocp
-        if isinstance(guess, CollocationResult) and isinstance(guess.get("base"), CollocationResult):
-            if guess["base"].get("_owner") is first:  # an adapted result: warm-start from its base solve
+        if topts is None and isinstance(guess, CollocationResult) and isinstance(guess.get("base"), CollocationResult):
+            if guess["base"].get("_owner") is self.ocp:  # an adapted result: warm-start from its base solve
                 guess = guess["base"]
-        if guess is None and not (warm and first._last is not None):
+        # an adaptive solve continuing the previous one (ToleranceOptions.reuse_mesh) starts from it
+        continuing = topts is not None and continues(self.ocp, topts, guess, warm)
+        if guess is None and not continuing and not (warm and self.ocp._last is not None):
             guess = self.feedforward_guess(xa0, float(t0))
         if topts is not None:
             res = solve_to_tolerance(self.ocp, xa0, float(t0), options=topts, guess=guess, warm_start=warm_start,

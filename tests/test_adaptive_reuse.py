@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from reference_ocp import CollocationOptions, InfiniteHorizonOCP
-from reference_ocp.adaptive import ToleranceOptions, starting_problem
+from reference_ocp.adaptive import ToleranceOptions, solve_to_tolerance, starting_problem
 from reference_ocp.collocation import ON_MESH_CACHE
 from reference_ocp.validation import slow_decay_problems
 
@@ -120,3 +120,17 @@ def test_transfer_declines_what_it_cannot_map():
     assert ocp.extended().transferred_guess(res) is None  # another horizon
     leg = InfiniteHorizonOCP(p.system, COARSE.replace(scheme="legendre")).ocp
     assert leg.refined().transferred_guess(leg.solve(p.states[0], warm_start=False)) is None
+
+
+def test_a_continued_solve_depends_on_its_guess_not_on_what_ran_in_between():
+    """Bit for bit: the same state continued from the same previous result, before and after
+    unrelated solves of the same problem (the sweep's cluster = in-process property)."""
+    p = PROBLEMS["log_scalar"]
+    prob = InfiniteHorizonOCP(p.system, COARSE)
+    prev = prob.solve([3.0])
+    a = solve_to_tolerance(prob.ocp, np.array([3.01]), guess=prev)
+    for x in (-8.0, 0.5):  # other states, other meshes, other warm starts
+        prob.solve([x])
+    b = solve_to_tolerance(prob.ocp, np.array([3.01]), guess=prev)
+    assert a.value == b.value and np.array_equal(a.u0, b.u0) and a.intervals == b.intervals
+    assert a.value_error == b.value_error and a.u0_error == b.u0_error
