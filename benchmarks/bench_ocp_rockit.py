@@ -124,19 +124,22 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         t1 = time.perf_counter()
         first = rep.solve(xa0 + _NEARBY, 0.0, estimate_error=True)
         out["sample_first_s"] = time.perf_counter() - t1
-        plain, with_est, reported, k = [], [], [], 2
-        for _ in range(_SAMPLES):
+        # three chains, each step 1 cm from the previous of its own kind: plain warm solves of the
+        # scenario's mesh, samples with estimates (each given the previous sample, as the report
+        # does), and plain warm solves of the reported problem from the sample's own solution on it
+        plain, with_est, reported, prev = [], [], [], first
+        for k in range(2, 2 + _SAMPLES):
             t1 = time.perf_counter()
             rep.solve(xa0 + k * _NEARBY, 0.0)
             plain.append(time.perf_counter() - t1)
             t1 = time.perf_counter()
-            est = rep.solve(xa0 + (k + 1) * _NEARBY, 0.0, estimate_error=True, guess=first)
+            est = rep.solve(xa0 + k * _NEARBY, 0.0, estimate_error=True, guess=prev)
             with_est.append(time.perf_counter() - t1)
-            fine_ocp = est["_owner"]  # the reported problem, warm from this sample's solution on it
+            fine_ocp = est["_owner"]  # the reported problem
             t1 = time.perf_counter()
-            fine_ocp.solve(xa0 + (k + 2) * _NEARBY, 0.0, warm_start=True)
+            fine_ocp.solve(xa0 + (k + 1) * _NEARBY, 0.0, warm_start=True)
             reported.append(time.perf_counter() - t1)
-            first, k = est, k + 3
+            prev = est
         out["sample_plain_s"] = statistics.median(plain)
         out["sample_with_estimates_s"] = statistics.median(with_est)
         out["sample_reported_plain_s"] = statistics.median(reported)
