@@ -147,7 +147,9 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         out["sample_ratio_reported"] = out["sample_with_estimates_s"] / out["sample_reported_plain_s"]
         out["sample_intervals"] = int(est["intervals"])
         out["sample_scenario_intervals"] = int(rep.ocp.intervals)
-        out["sample_solves"] = len(est["refinements"]) * 3  # per step: its solve, the bisected and the tail
+        steps = est["refinements"]  # IPOPT solves: the first, per step the bisected (+ the tail unless the
+        # tail model certified it), and one per refinement
+        out["sample_solves"] = 1 + sum(1 + (st["horizon_estimate"] != "tail model") for st in steps) + len(steps) - 1
         for key in ("mesh_error", "horizon_error"):
             e = est.get(key)
             v = getattr(e, "value", e)
