@@ -145,6 +145,11 @@ def _md_rockit(r: dict) -> list[str]:
         lines.append(f"| {name} | {e['value']:.12g} | {_mmm(s['build_s'])} | {_mmm(s['cold_solve_s'])} | "
                      f"{_mmm(s['cold_total_s'])} | {_mmm(s['warm_solve_s'], 1e3, ' ms')} | "
                      f"{r0['cold_iterations']}/{r0['warm_iterations']} |")
+    o = r.get("ours", {})
+    if "runs" in o and "warm_ipopt_solve_s" in o["stats"]:
+        lines.append(f"| ours, warm re-solve by IPOPT (`warm_solver=\"ipopt\"`) | "
+                     f"{o['value']:.12g} | – | – | – | {_mmm(o['stats']['warm_ipopt_solve_s'], 1e3, ' ms')} | "
+                     f"–/{o['runs'][0]['warm_ipopt_iterations']} |")
     for name in ("ours", "ours_nlp", "ours_interval"):
         o = r.get(name, {})
         if "runs" in o and "cold_feedforward_guess_total_s" in o["stats"]:
@@ -310,6 +315,9 @@ def _summary_ocp(b: dict) -> list[tuple]:
                  f"{peer}: {mmm_time(rs.get('warm_solve_s'))}" if rs else DASH,
                  f"rockit / ours {mmm(cmp.get('warm_solve_ratio_rockit_over_ours'), unit='×')}" if cmp else DASH,
                  "≤ 30 ms and ≥ 5×", _met(ok)))  # fmt: skip
+    if "warm_ipopt_solve_s" in s:
+        rows.append(("the same warm re-solve by IPOPT (the default is Newton–Riccati)",
+                     mmm_time(s.get("warm_ipopt_solve_s")), DASH, DASH, "reported", DASH))
     if "sample_ratio" in s:
         rows.append(("report sample with both error estimates (warm, graded mesh)",
                      mmm_time(s.get("sample_with_estimates_s")),

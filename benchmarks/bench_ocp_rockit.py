@@ -8,6 +8,10 @@ Functions F = ``tracking_rhs`` and L = ``tracking_cost``, IPOPT with MUMPS and
 the same IPOPT options (:data:`DEFAULT_HELICOPTER_OPTIONS`); rockit with
 ``expand=True`` (the whole NLP in SX, CasADi's derivatives).
 
+A warm re-solve of ours is taken by the default Newton–Riccati solver
+(``warm_solver="newton"``, :mod:`reference_ocp.newton_kkt`); ``ours`` also times
+the same warm re-solve by IPOPT (``warm_ipopt_solve_s``), side by side.
+
 Ours, three ways (``expand``): ``ours`` the default ``"compiled"`` (IPOPT's
 callbacks assembled from the interval's derivatives compiled to C, cached on
 disk; each build starts with an empty in-process table, as a new process
@@ -95,6 +99,13 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
     cold_ff = ocp.solve(xa0, 0.0, warm_start=False)
     cold_ff_wall = time.perf_counter() - t1
     warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
+    warm_ipopt = None
+    if sample:
+        # the same warm re-solve by IPOPT (warm_solver="ipopt"): the lever the default Newton–Riccati
+        # re-solve replaces, side by side in the same run
+        ocp_i = HelicopterOCP(closed_loop=cl, options=opts.replace(warm_solver="ipopt"))
+        ocp_i.solve(xa0, 0.0, warm_start=False)
+        warm_ipopt = ocp_i.solve(xa0 + _NEARBY, 0.0, warm_start=True)
     out = {
         "build_s": build,
         "cold_solve_s": cold.solve_time,
@@ -105,12 +116,18 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "cold_feedforward_guess_iterations": cold_ff.iterations,
         "warm_solve_s": warm.solve_time,
         "warm_iterations": warm.iterations,
+        "warm_status": warm.status,
         "value": cold.value,
         "value_feedforward_guess": cold_ff.value,
         "value_nearby": warm.value,
         "success": bool(cold.success and warm.success),
         "variables": ocp.ocp.variables,
     }
+    if warm_ipopt is not None:
+        out["warm_ipopt_solve_s"] = warm_ipopt.solve_time
+        out["warm_ipopt_iterations"] = warm_ipopt.iterations
+        out["warm_ipopt_value_difference"] = abs(warm_ipopt.value - warm.value) / abs(warm.value)
+        out["success"] = bool(out["success"] and warm_ipopt.success)
     if sample:
         # a report sample, as `symheli report` solves one: the scenario's own transcription (the
         # default graded mesh), warm from the previous sample, with the error estimates (and the
@@ -341,6 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"cold solve {s['cold_solve_s']['median']:.3f} s ({e['runs'][0]['cold_iterations']} it)  "
             f"cold total {s['cold_total_s']['median']:.3f} s  warm {s['warm_solve_s']['median'] * 1e3:.1f} ms "
             f"({e['runs'][0]['warm_iterations']} it)"
+            + (f"; IPOPT warm {s['warm_ipopt_solve_s']['median'] * 1e3:.1f} ms" if "warm_ipopt_solve_s" in s else "")
         )
     for name, c in r["comparison"].items():
         print(f"{name}: relative value difference {c['relative_difference']:.3g}; "
