@@ -8,6 +8,10 @@ Functions F = ``tracking_rhs`` and L = ``tracking_cost``, IPOPT with MUMPS and
 the same IPOPT options (:data:`DEFAULT_HELICOPTER_OPTIONS`); rockit with
 ``expand=True`` (the whole NLP in SX, CasADi's derivatives).
 
+A warm re-solve of ours is taken by the default Newton–Riccati solver
+(``warm_solver="newton"``, :mod:`reference_ocp.newton_kkt`); ``ours`` also times
+the same warm re-solve by IPOPT (``warm_ipopt_solve_s``), side by side.
+
 Ours, three ways (``expand``): ``ours`` the default ``"compiled"`` (IPOPT's
 callbacks assembled from the interval's derivatives compiled to C, cached on
 disk; each build starts with an empty in-process table, as a new process
@@ -17,7 +21,9 @@ expanded to SX (the previous default); ``ours_interval`` only the interval
 expanded. ``ours`` also times a *report sample*: on the scenario's own
 transcription (the default graded mesh), a warm solve with the error
 estimates (and the refinement to the ``[report]`` tolerance they drive),
-against the same warm solve without them.
+against the same warm solve without them and against a plain warm solve of
+the problem the sample reports (the bisected mesh of the mesh the adaptation
+settled on, which later samples start from: ``ToleranceOptions.reuse_mesh``).
 
 Control parametrisation. Ours has one control value per collocation point
 (u is a degree-2 polynomial on each interval); rockit's DirectCollocation
@@ -68,6 +74,7 @@ __all__ = ["bench_ocp_rockit", "main"]
 
 _TOL = 1e-10
 _NEARBY = np.r_[0.01, np.zeros(13)]  # 1 cm in x
+_SAMPLES = 3  # report samples with estimates per run (each against a plain warm solve in between)
 
 
 def _stat(v: Sequence[float]) -> dict[str, float]:
@@ -92,6 +99,13 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
     cold_ff = ocp.solve(xa0, 0.0, warm_start=False)
     cold_ff_wall = time.perf_counter() - t1
     warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
+    warm_ipopt = None
+    if sample:
+        # the same warm re-solve by IPOPT (warm_solver="ipopt"): the lever the default Newton–Riccati
+        # re-solve replaces, side by side in the same run
+        ocp_i = HelicopterOCP(closed_loop=cl, options=opts.replace(warm_solver="ipopt"))
+        ocp_i.solve(xa0, 0.0, warm_start=False)
+        warm_ipopt = ocp_i.solve(xa0 + _NEARBY, 0.0, warm_start=True)
     out = {
         "build_s": build,
         "cold_solve_s": cold.solve_time,
@@ -102,29 +116,57 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "cold_feedforward_guess_iterations": cold_ff.iterations,
         "warm_solve_s": warm.solve_time,
         "warm_iterations": warm.iterations,
+        "warm_status": warm.status,
         "value": cold.value,
         "value_feedforward_guess": cold_ff.value,
         "value_nearby": warm.value,
         "success": bool(cold.success and warm.success),
         "variables": ocp.ocp.variables,
     }
+    if warm_ipopt is not None:
+        out["warm_ipopt_solve_s"] = warm_ipopt.solve_time
+        out["warm_ipopt_iterations"] = warm_ipopt.iterations
+        out["warm_ipopt_value_difference"] = abs(warm_ipopt.value - warm.value) / abs(warm.value)
+        out["success"] = bool(out["success"] and warm_ipopt.success)
     if sample:
         # a report sample, as `symheli report` solves one: the scenario's own transcription (the
         # default graded mesh), warm from the previous sample, with the error estimates (and the
         # refinement to the scenario's [report] tolerance they drive); against the same solve
-        # without estimates. The first such call also builds the auxiliary problems.
+        # without estimates, and against a plain warm solve of the problem the sample reports (the
+        # bisected mesh of the mesh the adaptation settled on). The first such call also builds the
+        # auxiliary problems and refines; later samples start on the mesh it settled on
+        # (ToleranceOptions.reuse_mesh). Medians of _SAMPLES interleaved samples, 1 cm apart.
         rep = HelicopterOCP(closed_loop=cl)
         rep.solve(xa0, 0.0)
         t1 = time.perf_counter()
         first = rep.solve(xa0 + _NEARBY, 0.0, estimate_error=True)
         out["sample_first_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        rep.solve(xa0 + 2 * _NEARBY, 0.0)
-        out["sample_plain_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        est = rep.solve(xa0 + 3 * _NEARBY, 0.0, estimate_error=True)
-        out["sample_with_estimates_s"] = time.perf_counter() - t1
+        # three chains, each step 1 cm from the previous of its own kind: plain warm solves of the
+        # scenario's mesh, samples with estimates (each given the previous sample, as the report
+        # does), and plain warm solves of the reported problem from the sample's own solution on it
+        plain, with_est, reported, prev = [], [], [], first
+        for k in range(2, 2 + _SAMPLES):
+            t1 = time.perf_counter()
+            rep.solve(xa0 + k * _NEARBY, 0.0)
+            plain.append(time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            est = rep.solve(xa0 + k * _NEARBY, 0.0, estimate_error=True, guess=prev)
+            with_est.append(time.perf_counter() - t1)
+            fine_ocp = est["_owner"]  # the reported problem
+            t1 = time.perf_counter()
+            fine_ocp.solve(xa0 + (k + 1) * _NEARBY, 0.0, warm_start=True)
+            reported.append(time.perf_counter() - t1)
+            prev = est
+        out["sample_plain_s"] = statistics.median(plain)
+        out["sample_with_estimates_s"] = statistics.median(with_est)
+        out["sample_reported_plain_s"] = statistics.median(reported)
         out["sample_ratio"] = out["sample_with_estimates_s"] / out["sample_plain_s"]
+        out["sample_ratio_reported"] = out["sample_with_estimates_s"] / out["sample_reported_plain_s"]
+        out["sample_intervals"] = int(est["intervals"])
+        out["sample_scenario_intervals"] = int(rep.ocp.intervals)
+        steps = est["refinements"]  # IPOPT solves: the first, per step the bisected (+ the tail unless the
+        # tail model certified it), and one per refinement
+        out["sample_solves"] = 1 + sum(1 + (st["horizon_estimate"] != "tail model") for st in steps) + len(steps) - 1
         for key in ("mesh_error", "horizon_error"):
             e = est.get(key)
             v = getattr(e, "value", e)
@@ -266,7 +308,7 @@ def bench_ocp_rockit(
         except Exception as exc:  # rockit failure is data, not a crash of the runner
             out[name] = {"unavailable": f"{type(exc).__name__}: {exc}"}
             continue
-        keys = [k for k, v in runs[0].items() if k.endswith("_s") or k == "sample_ratio"]
+        keys = [k for k, v in runs[0].items() if k.endswith("_s") or k.startswith("sample_ratio")]
         out[name] = {"runs": runs, "stats": {k: _stat([r[k] for r in runs]) for k in keys},
                      "value": runs[0]["value"], "success": all(r["success"] for r in runs)}
     cmp: dict = {}
@@ -316,6 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"cold solve {s['cold_solve_s']['median']:.3f} s ({e['runs'][0]['cold_iterations']} it)  "
             f"cold total {s['cold_total_s']['median']:.3f} s  warm {s['warm_solve_s']['median'] * 1e3:.1f} ms "
             f"({e['runs'][0]['warm_iterations']} it)"
+            + (f"; IPOPT warm {s['warm_ipopt_solve_s']['median'] * 1e3:.1f} ms" if "warm_ipopt_solve_s" in s else "")
         )
     for name, c in r["comparison"].items():
         print(f"{name}: relative value difference {c['relative_difference']:.3g}; "

@@ -32,6 +32,23 @@ Unlike a doubled-horizon solve, this does not add the discretisation error of
 a coarse appended window to the estimate. ``horizon_method='doubling'`` keeps
 the older estimate (change when T is doubled by appending the mesh to itself).
 
+``horizon_method='lqr_tail'`` takes the caller's quadratic model of the tail
+(``tail_model``, e.g. :meth:`~reference_ocp.helicopter.HelicopterOCP.lqr_tail_model`)
+instead of the tail solve where the model applies and its bound (safety
+:data:`LQR_TAIL_SAFETY`) meets the tolerance with the mesh estimate or holds at
+most half of each budget; elsewhere the tail is solved (:func:`_model_estimate`).
+
+**Consecutive solves.** With ``reuse_mesh`` (default) a solve that continues a
+previous one (its adapted result given as ``guess``, or warm without a guess:
+:func:`continues`) starts on the problem the previous adaptive solve of the
+same ``ocp`` and options ended on (:func:`starting_problem`), so later report
+samples need no refinement, and takes every warm start from that result (the
+answer is a function of the inputs and the guess); a cold solve starts from
+``ocp``; a carried start that fails or misses the tolerance is redone from
+``ocp``. The bisected and refined problems start from the coarse solution
+with its multipliers mapped (:meth:`CollocationOCP.transferred_guess`), the
+tail from the previous result's tail when it was on the same mesh and time.
+
 **Refinement.** While the estimates exceed the tolerance (value: ``tol·|V|``;
 u0: ``u_tol``, absolute) the horizon is doubled if the horizon estimate is the
 larger half of the budget, else the mesh is h-refined: the local defect
@@ -62,10 +79,18 @@ from .collocation import CollocationOCP, Guess
 from .result import CollocationResult, ErrorEstimate
 from .scheme import lagrange_basis
 
-__all__ = ["HORIZON_METHODS", "TOLERANCE_NOT_MET", "ToleranceOptions", "solve_to_tolerance"]
+__all__ = [
+    "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET", "ToleranceOptions", "continues",
+    "solve_to_tolerance", "starting_problem",
+]  # fmt: skip
 
 #: Horizon error estimates understood by :class:`ToleranceOptions`.
-HORIZON_METHODS = ("tail", "doubling")
+HORIZON_METHODS = ("tail", "doubling", "lqr_tail")
+
+#: Safety factor on the quadratic tail model of ``horizon_method='lqr_tail'``. The model's measured
+#: relative error within :data:`reference_ocp.helicopter.LQR_TAIL_RADIUS` is < 1e-4 (value and
+#: costate, against the tail solve: tests/test_helicopter_sample.py), so 1.5 is a wide margin.
+LQR_TAIL_SAFETY = 1.5
 
 #: Status of a result whose estimates did not reach the tolerance before a cap.
 TOLERANCE_NOT_MET = "tolerance_not_met"
@@ -75,6 +100,10 @@ ERROR_ESTIMATE_FAILED = "ErrorEstimateFailed"
 
 #: Callable giving an initial guess for a solve from state x at absolute time t.
 GuessFn = Callable[[np.ndarray, float], Guess | None]
+
+#: ``tail_model(x, t, p) -> (V, ∇V)``: a model of the optimal cost beyond t from x (and its gradient
+#: in x), or None where the model does not apply (``horizon_method='lqr_tail'``).
+TailModel = Callable[[np.ndarray, float, np.ndarray], "tuple[float, np.ndarray] | None"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,8 +127,14 @@ class ToleranceOptions:
         Safety factor S ≥ 1 of the Richardson mesh estimate. Default 4.
     marking : float
         Dörfler fraction θ ∈ (0, 1] of the total defect held by the intervals split. Default 0.9.
-    horizon_method : {'tail', 'doubling'}
-        How the horizon error is estimated (module docstring). Default ``'tail'``.
+    horizon_method : {'tail', 'doubling', 'lqr_tail'}
+        How the horizon error is estimated (module docstring). Default ``'tail'``. ``'lqr_tail'``:
+        the caller's quadratic tail model where it applies and already certifies the tolerance,
+        else the tail solve.
+    reuse_mesh : bool
+        Start a solve that continues a previous one of the same problem with the same options
+        (its result as the guess, or warm without a guess) from the mesh and horizon that one
+        ended on (module docstring, *Consecutive solves*). Default True.
 
     Raises
     ------
@@ -115,6 +150,7 @@ class ToleranceOptions:
     safety: float = 4.0
     marking: float = 0.9
     horizon_method: str = "tail"
+    reuse_mesh: bool = True
 
     def __post_init__(self) -> None:
         for name, lo in (("tol", 0.0), ("u_tol", 0.0)):
@@ -128,6 +164,8 @@ class ToleranceOptions:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ParameterError(f"{name} must be an integer >= {lo}; got {val!r}")
+        if not isinstance(self.reuse_mesh, bool):
+            raise ParameterError(f"reuse_mesh must be a bool; got {self.reuse_mesh!r}")
         if self.horizon_method not in HORIZON_METHODS:
             raise ParameterError(f"horizon_method must be one of {list(HORIZON_METHODS)}; got {self.horizon_method!r}")
 
@@ -159,6 +197,7 @@ def solve_to_tolerance(
     warm_start: bool | None = None,
     guess_fn: GuessFn | None = None,
     p: np.ndarray | None = None,
+    tail_model: TailModel | None = None,
 ) -> CollocationResult:
     """Solve ``ocp`` from (x0, t0) and refine until the error estimates meet the tolerance.
 
@@ -177,6 +216,9 @@ def solve_to_tolerance(
         ``guess_fn(x, t)``: a guess for a solve from x at absolute time t (the
         tail problems and the appended half of a doubled horizon). Default: none
         (x ≡ x(T), u ≡ 0).
+    tail_model : callable, optional
+        ``tail_model(x, t, p) -> (V, ∇V) or None``: a quadratic model of the cost beyond t, used by
+        ``horizon_method='lqr_tail'`` (module docstring). Without it 'lqr_tail' is 'tail'.
 
     Returns
     -------
@@ -195,11 +237,25 @@ def solve_to_tolerance(
         raise ParameterError(f"options must be a ToleranceOptions; got {type(opts).__name__}")
     t_start = time.perf_counter()
     pv = p if ocp.np else None
-    base = ocp.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
+    warm = ocp.options.warm_start if warm_start is None else bool(warm_start)
+    guess_in = guess
+    # the previous adapted result this solve continues (every warm start below comes from it, so the
+    # result is a function of the inputs and that result): the guess, or — warm, without a guess —
+    # the last adapted solve of ocp with these options
+    adapted = isinstance(guess, CollocationResult) and "_coarse" in guess
+    prev: CollocationResult | None = guess if adapted else (_CARRY.get(ocp) if (warm and guess is None) else None)
+    start = _carried_problem(ocp, opts, prev)
+    if prev is not None:
+        guess = _continuation_guess(start, prev)
+    base = start.solve(x0, t0, p=pv, warm_start=warm_start, guess=guess)
     if not base.success:
+        if start is not ocp:  # never worse than a fresh start: drop the carried mesh and begin again
+            _CARRY.pop(ocp, None)
+            return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
+                                      guess_fn=guess_fn, p=p, tail_model=tail_model)
         base.update(_empty_fields(ocp, opts), base=base)
         return base
-    cur_ocp, cur = ocp, base
+    cur_ocp, cur = start, base
     T_max = opts.max_horizon_factor * ocp.horizon * (1 + 1e-12)
     sens = _SENSITIVITY.get(ocp)
     if sens is None:
@@ -208,16 +264,24 @@ def solve_to_tolerance(
     reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
     while True:
         fine_ocp = cur_ocp.refined()
-        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=cur, warm_start=False)
+        # from the coarse solution, primal and dual mapped to the bisected mesh (one IPOPT iteration on
+        # the helicopter, against two from its own previous solution 1 cm away); without a mapping
+        # (bounds, Legendre), from the coarse polynomials
+        fine_guess = fine_ocp.transferred_guess(cur) or cur
+        fine = fine_ocp.solve(cur.x0, cur.t0, p=pv, guess=fine_guess, warm_start=False)
         if not fine.success:
             reason = f"the bisected-mesh solve failed ({fine.status})"
             final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
             break
         me = _richardson(cur, fine, cur_ocp, opts.safety)
-        he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv)
-        final = fine
         V = abs(float(fine.value))
         allowed_v, allowed_u = opts.tol * V, opts.u_tol
+        he, tail = None, None
+        if opts.horizon_method == "lqr_tail" and tail_model is not None:
+            he = _model_estimate(fine, tail_model, sens, me, allowed_v, allowed_u)
+        if he is None:
+            he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, prev)
+        final = fine
         step = {
             "horizon": float(fine_ocp.horizon),
             "intervals": int(fine_ocp.intervals),
@@ -229,6 +293,8 @@ def solve_to_tolerance(
             "mesh_u0": me.u0,
             "allowed_value": allowed_v,
             "allowed_u0": allowed_u,
+            "horizon_estimate": ("tail model" if he.status == LQR_TAIL_STATUS
+                                 else "doubling" if opts.horizon_method == "doubling" else "tail solve"),
             "action": "",
         }
         history.append(step)
@@ -260,7 +326,7 @@ def solve_to_tolerance(
                 break
             step["action"] = f"split {new_mesh.size - 1 - cur_ocp.intervals} of {cur_ocp.intervals} intervals"
             nxt_ocp = cur_ocp.on_mesh(new_mesh)
-            nxt_guess = fine
+            nxt_guess = nxt_ocp.transferred_guess(fine) or fine
         nxt = nxt_ocp.solve(cur.x0, cur.t0, p=pv, guess=nxt_guess, warm_start=False)
         if not nxt.success:
             reason = f"the refined solve failed ({nxt.status})"
@@ -268,6 +334,15 @@ def solve_to_tolerance(
             break
         cur_ocp, cur = nxt_ocp, nxt
     met = not reason
+    if not met and start is not ocp:
+        # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
+        _CARRY.pop(ocp, None)
+        return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
+                                  guess_fn=guess_fn, p=p, tail_model=tail_model)
+    # what a solve continuing this one starts from: the final coarse problem and solution, the tail
+    final["_coarse"], final["_tail"], final["_options"], final["_initial"] = cur, tail, opts, ocp
+    if met:
+        _CARRY[ocp] = final
     final.update(
         tolerance_met=met,
         tolerance={"tol": opts.tol, "u_tol": opts.u_tol, "horizon_method": opts.horizon_method},
@@ -300,6 +375,58 @@ def solve_to_tolerance(
         else:
             final["message"] = f"{final['message']}; error estimate incomplete: {reason}"
     return final
+
+
+#: The problem (mesh and horizon) each initial problem's last adaptive solve ended on, with its options.
+_CARRY: weakref.WeakKeyDictionary[CollocationOCP, CollocationResult] = weakref.WeakKeyDictionary()
+
+
+def _carried_problem(ocp: CollocationOCP, opts: ToleranceOptions, prev: CollocationResult | None) -> CollocationOCP:
+    """The problem a solve of ``ocp`` continuing ``prev`` starts on: ``prev``'s final coarse problem
+    when ``prev`` is an adapted solve of ``ocp`` with the same options that met them, else ``ocp``."""
+    if (not opts.reuse_mesh or not isinstance(prev, CollocationResult) or prev.get("_initial") is not ocp
+            or prev.get("_options") != opts or not prev.get("tolerance_met")):
+        return ocp
+    c = prev.get("_coarse")
+    return c["_owner"] if isinstance(c, CollocationResult) and isinstance(c.get("_owner"), CollocationOCP) else ocp
+
+
+def _plain(guess: Guess | None) -> Guess | None:
+    """A guess that does not continue an adapted solve (its first solve instead): for the fresh redo."""
+    if isinstance(guess, CollocationResult) and "_coarse" in guess:
+        return guess.get("base")
+    return guess
+
+
+def _continuation_guess(start: CollocationOCP, prev: CollocationResult) -> Guess:
+    """The first solve's start from a previous adapted result: its solution on ``start`` itself
+    (the final coarse solve, or its first solve), primal and dual; else ``prev`` mapped to ``start``."""
+    for key in ("_coarse", "base"):
+        r = prev.get(key)
+        if isinstance(r, CollocationResult) and r.get("_owner") is start:
+            return r
+    return start.transferred_guess(prev) or prev
+
+
+def starting_problem(ocp: CollocationOCP, options: ToleranceOptions | None = None) -> CollocationOCP:
+    """The problem a warm :func:`solve_to_tolerance` of ``ocp`` starts on.
+
+    ``ocp`` itself, or — with ``options.reuse_mesh`` and after a solve of ``ocp`` with the same
+    options that met its tolerance — the refined/extended problem that solve ended on (its
+    coarse mesh: a refinement of ``ocp``'s mesh, on ``ocp``'s horizon or a doubling of it). A
+    warm solve without a guess starts there; a solve given an adapted result as ``guess``
+    starts on *that* result's final coarse problem (same conditions).
+    """
+    opts = ToleranceOptions() if options is None else options
+    return _carried_problem(ocp, opts, _CARRY.get(ocp))
+
+
+def continues(ocp: CollocationOCP, options: ToleranceOptions, guess: object, warm: bool) -> bool:
+    """Whether :func:`solve_to_tolerance` with this ``guess`` and ``warm`` continues a previous adapted solve
+    (and so starts on :func:`starting_problem` with warm starts from it)."""
+    if isinstance(guess, CollocationResult) and "_coarse" in guess:
+        return True
+    return guess is None and warm and _CARRY.get(ocp) is not None
 
 
 def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]:
@@ -371,9 +498,47 @@ class _Sensitivity:
 _SENSITIVITY: weakref.WeakKeyDictionary[CollocationOCP, _Sensitivity] = weakref.WeakKeyDictionary()
 
 
+#: Status of a horizon estimate from the quadratic tail model (no solve).
+LQR_TAIL_STATUS = "lqr_tail_model"
+
+
+def _model_estimate(
+    res: CollocationResult, tail_model: TailModel, sens: _Sensitivity, me: ErrorEstimate,
+    allowed_v: float, allowed_u: float,
+) -> ErrorEstimate | None:
+    """The horizon estimate from the quadratic tail model, or None (then the tail is solved).
+
+    With (V_m, g_m) = ``tail_model(x(T), t0 + T, p)`` and the safety factor S_m =
+    :data:`LQR_TAIL_SAFETY`: value S_m·V_m + |Φ(x(T))| (≥ |V_tail − Φ| as V_tail ≤ V_∞ ≈ V_m when
+    L ≥ 0), u0 ½‖R⁻¹Gᵀ‖·(S_m‖g_m‖ + ‖∇Φ‖) (≥ the tail method's bound). Used only when the model
+    applies (the model's own conditions, e.g. a radius) and either this estimate plus the mesh
+    estimate already meets the tolerance or it is at most half the budget (the loop then refines
+    the mesh, as it would after a tail solve that small); otherwise None.
+    """
+    t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
+    xT = np.asarray(res.state(t0 + T)).reshape(-1)
+    pp = np.asarray(res.p, dtype=float)
+    model = tail_model(xT, t0 + T, pp)
+    if model is None:
+        return None
+    Vm, gm = float(model[0]), np.asarray(model[1], dtype=float).reshape(-1)
+    if not (math.isfinite(Vm) and np.all(np.isfinite(gm))):
+        return None
+    phi, dphi = sens.terminal_gradient(xT, t0 + T, pp)
+    gain = sens.u_gain(np.asarray(res.x0), np.asarray(res.u0), t0, pp)
+    est = ErrorEstimate(LQR_TAIL_SAFETY * max(Vm, 0.0) + abs(phi),
+                        gain * (LQR_TAIL_SAFETY * float(np.linalg.norm(gm)) + float(np.linalg.norm(dphi))),
+                        True, LQR_TAIL_STATUS)
+    if est.value + me.value <= allowed_v and est.u0 + me.u0 <= allowed_u:
+        return est  # certifies the tolerance together with the mesh estimate
+    if est.value <= 0.5 * allowed_v and est.u0 <= 0.5 * allowed_u:
+        return est  # not met, but the horizon holds at most half the budget: the mesh is refined either way
+    return None
+
+
 def _horizon_estimate(
     ocp: CollocationOCP, fine_ocp: CollocationOCP, res: CollocationResult, opts: ToleranceOptions,
-    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None,
+    guess_fn: GuessFn | None, sens: _Sensitivity, pv: np.ndarray | None, prev: CollocationResult | None = None,
 ) -> tuple[ErrorEstimate, CollocationResult | None]:
     """Truncation estimate of ``res`` (a solution of ``fine_ocp``, the bisection of ``ocp``).
 
@@ -381,7 +546,9 @@ def _horizon_estimate(
     coarser mesh of ``ocp`` the tail's own discretisation error would dominate (the helicopter:
     2.6e-11 on 100 intervals against ~1e-13 on the reported mesh).
     'doubling': solve ``fine_ocp.extended()`` (same mesh density, horizon doubled).
-    Also returns the tail solution ('tail'), the guess for a doubled horizon.
+    Also returns the tail solution ('tail'), the guess for a doubled horizon. The tail starts from
+    the tail solve of ``prev`` (the previous adapted result this solve continues), primal and
+    dual, when that was on ``fine_ocp`` at the same time; else from ``guess_fn``.
     """
     t0, T = float(res.t0), float(res["t_mesh"][-1] - res["t_mesh"][0])
     xT = np.asarray(res.state(t0 + T)).reshape(-1)
@@ -391,8 +558,13 @@ def _horizon_estimate(
             g = _concatenate(res, _guess_at(res, guess_fn))
             ext = fine_ocp.extended().solve(res.x0, t0, p=pv, guess=g, warm_start=False)
             return ErrorEstimate.between(res, ext), None
-        tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=guess_fn(xT, t0 + T) if guess_fn else None,
-                              warm_start=False)
+        pt = prev.get("_tail") if prev is not None else None
+        if (isinstance(pt, CollocationResult) and pt.get("_owner") is fine_ocp
+                and abs(float(pt.t0) - (t0 + T)) <= 1e-12 * max(1.0, abs(t0 + T))):
+            g: Guess | None = pt  # the previous tail, on this mesh, from the same time: primal and dual
+        else:
+            g = guess_fn(xT, t0 + T) if guess_fn else None
+        tail = fine_ocp.solve(xT, t0 + T, p=pv, guess=g, warm_start=False)
     finally:
         fine_ocp._last = last
     if not tail.success:

@@ -23,6 +23,7 @@ with x_{0,0} = x0 a parameter.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -39,7 +40,7 @@ from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces
 from .newton_kkt import NewtonKKT
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
-from .scheme import CollocationScheme
+from .scheme import CollocationScheme, lagrange_basis
 
 __all__ = ["CollocationOCP", "Guess"]
 
@@ -51,6 +52,9 @@ Guess = CollocationResult | tuple[Callable[[np.ndarray], np.ndarray], Callable[[
 NEWTON_CONVERGED = "Newton_Converged"
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", NEWTON_CONVERGED}
+
+#: How many distinct meshes :meth:`CollocationOCP.on_mesh` keeps built per problem.
+ON_MESH_CACHE = 4
 
 
 class CollocationOCP:
@@ -146,7 +150,7 @@ class CollocationOCP:
         self._warm_solver: ca.Function | None = None
         self._build_nlp()
         self._last: CollocationResult | None = None
-        self._derived: dict[str, CollocationOCP] = {}
+        self._derived: dict[str, Any] = {}
         self.build_time = time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ build
@@ -441,11 +445,62 @@ class CollocationOCP:
     def on_mesh(self, mesh: Sequence[float] | np.ndarray) -> CollocationOCP:
         """The same problem on other breakpoints ``mesh`` (relative to t0), e.g. a locally refined mesh.
 
-        Not cached (one build per call); the interval Function is expanded as in
-        :meth:`refined`. Solve it with ``guess=`` a result of this problem to
-        warm-start from its polynomials.
+        Cached by the exact breakpoints: the last :data:`ON_MESH_CACHE` distinct meshes asked of
+        this problem are kept (least recently used dropped), so consecutive adaptive solves that
+        refine to the same mesh build it once and keep warm-starting it (and its own
+        :meth:`refined` problem). The interval Function is expanded as in :meth:`refined`. Solve
+        it with ``guess=`` a result of this problem to warm-start from its polynomials.
         """
-        return self._like(_check_mesh(mesh), "adapt")
+        tau = _check_mesh(mesh)
+        key = "adapt:" + hashlib.sha256(tau.tobytes()).hexdigest()
+        cache = self._derived.setdefault("on_mesh", {})
+        prob = cache.pop(key, None)
+        if prob is None:
+            prob = self._like(tau, "adapt")
+        cache[key] = prob  # (re)inserted last: the most recently used
+        while len(cache) > ON_MESH_CACHE:
+            cache.pop(next(iter(cache)))
+        return prob
+
+    def transferred_guess(self, result: CollocationResult) -> CollocationResult | None:
+        """A primal-dual starting point for this problem from a solution of the same problem on another mesh.
+
+        The primal is ``result``'s polynomials sampled at this problem's nodes (as ``guess=result``
+        does); the defect multipliers are mapped through the costate they approximate: the defect
+        of node r is h·(ẋ_poly − F) there, so its multiplier ν_{k,r} ≈ b_r λ(t_{k,r}) (a quadrature
+        weight times the costate, up to one sign common to every mesh). ν/b is interpolated on
+        ``result``'s interval containing each new node (the Lagrange polynomial through its d
+        collocation points) and multiplied by the new b_r. Passed as ``guess=``, the result is
+        used exactly, primal and dual, with the warm-start solver.
+
+        Returns None (use ``guess=result`` instead) unless both problems are Radau of the same
+        degree, without bounds (no bound multipliers to map), over the same window
+        (``result``'s mesh spans this horizon), and ``result`` succeeded.
+        """
+        if not (isinstance(result, CollocationResult) and result.success and "_lam_g" in result):
+            return None
+        owner = result.get("_owner")
+        if (not isinstance(owner, CollocationOCP) or self.scheme.name != "radau" or owner.scheme.name != "radau"
+                or owner.options.degree != self.options.degree or self._bounded or owner._bounded
+                or abs(owner.horizon - self.horizon) > 1e-12 * max(1.0, self.horizon)):
+            return None
+        n, d = self.n, self.options.degree
+        c, b = self.scheme.nodes, self.scheme.b
+        nu = np.asarray(result["_lam_g"], dtype=float)[: n * d * owner.intervals].reshape(owner.intervals, d, n)
+        costate = nu / b[None, :, None]  # (N_src, d, n): λ at the source collocation points
+        tx_rel = self.node_times(0.0)[1]  # (N, d): this problem's collocation times relative to t0
+        src = np.clip(np.searchsorted(owner.mesh, tx_rel.ravel(), side="right") - 1, 0, owner.intervals - 1)
+        h_src = np.diff(owner.mesh)[src]
+        tau = (tx_rel.ravel() - owner.mesh[src]) / h_src  # position in the source interval (0, 1]
+        basis = lagrange_basis(c, tau)  # (N·d, d)
+        lam = np.einsum("kr,krn->kn", basis, costate[src])  # (N·d, n)
+        lam_g = np.zeros(self._ng)
+        lam_g[: n * d * self.intervals] = (lam.reshape(self.intervals, d, n) * b[None, :, None]).ravel()
+        x0 = np.asarray(result.x0, dtype=float)
+        return CollocationResult(
+            success=True, x0=x0, t0=float(result.t0), _owner=self, _w=self._sample_guess(result, float(result.t0)),
+            _lam_x=np.zeros(self._nw), _lam_g=lam_g,
+        )
 
     def estimate_error(
         self, result: CollocationResult, *, horizon: bool = True, mesh: bool = True
