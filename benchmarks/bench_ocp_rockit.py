@@ -74,11 +74,22 @@ __all__ = ["bench_ocp_rockit", "main"]
 
 _TOL = 1e-10
 _NEARBY = np.r_[0.01, np.zeros(13)]  # 1 cm in x
+_WARM = 7  # consecutive warm re-solves per run (the median is the run's figure; both codes alike)
 _SAMPLES = 3  # report samples with estimates per run (each against a plain warm solve in between)
 
 
 def _stat(v: Sequence[float]) -> dict[str, float]:
     return {"median": float(statistics.median(v)), "min": float(min(v)), "max": float(max(v)), "n": len(v)}
+
+
+def _warm_chain(ocp: HelicopterOCP, xa0: np.ndarray) -> tuple:
+    """_WARM consecutive warm re-solves, each 1 cm from the previous: (the first result, median solve time)."""
+    times, first = [], None
+    for k in range(_WARM):
+        r = ocp.solve(xa0 + _NEARBY if k % 2 == 0 else xa0, 0.0, warm_start=True)
+        times.append(r.solve_time)
+        first = r if first is None else first
+    return first, statistics.median(times)
 
 
 def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, expand: str = "compiled",
@@ -98,14 +109,14 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
     t1 = time.perf_counter()
     cold_ff = ocp.solve(xa0, 0.0, warm_start=False)
     cold_ff_wall = time.perf_counter() - t1
-    warm = ocp.solve(xa0 + _NEARBY, 0.0, warm_start=True)
+    warm, warm_s = _warm_chain(ocp, xa0)
     warm_ipopt = None
     if sample:
-        # the same warm re-solve by IPOPT (warm_solver="ipopt"): the lever the default Newton–Riccati
+        # the same warm re-solves by IPOPT (warm_solver="ipopt"): the lever the default Newton–Riccati
         # re-solve replaces, side by side in the same run
         ocp_i = HelicopterOCP(closed_loop=cl, options=opts.replace(warm_solver="ipopt"))
         ocp_i.solve(xa0, 0.0, warm_start=False)
-        warm_ipopt = ocp_i.solve(xa0 + _NEARBY, 0.0, warm_start=True)
+        warm_ipopt, warm_ipopt_s = _warm_chain(ocp_i, xa0)
     out = {
         "build_s": build,
         "cold_solve_s": cold.solve_time,
@@ -114,7 +125,7 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "cold_feedforward_guess_s": cold_ff_wall,
         "cold_feedforward_guess_total_s": build + cold_ff_wall,
         "cold_feedforward_guess_iterations": cold_ff.iterations,
-        "warm_solve_s": warm.solve_time,
+        "warm_solve_s": warm_s,
         "warm_iterations": warm.iterations,
         "warm_status": warm.status,
         "value": cold.value,
@@ -124,7 +135,7 @@ def _ours(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float, 
         "variables": ocp.ocp.variables,
     }
     if warm_ipopt is not None:
-        out["warm_ipopt_solve_s"] = warm_ipopt.solve_time
+        out["warm_ipopt_solve_s"] = warm_ipopt_s
         out["warm_ipopt_iterations"] = warm_ipopt.iterations
         out["warm_ipopt_value_difference"] = abs(warm_ipopt.value - warm.value) / abs(warm.value)
         out["success"] = bool(out["success"] and warm_ipopt.success)
@@ -238,19 +249,27 @@ def _rockit(cl: ClosedLoop, xa0: np.ndarray, N: int, degree: int, horizon: float
     cold_ipopt = float(st.get("t_wall_total", float("nan")))
     value = float(sol.value(ocp.objective))
     opti = ocp._method.opti
-    ocp.set_value(p0, xa0 + _NEARBY)
-    opti.set_initial(opti.x, sol.value(opti.x))
-    opti.set_initial(opti.lam_g, sol.value(opti.lam_g))
-    t1 = time.perf_counter()
-    sol2 = ocp.solve()
-    warm_total = time.perf_counter() - t1
+    # _WARM consecutive warm re-solves, each 1 cm from the previous (x0 + δ, x0, x0 + δ, …), each
+    # started from the previous primal-dual solution; the median is the figure
+    warm_ipopt, warm_wall, prev = [], [], sol
+    for k in range(_WARM):
+        ocp.set_value(p0, xa0 + _NEARBY if k % 2 == 0 else xa0)
+        opti.set_initial(opti.x, prev.value(opti.x))
+        opti.set_initial(opti.lam_g, prev.value(opti.lam_g))
+        t1 = time.perf_counter()
+        prev = ocp.solve()
+        warm_wall.append(time.perf_counter() - t1)
+        warm_ipopt.append(float(prev.stats.get("t_wall_total", float("nan"))))
+        if k == 0:
+            sol2 = prev
+    warm_total = statistics.median(warm_wall)
     st2 = sol2.stats
     return {
         "build_s": cold_total - cold_ipopt,
         "cold_solve_s": cold_ipopt,
         "cold_total_s": cold_total,
         "cold_iterations": int(st["iter_count"]),
-        "warm_solve_s": float(st2.get("t_wall_total", float("nan"))),
+        "warm_solve_s": statistics.median(warm_ipopt),
         "warm_total_s": warm_total,
         "warm_iterations": int(st2["iter_count"]),
         "value": value,
