@@ -32,10 +32,11 @@ interval (stationarity in e_k)::
     J_eᵀ λ_k⁺ = −( (H_k Δv_k + ∇c_k)[e] + [0; π_{k+1}] )
 
 This is one Newton step of the full KKT system, in O(N) dense work of the
-interval's size (batched LAPACK over the intervals, the recursions a CasADi
-``mapaccum`` of a compiled stage step) instead of a sparse factorisation of the
-whole matrix: on the helicopter problem (N = 100, Radau 3) a warm re-solve in
-≈ 26 ms CPU against IPOPT's ≈ 40 ms (docs/benchmarks.md). Steps are taken while the unscaled KKT
+interval's size (batched LAPACK over the intervals, split over two threads; the
+recursions a CasADi ``mapaccum`` of a compiled stage step) instead of a sparse
+factorisation of the whole matrix: on the helicopter problem (N = 100, Radau 3)
+a warm re-solve in ≈ 24 ms against IPOPT's ≈ 40–55 ms in the same run
+(docs/benchmarks.md). Steps are taken while the unscaled KKT
 residual max(‖g‖∞, ‖∇f + Jᵀλ‖∞) exceeds ``tol``; if a reduced Hessian
 R + BᵀPB is not positive definite (no strict local minimum), a step does not
 reduce the residual, or ``max_iter`` steps do not converge, the solve reports
@@ -47,6 +48,10 @@ against a dense solve of the KKT matrix).
 
 from __future__ import annotations
 
+import itertools
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import casadi as ca
@@ -251,7 +256,7 @@ class NewtonKKT:
         e, f = self._e, self._f
         Je = J[:, :, e]
         try:
-            sol = np.linalg.solve(Je, np.concatenate([J[:, :, f], g[:, :, None]], axis=2))
+            sol = _batched_solve(Je, np.concatenate([J[:, :, f], g[:, :, None]], axis=2))
         except np.linalg.LinAlgError:
             return None
         nf = f.size
@@ -284,8 +289,32 @@ class NewtonKKT:
         pi = _mv(Pn, ds) + pn  # costates π_{k+1}
         rhs = (_mv(H, dv) + dc)[:, e]
         rhs[:, ends] += pi
-        lam_new = -np.linalg.solve(Je.transpose(0, 2, 1), rhs[:, :, None])[:, :, 0]
+        lam_new = -_batched_solve(Je.transpose(0, 2, 1), rhs[:, :, None])[:, :, 0]
         return dv, lam_new.ravel()
+
+
+#: Threads of the batched interval solves (LAPACK releases the GIL; the intervals are independent).
+_SOLVE_THREADS = max(1, min(2, os.cpu_count() or 1))
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _batched_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """np.linalg.solve over the leading (interval) axis, the batch split over ``_SOLVE_THREADS`` threads.
+
+    Measured (100 systems 42 × 42, 27 right-hand sides, 2 cores): 4.6 ms in one call, 2.5 ms split.
+    """
+    global _POOL
+    K = A.shape[0]
+    if _SOLVE_THREADS == 1 or K < 16:
+        return np.linalg.solve(A, B)
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=_SOLVE_THREADS - 1, thread_name_prefix="newton-kkt")
+    cuts = np.linspace(0, K, _SOLVE_THREADS + 1).astype(int)
+    futures = [_POOL.submit(np.linalg.solve, A[a:b], B[a:b]) for a, b in itertools.pairwise(cuts[1:])]
+    first = np.linalg.solve(A[: cuts[1]], B[: cuts[1]])
+    return np.concatenate([first] + [f.result() for f in futures])
 
 
 def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
