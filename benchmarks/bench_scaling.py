@@ -61,24 +61,30 @@ def ocp_helicopter(intervals: Sequence[int], degrees: Sequence[int], repeats: in
     rows = []
     for d in degrees:
         for N in intervals:
-            b, s, it, wm = [], [], [], []
+            b, s, it, wm, wf = [], [], [], [], []
             for _ in range(repeats):
                 interval_nlp.clear_loaded_pieces()  # each build as in a new process (warm disk cache)
                 opts = DEFAULT_HELICOPTER_OPTIONS.replace(degree=d, intervals=N, horizon=20.0, grading=1.0)
                 ocp = HelicopterOCP(closed_loop=cl, options=opts)
                 res = ocp.solve(xa0, 0.0, warm_start=False)
-                warm = ocp.solve(xa0 + np.r_[0.01, np.zeros(13)], 0.0)
+                # 5 consecutive warm re-solves, each 1 cm from the previous (as bench_ocp_rockit's):
+                # the first of a problem also pays one-off allocations (≈ +50 % at N = 800)
+                chain = [ocp.solve(xa0 + np.r_[0.01 * ((k + 1) % 2), np.zeros(13)], 0.0) for k in range(5)]
+                warm = chain[0]
+                ok = all(r.success for r in chain)
                 b.append(ocp.build_time)
                 s.append(res.solve_time)
                 it.append(res.iterations)
-                wm.append(warm.solve_time)
+                wm.append(statistics.median(r.solve_time for r in chain))
+                wf.append(warm.solve_time)
             rows.append({"degree": d, "intervals": N, "variables": ocp.ocp.variables,
                          "build_s": statistics.median(b), "build_min_s": min(b), "build_max_s": max(b),
                          "solve_s": statistics.median(s), "solve_min_s": min(s), "solve_max_s": max(s),
                          "iterations": int(statistics.median(it)),
                          "s_per_iteration": statistics.median(s) / max(1, int(statistics.median(it))),
-                         "warm_s": statistics.median(wm), "warm_iterations": int(warm.iterations),
-                         "value": float(res.value), "success": bool(res.success and warm.success)})
+                         "warm_s": statistics.median(wm), "warm_first_s": statistics.median(wf),
+                         "warm_iterations": int(warm.iterations),
+                         "value": float(res.value), "success": bool(res.success and ok)})
     fits = {}
     for d in degrees:
         sel = [r for r in rows if r["degree"] == d]
@@ -91,7 +97,8 @@ def ocp_helicopter(intervals: Sequence[int], degrees: Sequence[int], repeats: in
             "warm_exponent": fit_exponent(N, [r["warm_s"] for r in sel]),
         }
     return {"problem": "helicopter closed loop (helix), 14 states, 4 inputs, T=20 s, uniform, "
-                       "DEFAULT_HELICOPTER_OPTIONS (compiled interval pieces, IPOPT tol 1e-10)",
+                       "DEFAULT_HELICOPTER_OPTIONS (compiled interval pieces, IPOPT tol 1e-10; "
+                       "warm re-solve: Newton–Riccati, median of 5 consecutive re-solves 1 cm apart)",
             "rows": rows, "fits": fits}
 
 
