@@ -58,6 +58,7 @@ import casadi as ca
 import numpy as np
 
 from symheli.compiled import CompilerUnavailableError, compile_function
+from symheli.integrators import BufferedFunction
 
 from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded
 
@@ -91,29 +92,6 @@ class NewtonOutcome:
     iterations: int
     residual: float
     reason: str
-
-
-class _Buffered:
-    """Zero-copy evaluation of a CasADi Function into preallocated numpy arrays (``Function.buffer``).
-
-    CasADi stores matrices column-major: a C-contiguous numpy array of shape (c, r)
-    is CasADi's r × c matrix, so no DM conversion is made (≈ 55 ns per number otherwise).
-    """
-
-    def __init__(self, fun: ca.Function) -> None:
-        self.args = [np.zeros((fun.size2_in(i), fun.size1_in(i))) for i in range(fun.n_in())]
-        self.res = [np.zeros((fun.size2_out(i), fun.size1_out(i))) for i in range(fun.n_out())]
-        self._buf, self._eval = fun.buffer()
-        for i, a in enumerate(self.args):
-            self._buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(self.res):
-            self._buf.set_res(i, memoryview(r))
-
-    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        for dst, src in zip(self.args, args, strict=True):
-            dst[...] = np.reshape(src, dst.shape)
-        self._eval()
-        return self.res
 
 
 class NewtonKKT:
@@ -172,8 +150,8 @@ class NewtonKKT:
             phi, dphi, Hphi = ca.MX(0), ca.MX(n, 1), ca.MX(n, n)
         g, Jnz = pieces.jac.map(N)(V, Q)
         c, dc = pieces.grad.map(N)(V, Q)
-        self._first = _Buffered(ca.Function("kkt_first_order", [w, P], [ca.sum2(c) + phi, g, Jnz, dc, dphi]))
-        self._second = _Buffered(ca.Function("kkt_second_order", [w, lam, P],
+        self._first = BufferedFunction(ca.Function("kkt_first_order", [w, P], [ca.sum2(c) + phi, g, Jnz, dc, dphi]))
+        self._second = BufferedFunction(ca.Function("kkt_second_order", [w, lam, P],
                                              [pieces.hess.map(N)(V, Q, LAM, 1.0), ca.densify(Hphi)]))
         jr, jc = (np.asarray(x, dtype=np.int64) for x in pieces.jac_sparsity.get_triplet())
         hr, hc = (np.asarray(x, dtype=np.int64) for x in pieces.hess_sparsity.get_triplet())
@@ -181,8 +159,8 @@ class NewtonKKT:
         self._e = np.arange(n, n + ne)  # local order v = (s_k | X_k, s_{k+1} | U_k)
         self._f = np.concatenate([np.arange(n), np.arange(n + ne, nv)])
         step, fwd = _stage_functions(n, mu)
-        self._riccati = _Buffered(step.mapaccum("kkt_riccati", N, 2))
-        self._sweep = _Buffered(fwd.mapaccum("kkt_sweep", N, 1))
+        self._riccati = BufferedFunction(step.mapaccum("kkt_riccati", N, 2))
+        self._sweep = BufferedFunction(fwd.mapaccum("kkt_sweep", N, 1))
 
     # ------------------------------------------------------------------ layout
     def _unblock(self, dV: np.ndarray) -> np.ndarray:

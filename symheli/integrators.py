@@ -25,7 +25,7 @@ import numpy as np
 
 from .compiled import CompilerUnavailableError, compile_function
 
-__all__ = ["FixedStepResult", "FixedStepSimulator", "map_over_trajectory", "rk4_step"]
+__all__ = ["BufferedFunction", "FixedStepResult", "FixedStepSimulator", "map_over_trajectory", "rk4_step"]
 
 Backend = Literal["auto", "compiled", "vm"]
 
@@ -63,30 +63,38 @@ _LOOPS: dict[tuple[str, int, str], ca.Function] = {}
 """Process-wide cache of built (and compiled) loops, keyed by the step's serialisation."""
 
 
-class _BufferedLoop:
-    """Zero-copy call of a loop ``(x0, t[1×n], w[nw×n]) -> X[nx×n]`` through ``Function.buffer``.
+class BufferedFunction:
+    """Zero-copy evaluation of a CasADi Function into preallocated numpy arrays (``Function.buffer``).
 
-    CasADi stores matrices column-major, so a C-contiguous numpy array of shape
-    (n, nw) is CasADi's nw×n; no DM conversion of the chunk is made.
+    CasADi stores matrices column-major, so a C-contiguous numpy array of shape (c, r) is
+    CasADi's r × c matrix: the arguments are copied into (and the results read from) such
+    arrays, and no DM conversion is made (≈ 55 ns per number on this project's machine).
+    The result arrays are overwritten by the next call.
     """
 
     def __init__(self, fun: ca.Function) -> None:
-        nx, n, nw = fun.size1_in(0), fun.size2_in(1), fun.size1_in(2)
         self.fun = fun
-        self._x0, self._t = np.zeros(nx), np.zeros(n)
-        self._w = np.zeros((n, nw))
-        self._out = np.zeros((n, nx))
+        self.args = [np.zeros((fun.size2_in(i), fun.size1_in(i))) for i in range(fun.n_in())]
+        self.res = [np.zeros((fun.size2_out(i), fun.size1_out(i))) for i in range(fun.n_out())]
         self._buf, self._eval = fun.buffer()
-        for i, a in enumerate((self._x0, self._t, self._w)):
+        for i, a in enumerate(self.args):
             self._buf.set_arg(i, memoryview(a))
-        self._buf.set_res(0, memoryview(self._out))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
 
-    def __call__(self, x0: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:
-        self._x0[:], self._t[:] = x0, t
-        if self._w.size:
-            self._w[:] = w
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        for dst, src in zip(self.args, args, strict=True):
+            if dst.size:
+                dst[...] = np.reshape(src, dst.shape)
         self._eval()
-        return self._out.copy()
+        return self.res
+
+
+class _BufferedLoop(BufferedFunction):
+    """Zero-copy call of a loop ``(x0, t[1×n], w[nw×n]) -> X[nx×n]``: X as an (n, nx) array (a copy)."""
+
+    def __call__(self, x0: np.ndarray, t: np.ndarray, w: np.ndarray) -> np.ndarray:  # type: ignore[override]
+        return super().__call__(x0, t, w)[0].copy()
 
 
 @dataclass
