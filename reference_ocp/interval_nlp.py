@@ -203,6 +203,22 @@ def _build(ie: ca.Function, n: int, key: str, compile: bool) -> IntervalPieces:
     return IntervalPieces(fns[0], eval_sx, *fns[1:], J.sparsity(), H.sparsity(), compiled, key)
 
 
+def terminal_expression(terminal_cost: ca.Function, n: int, npar: int) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """SX symbols (x, t, p) and the expanded expression Φ(x[, t[, p]]) of a terminal cost."""
+    xs, ts, ps = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("p", npar)
+    out = terminal_cost(*[xs, ts, ps][: terminal_cost.n_in()])
+    return xs, ts, ps, (out[0] if isinstance(out, (list, tuple)) else out)
+
+
+def _terminal_pieces(terminal_cost: ca.Function, n: int, npar: int, name: str) -> tuple[ca.Function, ca.Sparsity]:
+    """``(x, t, p) -> (Φ, ∇_xΦ, nonzeros of triu ∇²_xΦ, ∇_(t,p)Φ)`` and the Hessian's pattern."""
+    xs, ts, ps, phi = terminal_expression(terminal_cost, n, npar)
+    Hphi = ca.triu(ca.hessian(phi, xs)[0])
+    fn = ca.Function(name, [xs, ts, ps], [phi, ca.densify(ca.gradient(phi, xs)), _nonzeros(Hphi),
+                                          ca.densify(ca.gradient(phi, ca.vertcat(ts, ps)))])
+    return fn, Hphi.sparsity()
+
+
 def _nonzeros(M: ca.SX) -> ca.SX:
     """The structural nonzeros of M as a dense column (column-major order)."""
     nz = M.nonzeros()
@@ -282,15 +298,7 @@ def assemble_nlp(
                          nd * N + n_cont * k[None, :] + np.arange(n_cont)[:, None]])
 
     # terminal cost Φ(x_N, t0 + T, p), expanded (small)
-    term = None
-    if terminal_cost is not None:
-        xs, ts, ps = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("p", npar)
-        out = terminal_cost(*[xs, ts, ps][: terminal_cost.n_in()])
-        phi = out[0] if isinstance(out, (list, tuple)) else out
-        Hphi = ca.triu(ca.hessian(phi, xs)[0])
-        term = (ca.Function(f"{name}_terminal", [xs, ts, ps],
-                            [phi, ca.densify(ca.gradient(phi, xs)), _nonzeros(Hphi),
-                             ca.densify(ca.gradient(phi, ca.vertcat(ts, ps)))]), Hphi.sparsity())
+    term = _terminal_pieces(terminal_cost, n, npar, f"{name}_terminal") if terminal_cost is not None else None
     xN = Xm[:, N - 1]
     tN = t0 + float(mesh[-1])
 
@@ -447,15 +455,7 @@ def assemble_stagewise_nlp(
     xnext_cols = ((k + 1) * nv)[None, :] + np.arange(n)[:, None]
     vcols = (k * nv)[None, :] + np.arange(nv)[:, None]  # (nv, N)
 
-    term = None
-    if terminal_cost is not None:
-        xs, ts, ps = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("p", npar)
-        out = terminal_cost(*[xs, ts, ps][: terminal_cost.n_in()])
-        phi = out[0] if isinstance(out, (list, tuple)) else out
-        Hphi = ca.triu(ca.hessian(phi, xs)[0])
-        term = (ca.Function(f"{name}_terminal_sw", [xs, ts, ps],
-                            [phi, ca.densify(ca.gradient(phi, xs)), _nonzeros(Hphi),
-                             ca.densify(ca.gradient(phi, ca.vertcat(ts, ps)))]), Hphi.sparsity())
+    term = _terminal_pieces(terminal_cost, n, npar, f"{name}_terminal_sw") if terminal_cost is not None else None
     tval = term[0](xN, tN, p) if term is not None else None
 
     g_all, c_all = pieces.eval_sx.map(N)(V, Q)

@@ -60,7 +60,7 @@ import numpy as np
 from symheli.compiled import CompilerUnavailableError, compile_function
 from symheli.integrators import BufferedFunction
 
-from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded
+from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded, terminal_expression
 
 __all__ = ["NewtonKKT", "NewtonOutcome"]
 
@@ -141,9 +141,7 @@ class NewtonKKT:
         LAM = ca.reshape(lam, ne, N)
         sN, tN = Xm[:, N - 1], t0 + float(mesh[-1])
         if terminal_cost is not None:
-            xs, ts, ps = ca.SX.sym("x", n), ca.SX.sym("t"), ca.SX.sym("p", npar)
-            out = terminal_cost(*[xs, ts, ps][: terminal_cost.n_in()])
-            phi_x = out[0] if isinstance(out, (list, tuple)) else out
+            xs, ts, ps, phi_x = terminal_expression(terminal_cost, n, npar)
             Hx, gx = ca.hessian(phi_x, xs)
             phi, dphi, Hphi = ca.Function("newton_terminal", [xs, ts, ps], [phi_x, gx, ca.densify(Hx)])(sN, tN, p)
         else:
