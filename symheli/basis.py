@@ -95,13 +95,17 @@ def polynomial_basis(x: ca.SX, max_degree: int, min_degree: int = 1) -> ca.SX:
     if isinstance(max_degree, bool) or not isinstance(max_degree, int) or max_degree < min_degree:
         raise ShapeError(f"max_degree must be an integer >= min_degree={min_degree}; got {max_degree!r}")
     n = x.numel()
-    terms = []
-    for d in range(min_degree, max_degree + 1):
-        for idx in itertools.combinations_with_replacement(range(n), d):
-            term = ca.SX(1)
-            for i in idx:
-                term = term * x[i]
-            terms.append(term)
+    # each monomial of degree d is one product of a monomial of degree d − 1 and a variable, so the
+    # expression graph shares the lower-degree products (x_i x_j x_k = (x_i x_j)·x_k, the same
+    # rounding as the left-to-right product): evaluating the basis and its derivatives by AD costs
+    # O(1) operations per monomial instead of O(d)
+    prev: dict[tuple[int, ...], ca.SX] = {(i,): x[i] for i in range(n)}
+    terms = list(prev.values()) if min_degree == 1 else []
+    for d in range(2, max_degree + 1):
+        cur = {idx: prev[idx[:-1]] * x[idx[-1]] for idx in itertools.combinations_with_replacement(range(n), d)}
+        if d >= min_degree:
+            terms.extend(cur.values())
+        prev = cur
     return ca.vertcat(*terms)
 
 

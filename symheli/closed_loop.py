@@ -61,7 +61,14 @@ def _even_quartic_basis(x: ca.SX) -> ca.SX:
     return ca.vertcat(polynomial_basis(x, 2, 2), polynomial_basis(x, 4, 4))
 
 
-_BASES = {"paper": paper_basis, "quadratic": quadratic_basis, "quartic": _even_quartic_basis}
+def _cubic_basis(x: ca.SX) -> ca.SX:
+    """All monomials of degree 2 and 3."""
+    return polynomial_basis(x, 3, 2)
+
+
+_BASES = {"paper": paper_basis, "quadratic": quadratic_basis, "quartic": _even_quartic_basis, "cubic": _cubic_basis}
+#: Bases on the velocity-error coordinates y(z) (``ErrorCoordinates.velocity_coordinates``): Φ(z) = φ(y(z)).
+_VELOCITY_BASES = {"velocity_quadratic": quadratic_basis, "velocity_cubic": _cubic_basis}
 
 #: Seed of the (fixed) frequencies and phases of the extrapolation paths.
 EXTRAPOLATION_SEED = 20160101
@@ -97,7 +104,7 @@ def _check_stationary(ec: ErrorCoordinates, sc: Scenario) -> None:
                 for _ in range(3))
     if worst > 1e-8:
         raise ParameterError(
-            f"critic.learning = 'projection' needs a reference that is stationary in its heading frame "
+            f"critic.learning = {sc.critic.learning!r} needs a reference that is stationary in its heading frame "
             f"(hover, or a helix/circle flown tangentially); reference {sc.reference.kind!r} has "
             f"max |∂f_z/∂t| = {worst:.3g}"
         )
@@ -190,9 +197,16 @@ class ClosedLoop:
                 extra["projection_points"] = projection_points(cs.extrapolation_points, cs.extrapolation_scale)
                 extra["projection_gain"] = cs.extrapolation_gain
                 extra["projection_parameter"] = np.zeros(1)
+            coords = ec.velocity_coordinates(z) if cs.basis in _VELOCITY_BASES else z
+            if cs.learning == "taylor":
+                _check_stationary(ec, sc)
+                extra["projection_coordinates"] = coords
+                extra["projection_gain"] = cs.extrapolation_gain
+                extra["projection_parameter"] = np.zeros(1)
+            basis = {**_BASES, **_VELOCITY_BASES}[cs.basis](coords)
         else:
             learned = err
-        basis = _BASES[cs.basis](learned.x)
+            basis = _BASES[cs.basis](learned.x)
         critic = Sola(
             learned,
             basis,
@@ -356,11 +370,18 @@ class ClosedLoop:
         tau_d, xi = w[0:6], w[6:18]
         ex = self.loop_expressions(x, xc, Gamma, t, xi)
         xdot = self.model.rhs_expr(x, ex["U"], tau_d)
-        sdot = ca.vertcat(xdot, ex["xc_dot"], ex["Gamma_dot"], ex["r"])
+        sampled = self.scenario.critic.weight_update == "sampled"
+        # sampled: Γ̂ is held over the RK4 step (its block of sdot is 0) and advanced once per step
+        # by the Euler step of ``critic_update`` (see ``simulator``)
+        Gamma_rate = ca.SX.zeros(L) if sampled else ex["Gamma_dot"]
+        sdot = ca.vertcat(xdot, ex["xc_dot"], Gamma_rate, ex["r"])
         # common-subexpression elimination (ca.cse) merges the repeated trigonometry of R(Θ), T(Θ)
         # and the controller's derivatives: same arithmetic, ~13–30 % fewer instructions
         fns = {
             "closed_loop_rhs": ca.Function("closed_loop_rhs", [s, t, w], [ca.cse(sdot)], ["s", "t", "w"], ["sdot"]),
+            "critic_update": ca.Function(
+                "critic_update", [s, t, w], [ca.cse(ex["Gamma_dot"])], ["s", "t", "w"], ["Gamma_dot"]
+            ),
             "closed_loop_outputs": ca.Function(
                 "closed_loop_outputs",
                 [s, t, w],
@@ -396,8 +417,34 @@ class ClosedLoop:
         key = (dt, chunk, backend)
         if key not in self._simulators:
             step = rk4_step(self.functions["closed_loop_rhs"], dt, name="closed_loop_rk4")
+            if self.scenario.critic.weight_update == "sampled":
+                step = self._sampled_step(step, dt)
             self._simulators[key] = FixedStepSimulator(step, dt, chunk=chunk, backend=backend)
         return self._simulators[key]
+
+    def _sampled_step(self, rk4: ca.Function, dt: float) -> ca.Function:
+        """The step of the sampled critic (``critic.weight_update = "sampled"``).
+
+        s_{k+1} = RK4 step with Γ̂ held, plus on the steps k ≡ 0 (mod N), N = ``update_period``, the
+        Euler step N·h·Γ̂̇(s_k, t_k, w_k) of the tuning law on Γ̂. k = round(t_k/h); with N > 1 the
+        tuning law sits in a short-circuit conditional, so the other steps do not evaluate it.
+        """
+        per = self.scenario.critic.update_period
+        cu = self.functions["critic_update"]
+        if per == 1:
+            s = ca.SX.sym("x", self.n_state)
+            t = ca.SX.sym("t")
+            w = ca.SX.sym("w", self.n_held)
+            inc = ca.vertcat(ca.SX.zeros(14), float(dt) * cu(s, t, w), ca.SX.zeros(1))
+        else:
+            s = ca.MX.sym("x", self.n_state)
+            t = ca.MX.sym("t")
+            w = ca.MX.sym("w", self.n_held)
+            k = ca.floor(t / float(dt) + 0.5)
+            due = ca.fmod(k, per) == 0
+            G = ca.if_else(due, float(per * dt) * cu(s, t, w), ca.MX.zeros(self.L), True)
+            inc = ca.vertcat(ca.MX.zeros(14), G, ca.MX.zeros(1))
+        return ca.Function("closed_loop_sampled_step", [s, t, w], [rk4(s, t, w) + inc], ["x", "t", "w"], ["x_next"])
 
     def initial_state(self) -> np.ndarray:
         """s(0) = (x_ref(0) + offset, ζ(0) = m‖ḡe3 − ρ̈_d(0)‖, ζ̇ = 0, Γ̂(0), J = 0)."""

@@ -77,7 +77,10 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
 
     ``U = u_d + û_e`` (+ probing when the critic is enabled) evaluated at the
     start of the tick; ``(xc_next, Gamma_next)`` is one RK4 step of length
-    ``dt`` of the controller's internal dynamics with ``x_m`` held.
+    ``dt`` of the controller's internal dynamics with ``x_m`` held. With a sampled
+    critic (``critic.weight_update = "sampled"``) Γ̂ is held over the tick and
+    advanced as in the simulation: on the ticks k ≡ 0 (mod ``update_period``), by
+    the Euler step update_period·dt·Γ̂̇ at the start of the tick.
 
     Parameters
     ----------
@@ -104,12 +107,24 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
         return ex["xc_dot"], ex["Gamma_dot"]
 
     U = signals(xc, G, t)["U"]
-    a1, b1 = rate(xc, G, t)
-    a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, t + h / 2)
-    a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, t + h / 2)
-    a4, b4 = rate(xc + h * a3, G + h * b3, t + h)
+    cs = closed_loop.scenario.critic
+    if cs.weight_update == "sampled":
+        # the sampled critic (ClosedLoop._sampled_step): Γ̂ held over the tick, advanced on the ticks
+        # k ≡ 0 (mod N) by the Euler step N·h·Γ̂̇ evaluated at the start of the tick
+        a1, b1 = rate(xc, G, t)
+        a2, _ = rate(xc + h / 2 * a1, G, t + h / 2)
+        a3, _ = rate(xc + h / 2 * a2, G, t + h / 2)
+        a4, _ = rate(xc + h * a3, G, t + h)
+        per = cs.update_period
+        due = ca.fmod(ca.floor(t / h + 0.5), per) == 0
+        G_next = ca.if_else(due, G + per * h * b1, G)
+    else:
+        a1, b1 = rate(xc, G, t)
+        a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, t + h / 2)
+        a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, t + h / 2)
+        a4, b4 = rate(xc + h * a3, G + h * b3, t + h)
+        G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
     xc_next = xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-    G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
     return ca.Function(
         name,
         [x_m, t, xc, G],

@@ -37,10 +37,11 @@ import casadi as ca
 import numpy as np
 
 from . import _validation as v
-from .basis import paper_basis, quadratic_basis, quadratic_weights
+from .basis import paper_basis, polynomial_basis, quadratic_basis, quadratic_weights
 from .errors import ParameterError, ShapeError
 from .integrators import FixedStepSimulator, rk4_step
 from .system import ControlAffine
+from .taylor_projection import monomials, taylor_model, taylor_projection
 
 __all__ = [
     "DEFAULT_ALPHA1",
@@ -296,8 +297,18 @@ class Sola:
         system that does not depend on p (or on which p is fixed, ``projection_parameter``):
         then Π Ĥ = b + Ψ Γ̂ − w(P̂ C P̂) exactly, with b, Ψ computed once from the exact f and Q
         at the points, P̂ the matrix of Γ̂ and w(·) its weights.
+    projection_coordinates : casadi.SX, optional
+        The Taylor-coefficient form of the projection (:mod:`symheli.taylor_projection`, an
+        extension beyond the seed): coordinates y = Y(x), an (n, 1) SX expression of x with
+        Y(0) = 0 and ∂Y/∂x(0) invertible, for a basis of *all* monomials of degree 2 … d in y
+        (``polynomial_basis(Y, d, 2)``, d = 2, 3 or 4; checked). The tuning law becomes
+        (24) + α_p · Π_T Ĥ, Π_T Ĥ the Taylor coefficients of degree 2 … d in y of the Hamiltonian
+        (23): the limit of the point projection as its box shrinks to the origin, with no points
+        and no requirement on g. Its flow is the Taylor (Al'brekht) hierarchy of the HJB equation:
+        the Riccati differential equation in the degree-2 block, linear equations in the higher
+        ones. Exclusive with ``projection_points``.
     projection_gain : float
-        α_p > 0 when projection points are given (default 0: off).
+        α_p > 0 when projection points or coordinates are given (default 0: off).
     projection_parameter : array_like, optional
         The p at which f, Q are evaluated for the projection (default zeros); the caller
         asserts the system does not depend on p there (e.g. a reference stationary in the
@@ -345,6 +356,7 @@ class Sola:
         projection_points: np.ndarray | None = None,
         projection_gain: float = 0.0,
         projection_parameter: np.ndarray | None = None,
+        projection_coordinates: ca.SX | None = None,
         name: str | None = None,
     ) -> None:
         if not isinstance(system, ControlAffine):
@@ -369,13 +381,25 @@ class Sola:
         self._Gamma = Gamma
         t = _terms(system, phi, J1x, Gamma, self.gains, points)
         self.n_projection = 0
-        if projection_points is not None:
+        self.projection_degree = 0
+        if projection_points is not None and projection_coordinates is not None:
+            raise ParameterError("give projection_points (the point projection) or projection_coordinates "
+                                 "(the Taylor-coefficient projection), not both")
+        if projection_coordinates is not None:
+            proj, self.projection_degree = _taylor_projection_term(
+                system, phi, Gamma, projection_coordinates, projection_parameter
+            )
+            gp = v.positive("projection_gain", projection_gain)
+            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
+        elif projection_points is not None:
             proj = _projection_term(system, phi, Gamma, projection_points, projection_parameter)
             gp = v.positive("projection_gain", projection_gain)
             self.n_projection = int(np.asarray(projection_points).shape[1])
             t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
         elif projection_gain:
-            raise ParameterError("projection_gain is set but no projection_points are given")
+            raise ParameterError(
+                "projection_gain is set but neither projection_points nor projection_coordinates are given"
+            )
         self._terms_sx = t
         nm = self.name
         self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
@@ -650,7 +674,10 @@ def _check_basis(basis: ca.SX | Callable[[ca.SX], ca.SX] | None, x: ca.SX) -> ca
     pts = rng.uniform(-2.0, 2.0, size=(x.numel(), max(4 * L, 64)))
     M = np.array(fun.map(pts.shape[1])(pts)).T
     if np.all(np.isfinite(M)):
-        s = np.linalg.svd(M, compute_uv=False)
+        norms = np.linalg.norm(M, axis=0)
+        # equilibrated columns: basis functions of very different size (cubics of a nonlinear map)
+        # are still independent; a column that vanishes at every point stays a rank defect
+        s = np.linalg.svd(M / np.where(norms > 0, norms, 1.0), compute_uv=False)
         rank = int(np.sum(s > 1e-10 * s[0]))
         if rank < L:
             raise ParameterError(
@@ -758,6 +785,35 @@ def _projection_term(
     return ca.sparsify(ca.DM(b)) + ca.sparsify(ca.DM(Psi)) @ Gamma - wM
 
 
+def _taylor_projection_term(
+    system: ControlAffine, phi: ca.SX, Gamma: ca.SX, coordinates: ca.SX, p0: np.ndarray | None
+) -> tuple[ca.SX, int]:
+    """Π_T Ĥ for a basis of all monomials of degree 2 … d in y = Y(x) (see Sola); returns (Π_T Ĥ, d)."""
+    x = system.x
+    n, L = system.n, phi.numel()
+    if not isinstance(coordinates, ca.SX) or coordinates.shape != (n, 1):
+        raise ShapeError(f"projection_coordinates must be an SX column of {n} entries; "
+                         f"got {getattr(coordinates, 'shape', None)}")
+    probe = np.random.default_rng(7).normal(size=(n, 3))
+    degree = 0
+    for d in (2, 3, 4):
+        if len(monomials(n, 2, d)) != L:
+            continue
+        ref = polynomial_basis(coordinates, d, 2)
+        a = np.array(ca.Function("a", [x], [phi]).map(3)(probe))
+        b = np.array(ca.Function("b", [x], [ref]).map(3)(probe))
+        if np.allclose(a, b, rtol=1e-12, atol=1e-12):
+            degree = d
+    if not degree:
+        raise ParameterError(
+            "projection_coordinates need the basis of all monomials of degree 2 … d (d = 2, 3 or 4) in "
+            f"those coordinates, polynomial_basis(coordinates, d, 2); got a basis of L = {L} other functions"
+        )
+    p0 = np.zeros(system.np) if p0 is None else v.vector("projection_parameter", p0, system.np)
+    model = taylor_model(system, degree, coordinates, p0)
+    return taylor_projection(model, Gamma), degree
+
+
 def _extrapolation_term(system: ControlAffine, H: ca.SX, beta: ca.SX, Gamma: ca.SX, Z: ca.SX) -> ca.SX:
     """(1/N) Σ_i β̂_i Ĥ_i / (β̂_iᵀβ̂_i + 1)², the Hamiltonian (23) and β̂ evaluated at the points x_i."""
     hb = ca.Function("sola_hamiltonian_at", [system.x, Gamma, system.p], [H, beta])
@@ -777,23 +833,27 @@ def _terms(
     Rinv = ca.DM(system.R_inv)
     dphi = ca.jacobian(phi, x)  # ∇Φ, L×n (19)
     C = g @ Rinv @ g.T  # C = g R⁻¹ gᵀ (20)
-    Wx = dphi.T @ Gamma  # ∇Φᵀ Γ̂, the critic's value gradient (19)
+    W_hat = Gamma.T @ phi  # (21)
+    # The products with ∇Φ are formed by AD without the L×n matrix (the same numbers, fewer
+    # operations for a large basis): ∇ΦᵀΓ̂ = ∇Ŵ by reverse mode, ∇Φ·v by forward mode.
+    Wx = ca.gradient(W_hat, x)  # ∇ΦᵀΓ̂, the critic's value gradient (19)
     u_hat = -0.5 * Rinv @ g.T @ Wx  # (22)
-    H_hat = system.Q + Gamma.T @ dphi @ f - 0.25 * Wx.T @ C @ Wx  # (23)
-    beta = dphi @ f - 0.5 * dphi @ C @ Wx  # β̂ = ∂Ĥ/∂Γ̂
-    s = J1x.T @ (f - 0.5 * C @ Wx)  # J1xᵀ ė under û (25)
+    xdot_hat = f - 0.5 * C @ Wx  # f + g û
+    H_hat = system.Q + Wx.T @ f - 0.25 * Wx.T @ C @ Wx  # (23)
+    beta, dphi_CJ1x = ca.horzsplit(ca.jtimes(phi, x, ca.horzcat(xdot_hat, C @ J1x)))  # β̂ = ∂Ĥ/∂Γ̂ = ∇Φ(f + gû)
+    s = J1x.T @ xdot_hat  # J1xᵀ ė under û (25)
     if gains.sigma_smoothing is None:
         sigma = ca.if_else(s < 0, 0, 1)
     else:
         sigma = 0.5 * (1 + ca.tanh(s / (2 * gains.sigma_smoothing)))  # logistic 1/(1+e^{-s/ε})
     rho = beta.T @ beta + 1
-    Gamma_dot = -gains.alpha1 * beta / rho**2 * H_hat + sigma * gains.alpha2 / 2 * dphi @ C @ J1x  # (24)
+    Gamma_dot = -gains.alpha1 * beta / rho**2 * H_hat + sigma * gains.alpha2 / 2 * dphi_CJ1x  # (24)
     if points is not None:  # Bellman-error extrapolation (concurrent learning), beyond the seed
         Gamma_dot = Gamma_dot - gains.extrapolation_gain * _extrapolation_term(system, H_hat, beta, Gamma, points)
     return SolaTerms(
         phi=phi,
         grad_phi=dphi,
-        W_hat=Gamma.T @ phi,
+        W_hat=W_hat,
         u_hat=u_hat,
         H_hat=H_hat,
         beta_hat=beta,

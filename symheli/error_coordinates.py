@@ -172,6 +172,17 @@ class ErrorCoordinates:
         sys_z = ControlAffine(z, ca.cse(f_z), g_z, ca.cse(Qz), np.diag(self.B_e), p=ts, name="heli_z")
         object.__setattr__(self, "system", sys_z)
 
+    def velocity_coordinates(self, z: ca.SX, t: float = 0.0) -> ca.SX:
+        """y(z) = (z_ρ, z_Θ, e(z, t), z_ζ, z_ζ̇): z with its body-velocity block replaced by the velocity error.
+
+        e = V − V_d (9) of the closed loop at xa = Ψ⁻¹(z, t); the cost (11) is exactly quadratic
+        in it (Q(e) = eᵀ diag(Q) e). y(0) = 0 and ∂y/∂z is unit lower block triangular, so y is a
+        diffeomorphism of z; a basis in y is a basis on z, Φ(z) = φ(y(z)). For a reference
+        stationary in the heading frame (hover, helix) e(z, t) does not depend on t.
+        """
+        e = self.functions["velocity_error"](z, t)
+        return ca.vertcat(z[0:6], e, z[12:14])
+
     # ----------------------------------------------------------------- numeric
     def linearize(self, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact (AD) linearisation of ż at z = 0, u_e = 0, time t: (A_z, B_z, Q_zz) with Q ≈ ½zᵀQ_zz z."""

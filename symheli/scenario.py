@@ -163,6 +163,18 @@ class CriticSettings:
     extrapolation_scale : tuple of 14 float
         Half-widths s_j > 0 of the box of the points, in the units of z (heading-frame
         position [m], attitude [rad], body velocity [m/s], rate [rad/s], ζ [N], ζ̇ [N/s]).
+    weight_update : str
+        ``"continuous"`` (default): the weights Γ̂ are part of the RK4 state, the tuning law is
+        evaluated in every RK4 stage. ``"sampled"``: a sampled-data critic, as firmware that runs
+        the tuning law at the control rate: Γ̂ is advanced once per step h by the explicit Euler
+        step Γ̂ ← Γ̂ + h·Γ̂̇(s_k, t_k) and held over the step, while the plant, the controllers,
+        û_e (22) and the cost are integrated by RK4 with that Γ̂. Same fixed points; one
+        evaluation of the tuning law per step instead of four.
+    update_period : int
+        Sampled critic only: the tuning law is evaluated every ``update_period`` steps (at the
+        steps k ≡ 0 mod update_period, with the Euler step update_period·h), the weights held in
+        between — a critic running at 1/(update_period·h) Hz beside a plant and controllers at
+        1/h. Default 1. The evaluation is skipped, not computed and discarded, on the other steps.
     """
 
     enabled: bool = True
@@ -182,6 +194,8 @@ class CriticSettings:
     extrapolation_scale: tuple[float, ...] = (
         0.5, 0.5, 0.5, 0.1, 0.1, 0.2, 0.5, 0.5, 0.5, 0.3, 0.3, 0.3, 2.0, 5.0,
     )  # fmt: skip
+    weight_update: str = "continuous"
+    update_period: int = 1
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -200,17 +214,33 @@ class CriticSettings:
             raise ParameterError(f"formulation must be 'paper' or 'augmented'; got {self.formulation!r}")
         if self.basis == "":
             object.__setattr__(self, "basis", "paper" if self.formulation == "paper" else "quadratic")
-        if self.basis not in ("paper", "quadratic", "quartic"):
-            raise ParameterError(f"basis must be 'paper', 'quadratic' or 'quartic'; got {self.basis!r}")
+        bases = ("paper", "quadratic", "quartic", "cubic", "velocity_quadratic", "velocity_cubic")
+        if self.basis not in bases:
+            raise ParameterError(f"basis must be one of {', '.join(map(repr, bases))}; got {self.basis!r}")
+        if self.basis.startswith("velocity_") and self.formulation != "augmented":
+            raise ParameterError(f"basis = {self.basis!r} needs formulation = 'augmented'; got {self.formulation!r}")
         n_pts = self.extrapolation_points
         if isinstance(n_pts, bool) or not isinstance(n_pts, int) or not 0 <= n_pts <= 1000:
             raise ParameterError(f"extrapolation_points must be an integer in [0, 1000]; got {n_pts!r}")
         object.__setattr__(self, "extrapolation_gain", v.nonnegative("extrapolation_gain", self.extrapolation_gain))
-        if self.learning not in ("gradient", "extrapolation", "projection"):
+        if self.learning not in ("gradient", "extrapolation", "projection", "taylor"):
             raise ParameterError(
-                f"learning must be 'gradient', 'extrapolation' or 'projection'; got {self.learning!r}"
+                f"learning must be 'gradient', 'extrapolation', 'projection' or 'taylor'; got {self.learning!r}"
             )
-        if self.learning != "gradient":
+        if self.learning == "taylor":
+            if self.formulation != "augmented":
+                raise ParameterError(f"learning = 'taylor' needs formulation = 'augmented'; got {self.formulation!r}")
+            polynomial = ("quadratic", "cubic", "velocity_quadratic", "velocity_cubic")
+            if self.basis not in polynomial:
+                raise ParameterError(
+                    f"learning = 'taylor' needs a basis of all monomials ({', '.join(map(repr, polynomial))}); "
+                    f"got {self.basis!r}"
+                )
+            if n_pts:
+                raise ParameterError(f"learning = 'taylor' uses no points: extrapolation_points must be 0; got {n_pts}")
+            if self.extrapolation_gain == 0:
+                raise ParameterError("learning = 'taylor' needs extrapolation_gain (α_p) > 0; got 0")
+        elif self.learning != "gradient":
             if self.formulation != "augmented":
                 raise ParameterError(
                     f"learning = {self.learning!r} needs formulation = 'augmented'; got {self.formulation!r}"
@@ -223,6 +253,13 @@ class CriticSettings:
             raise ParameterError(
                 f"extrapolation_points = {n_pts} needs learning = 'extrapolation' or 'projection'; got 'gradient'"
             )
+        if self.weight_update not in ("continuous", "sampled"):
+            raise ParameterError(f"weight_update must be 'continuous' or 'sampled'; got {self.weight_update!r}")
+        per = self.update_period
+        if isinstance(per, bool) or not isinstance(per, int) or not 1 <= per <= 100:
+            raise ParameterError(f"update_period must be an integer in [1, 100]; got {per!r}")
+        if per > 1 and self.weight_update != "sampled":
+            raise ParameterError(f"update_period = {per} needs weight_update = 'sampled'; got {self.weight_update!r}")
         sc = v.vector("extrapolation_scale", self.extrapolation_scale, 14)
         for i, si in enumerate(sc):
             v.positive(f"extrapolation_scale[{i}]", float(si))

@@ -21,7 +21,7 @@ def test_quadratic_projected_fixed_point_is_the_riccati_solution() -> None:
     from symheli.closed_loop import closed_loop_for
     from symheli.scenario import load_scenario
 
-    cl = closed_loop_for(load_scenario("hover_augmented"))
+    cl = closed_loop_for(load_scenario("hover_augmented_quadratic"))
     P, _ = cl.error_coordinates.riccati(0.0)
     fp = projected_fixed_point(cl, _basis(cl.error_coordinates.system.x, 2, 2, False))
     Ph = quadratic_matrix(fp["weights"], 14)
@@ -48,9 +48,9 @@ def test_frozen_rollout_of_the_riccati_quadratic_is_the_lqr_rollout() -> None:
     from symheli.closed_loop import closed_loop_for
     from symheli.scenario import load_scenario
 
-    cl = closed_loop_for(load_scenario("hover_augmented"))
+    cl = closed_loop_for(load_scenario("hover_augmented_quadratic"))
     P, K = cl.error_coordinates.riccati(0.0)
-    data = Path(__file__).resolve().parents[1] / "reports" / "hover_augmented" / "data.json"
+    data = Path(__file__).resolve().parents[1] / "reports" / "hover_augmented_quadratic" / "data.json"
     s1 = json.loads(data.read_text())["samples"][1]
     xa0 = np.array(s1["state"])
     J = frozen_rollout(cl, _basis(cl.error_coordinates.system.x, 2, 2, False), quadratic_weights(P))(
@@ -72,7 +72,7 @@ def test_general_projection_equals_the_shipped_quadratic_projection(monkeypatch)
     from symheli.scenario import load_scenario
 
     monkeypatch.setattr(critic, "PROJECTION_DROP_TOLERANCE", 0.0)  # the shipped form drops tiny entries of Ψ
-    cl = closed_loop_for(load_scenario("hover_augmented"))
+    cl = closed_loop_for(load_scenario("hover_augmented_quadratic"))
     sz = cl.error_coordinates.system
     phi = _basis(sz.x, 2, 2, False)
     pts = projection_points(210, cl.scenario.critic.extrapolation_scale)
@@ -94,7 +94,7 @@ def test_velocity_coordinates_and_their_riccati_quadratic() -> None:
     from symheli.closed_loop import closed_loop_for
     from symheli.scenario import load_scenario
 
-    cl = closed_loop_for(load_scenario("hover_augmented"))
+    cl = closed_loop_for(load_scenario("hover_augmented_quadratic"))
     ec = cl.error_coordinates
     z = ca.SX.sym("z", 14)
     Y = ca.Function("Y", [z], [velocity_coordinates(cl, z)])
@@ -124,14 +124,14 @@ def test_cubic_basis_in_velocity_coordinates_represents_hover_sample_1() -> None
     from symheli.closed_loop import closed_loop_for
     from symheli.scenario import load_scenario
 
-    cl = closed_loop_for(load_scenario("hover_augmented"))
+    cl = closed_loop_for(load_scenario("hover_augmented_quadratic"))
     ec = cl.error_coordinates
     y = velocity_coordinates(cl, ec.system.x)
     phi = polynomial_basis(y, 3, 2)
     init = np.concatenate([quadratic_weights(velocity_riccati(cl)), np.zeros(phi.numel() - 105)])
     fp = projected_fixed_point(cl, phi, init=init)
     assert fp["L"] == 665 and fp["newton_relative_steps"][-1] < 1e-6
-    data = Path(__file__).resolve().parents[1] / "reports" / "hover_augmented" / "data.json"
+    data = Path(__file__).resolve().parents[1] / "reports" / "hover_augmented_quadratic" / "data.json"
     s1 = json.loads(data.read_text())["samples"][1]
     z1 = np.array(ec.functions["error_coordinates"](np.array(s1["state"]), s1["t"])).ravel()
     ratio = float(np.array(fp["W"](z1)).ravel() @ fp["weights"]) / s1["W_star"]
