@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m benchmarks.critic_basis [--scenario hover_augmented helix_augmented]
+    python -m benchmarks.critic_basis [--scenario hover_augmented_quadratic helix_augmented]
                                       [--out reports/augmented_critic_basis] [--skip-degree-4]
 
 For an augmented scenario whose gap report is committed (``reports/<scenario>/data.json``, the sample
@@ -477,7 +477,7 @@ def _cost_markdown(rows: list[dict], name: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.critic_basis", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", nargs="+", default=["hover_augmented", "helix_augmented"])
+    ap.add_argument("--scenario", nargs="+", default=["hover_augmented_quadratic", "helix_augmented"])
     ap.add_argument("--out", default="reports/augmented_critic_basis")
     ap.add_argument("--skip-degree-4", action="store_true", help="only the quadratic bases (fast)")
     args = ap.parse_args(argv)

@@ -71,22 +71,71 @@ def _timed_flight(sc: Scenario, repeats: int = 3) -> tuple[SimulationResult, dic
     return sim, {k: float(np.median(w)) for k, w in walls.items()}
 
 
+def taylor_fixed_point(cl: ClosedLoop, max_iter: int = 30) -> np.ndarray:
+    """The weights at which the scenario's Taylor-coefficient projection Π_T Ĥ vanishes (Newton from Γ = 0).
+
+    For ``critic.learning = "taylor"``: the degree-d Taylor (Al'brekht) polynomial of the value in the
+    basis' coordinates, which the learning converges to (its degree-2 block is the CARE solution in
+    those coordinates, checked in :func:`measure` against scipy).
+    """
+    from symheli.closed_loop import _VELOCITY_BASES
+    from symheli.taylor_projection import taylor_model, taylor_projection
+
+    ec = cl.error_coordinates
+    z = ec.system.x
+    coords = ec.velocity_coordinates(z) if cl.scenario.critic.basis in _VELOCITY_BASES else z
+    G = ca.SX.sym("G", cl.L)
+    pi = taylor_projection(taylor_model(ec.system, cl.critic.projection_degree, coords, np.zeros(1)), G)
+    F = ca.Function("pi", [G], [pi, ca.jacobian(pi, G)])
+    Gv = np.zeros(cl.L)
+    for _ in range(max_iter):
+        r, J = (np.array(a) for a in F(Gv))
+        dx = np.linalg.solve(J, -r.ravel())
+        Gv = Gv + dx
+        if np.linalg.norm(dx) <= 1e-13 * np.linalg.norm(Gv):
+            break
+    return Gv
+
+
+def _coordinates_jacobian(cl: ClosedLoop) -> np.ndarray:
+    """T = ∂y/∂z(0) of the basis' coordinates (I for a basis on z): the quadratic block in z is TᵀP̂_yT."""
+    from symheli.closed_loop import _VELOCITY_BASES
+
+    ec = cl.error_coordinates
+    z = ec.system.x
+    if cl.scenario.critic.basis in _VELOCITY_BASES:
+        T = np.array(ca.Function("T", [z], [ca.jacobian(ec.velocity_coordinates(z), z)])(np.zeros(14)))
+    else:
+        T = np.eye(14)
+    return T
+
+
 def measure(name: str, n_points: int = 16) -> dict:
     """All measurements of one augmented scenario (see the module docstring)."""
     sc = load_scenario(name)
     cl = ClosedLoop(sc)
-    if cl.error_coordinates is None or sc.critic.basis != "quadratic":
-        raise ValueError(f"{name}: needs formulation = 'augmented' and basis = 'quadratic'")
+    taylor = sc.critic.learning == "taylor"
+    if cl.error_coordinates is None or not (sc.critic.basis == "quadratic" or taylor):
+        raise ValueError(f"{name}: needs formulation = 'augmented' and basis = 'quadratic' or learning = 'taylor'")
     ec = cl.error_coordinates
     sim, wall = _timed_flight(sc)
-    base = name.removesuffix("_augmented")
+    base = name.split("_augmented")[0]
     base_rtf = None
     if base != name and base in available_scenarios():
         sc_b = load_scenario(base)
         base_rtf = sc_b.duration / _timed_flight(sc_b)[1]["loop"]
     P, K = ec.riccati(0.0)
-    G_R = quadratic_weights(P)
+    T = _coordinates_jacobian(cl)
     _, Bz, _ = ec.linearize(0.0)
+    care_check = None
+    if taylor:
+        G_R = taylor_fixed_point(cl)
+        # its degree-2 block is the CARE solution in y = Tz (+ O(|z|²)): P_y = T⁻ᵀ P T⁻¹ (scipy, independent)
+        Ti = np.linalg.inv(T)
+        P_y = Ti.T @ P @ Ti
+        care_check = float(np.linalg.norm(quadratic_matrix(G_R[:105], 14) - P_y) / np.linalg.norm(P_y))
+    else:
+        G_R = quadratic_weights(P)
     R = np.diag(sc.critic.B_e)
     N = len(sim.t)
     xa = np.hstack([sim.x, sim.xc])
@@ -107,7 +156,7 @@ def measure(name: str, n_points: int = 16) -> dict:
     checkpoints = [0, N // 4, N // 2, 3 * N // 4, N - 1]
     conv = []
     for i in checkpoints:
-        Ph = quadratic_matrix(sim.weights[i], 14)
+        Ph = T.T @ quadratic_matrix(sim.weights[i][:105], 14) @ T  # the quadratic block, in z
         Kh = np.linalg.solve(R, Bz.T @ Ph)
         conv.append(
             {
@@ -141,6 +190,8 @@ def measure(name: str, n_points: int = 16) -> dict:
                                       "repeated": sc.duration / wall["repeat"]},
         "paper_formulation_scenario": base if base_rtf is not None else None,
         "paper_formulation_real_time_factor": base_rtf,
+        "reference_weights": "Taylor fixed point" if taylor else "Riccati",
+        "taylor_degree2_vs_care_relative": care_check,
         "convergence": conv,
         "excitation_along_run": spec(ev_traj),
         "excitation_extrapolation_box": {**spec(ev_box), "points": n_points, "samples": int(Zp.shape[1])},
@@ -171,7 +222,10 @@ def _markdown(results: list[dict]) -> str:
         "",
         f"Machine: {machine_line()}. Regenerate: `python -m benchmarks.critic_learning`.",
         "Γ_R, K: Riccati weights and LQR gain of the linearised error dynamics (what a quadratic",
-        "critic should approach near z = 0). M = mean β̂β̂ᵀ/(β̂ᵀβ̂+1)² at Γ_R.",
+        "critic should approach near z = 0); for a critic learning by the Taylor-coefficient projection",
+        "(learning = \"taylor\"), Γ_R is that projection's fixed point (Newton), whose degree-2 block is the",
+        "CARE solution in the basis' coordinates (relative difference in the last column), and K̂ is",
+        "the linear part of its law. M = mean β̂β̂ᵀ/(β̂ᵀβ̂+1)² at Γ_R.",
         "",
         "Flight RTF: simulated s per wall s, median of 3 runs after a warm-up (compiled loops cached), measured",
         "side by side in one process (other jobs may share the machine): the compiled learning loop (with the",
@@ -180,8 +234,9 @@ def _markdown(results: list[dict]) -> str:
         "",
         "| scenario | learning loop RTF | simulate() RTF, first call / repeated | "
         "‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end | ‖K̂−K‖/‖K‖ at end | eig M along the run "
-        "(min, max, #<1e-6 of L) | eig M over the extrapolation box | slowest 1/(α1 λ_min) | |Ĥ| p50 (last half) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "(min, max, #<1e-6 of L) | eig M over the extrapolation box | slowest 1/(α1 λ_min) | |Ĥ| p50 (last half) | "
+        "Γ_R | degree-2 block of Γ_R vs CARE |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         c = r["convergence"]
@@ -194,14 +249,17 @@ def _markdown(results: list[dict]) -> str:
             f"{ea['min']:.2g}, {ea['max']:.2g}, {ea['below_1e-6']} of {ea['L']} | "
             f"{eb['min']:.2g}, {eb['max']:.2g}, {eb['below_1e-6']} of {eb['L']} ({eb['points']} points) | "
             f"{_tau(r['slowest_time_constant_s_along_run'])} | {r['H_hat_abs']['p50']:.3g} "
-            f"({r['H_hat_abs']['last_half_p50']:.3g}) |"
+            f"({r['H_hat_abs']['last_half_p50']:.3g}) | {r['reference_weights']} | "
+            + ("—" if r["taylor_degree2_vs_care_relative"] is None else f"{r['taylor_degree2_vs_care_relative']:.2g}")
+            + " |"
         )
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.critic_learning", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", nargs="+", default=["hover_augmented", "helix_augmented"])
+    ap.add_argument("--scenario", nargs="+",
+                    default=["hover_augmented", "hover_augmented_quadratic", "helix_augmented"])
     ap.add_argument("--out", default="reports/augmented_critic")
     args = ap.parse_args(argv)
     results = [measure(s) for s in args.scenario]

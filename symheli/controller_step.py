@@ -36,6 +36,7 @@ time loop in CasADi (``mapaccum`` through
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -68,6 +69,35 @@ __all__ = [
     "runtime_parameters",
     "simulate_sampled",
 ]
+
+
+def _tick(
+    closed_loop: ClosedLoop, h: float, rate: Callable[[ca.SX, ca.SX, float], tuple[ca.SX, ca.SX]],
+    xc: ca.SX, G: ca.SX, clock: ca.SX,
+) -> tuple[ca.SX, ca.SX]:
+    """(xc_next, Γ̂_next) of one tick: RK4 of (ẋc, Γ̂̇) with ``rate(xc, Γ̂, s)`` at the stage offsets s.
+
+    A sampled critic (``critic.weight_update = "sampled"``, as :meth:`ClosedLoop._sampled_step`) holds
+    Γ̂ over the tick and advances it on the ticks k = round(clock/h) ≡ 0 (mod N), N = ``update_period``,
+    by the Euler step N·h·Γ̂̇ at the start of the tick (the generated C counts k on its reference clock,
+    which restarts at each wrap of a periodic reference).
+    """
+    cs = closed_loop.scenario.critic
+    if cs.weight_update == "sampled":
+        a1, b1 = rate(xc, G, 0.0)
+        a2, _ = rate(xc + h / 2 * a1, G, h / 2)
+        a3, _ = rate(xc + h / 2 * a2, G, h / 2)
+        a4, _ = rate(xc + h * a3, G, h)
+        per = cs.update_period
+        due = ca.fmod(ca.floor(clock / h + 0.5), per) == 0
+        G_next = ca.if_else(due, G + per * h * b1, G) if per > 1 else G + h * b1
+    else:
+        a1, b1 = rate(xc, G, 0.0)
+        a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, h / 2)
+        a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, h / 2)
+        a4, b4 = rate(xc + h * a3, G + h * b3, h)
+        G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    return xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), G_next
 
 
 def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = "controller_step") -> ca.Function:
@@ -107,28 +137,11 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
         return ex["xc_dot"], ex["Gamma_dot"]
 
     U = signals(xc, G, t)["U"]
-    cs = closed_loop.scenario.critic
-    if cs.weight_update == "sampled":
-        # the sampled critic (ClosedLoop._sampled_step): Γ̂ held over the tick, advanced on the ticks
-        # k ≡ 0 (mod N) by the Euler step N·h·Γ̂̇ evaluated at the start of the tick
-        a1, b1 = rate(xc, G, t)
-        a2, _ = rate(xc + h / 2 * a1, G, t + h / 2)
-        a3, _ = rate(xc + h / 2 * a2, G, t + h / 2)
-        a4, _ = rate(xc + h * a3, G, t + h)
-        per = cs.update_period
-        due = ca.fmod(ca.floor(t / h + 0.5), per) == 0
-        G_next = ca.if_else(due, G + per * h * b1, G)
-    else:
-        a1, b1 = rate(xc, G, t)
-        a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, t + h / 2)
-        a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, t + h / 2)
-        a4, b4 = rate(xc + h * a3, G + h * b3, t + h)
-        G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
-    xc_next = xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    xc_next, G_next = _tick(closed_loop, h, lambda xc_, G_, s: rate(xc_, G_, t + s), xc, G, t)
     return ca.Function(
         name,
         [x_m, t, xc, G],
-        [U, xc_next, G_next],
+        ca.cse([U, xc_next, G_next]),
         ["x_m", "t", "xc", "Gamma"],
         ["U", "xc_next", "Gamma_next"],
     )
@@ -279,16 +292,11 @@ def controller_tick_function(
         return ex["xc_dot"], ex["Gamma_dot"]
 
     U = signals(xc, G, 0.0)["U"]
-    a1, b1 = rate(xc, G, 0.0)
-    a2, b2 = rate(xc + h / 2 * a1, G + h / 2 * b1, h / 2)
-    a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, h / 2)
-    a4, b4 = rate(xc + h * a3, G + h * b3, h)
-    xc_next = xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
-    G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    xc_next, G_next = _tick(closed_loop, h, rate, xc, G, t_ref)
     return ca.Function(
         name,
         [x_m, t_ref, t_probe, xc, G, q],
-        [U, xc_next, G_next],
+        ca.cse([U, xc_next, G_next]),
         ["x_m", "t_ref", "t_probe", "xc", "Gamma", "q"],
         ["U", "xc_next", "Gamma_next"],
     )

@@ -97,7 +97,7 @@ def _taylor(expr: ca.SX, y: ca.SX, lo: int, hi: int) -> list[Poly]:
     for _ in range(hi):
         derivs.append(ca.vec(ca.jacobian(derivs[-1], y)))
     fn = ca.Function("taylor_derivatives", [y], [derivs[k] for k in range(lo, hi + 1)])
-    vals = [np.array(v).ravel() for v in fn(np.zeros(n))]
+    vals = [np.array(v).ravel() for v in fn.call([np.zeros(n)])]
     arrays = [vk.reshape((m,) + (n,) * k, order="F") for k, vk in zip(range(lo, hi + 1), vals, strict=True)]
     # per entry, relative to its largest derivative of any order: round-off of the AD evaluation
     # (e.g. 1e-19 third derivatives of an exactly quadratic cost) is not kept as structure

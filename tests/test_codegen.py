@@ -453,3 +453,20 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert cli.main(["codegen", "--out", str(blocker / "x"), "--no-build"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(blocker / "x") in err
+
+
+@pytest.mark.slow
+def test_round_trip_double_of_the_cubic_hover_critic(tmp_path):
+    """The shipped hover_augmented (L = 665, velocity-cubic basis, Taylor projection, sampled critic):
+    every generated Function, compiled with the Makefile's flags, equals its symbolic Function.
+
+    Slow: gcc needs minutes and ~1 GB for the tuning law's straight-line code."""
+    lp = SampledDataLoop(load_scenario("hover_augmented"))
+    res = generate(tmp_path / "cubic", lp.scenario, name="cubic", loop=lp)
+    for name, spec in codegen_functions(lp).items():
+        fun = spec.fun
+        ext = res.load(name)
+        ins = _inputs(fun, seed=zlib.crc32(name.encode()))
+        for j, (got, ref) in enumerate(zip(_eval_many(ext, ins), _eval_many(fun, ins), strict=True)):
+            err = _normwise_error(got, ref)
+            assert err <= RTOL["double"], f"{name}.{fun.name_out(j)}: relative error {err:.3g}"

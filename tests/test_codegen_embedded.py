@@ -566,7 +566,7 @@ def test_augmented_critic_keeps_its_model_parameters_fixed(tmp_path):
     """Augmented formulation: the critic's model is built from the gains and reference, so the
     generated step refuses a changed gain/reference (ERR_INPUT, weights kept) but takes a new
     probing amplitude; the reference clock is not wrapped (Ψ uses the true time)."""
-    loop = SampledDataLoop(load_scenario("hover_augmented"))
+    loop = SampledDataLoop(load_scenario("hover_augmented_quadratic"))
     rp = loop.parameters
     assert set(rp.fixed) == {n for n, g in zip(rp.names, rp.groups, strict=True) if g in ("gain", "reference")}
     assert rp.reference.period is None

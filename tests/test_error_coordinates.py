@@ -195,7 +195,7 @@ def test_scenario_formulation_keys_are_validated() -> None:
         ({"formulation": "augmented", "learning": "newton"}, "learning"),
         ({"formulation": "augmented", "extrapolation_points": -1}, "extrapolation_points"),
         ({"formulation": "augmented", "extrapolation_scale": [1.0] * 13}, "extrapolation_scale"),
-        ({"formulation": "augmented", "basis": "cubic"}, "basis"),
+        ({"formulation": "augmented", "basis": "sextic"}, "basis"),
     ):
         d = {**base, "critic": {k: v for k, v in base["critic"].items() if k != "basis"} | bad}
         with pytest.raises(ScenarioError, match=word):

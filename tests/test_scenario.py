@@ -116,7 +116,7 @@ BAD = [
     ({"critic": {"Q": [1.0, 2.0]}}, ["critic.Q", "expected 6, got 2"]),
     ({"critic": {"Q": [0, 0, 0, 0, 0, 0]}}, ["critic", "Q"]),
     ({"critic": {"B_e": [1.0, 1.0, 1.0, 0.0]}}, ["critic.B_e[3]", "positive"]),
-    ({"critic": {"basis": "cubic"}}, ["critic.basis", "'cubic'"]),
+    ({"critic": {"basis": "sextic"}}, ["critic.basis", "'sextic'"]),
     ({"critic": 3}, ["critic must be a table"]),
     ({"params": {"mass": -1.0}}, ["params.mass", "positive"]),
     ({"params": {"inertia": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}}, ["params.inertia", "positive definite"]),
