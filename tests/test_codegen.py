@@ -463,10 +463,22 @@ def test_round_trip_double_of_the_cubic_hover_critic(tmp_path):
     Slow: gcc needs minutes and ~1 GB for the tuning law's straight-line code."""
     lp = SampledDataLoop(load_scenario("hover_augmented"))
     res = generate(tmp_path / "cubic", lp.scenario, name="cubic", loop=lp)
+    q0 = lp.parameters.defaults
+
+    def sample(rng: np.random.Generator, name: str, size: int) -> np.ndarray:
+        if name == "x" and size == 14:  # the error coordinates z of the augmented critic
+            return rng.uniform(-0.3, 0.3, (N_SAMPLES, 14))
+        if name == "p" and size == 1:  # its parameter: the time
+            return rng.uniform(0, 20, (N_SAMPLES, 1))
+        if name == "q":
+            return q0[None, :] * rng.uniform(0.8, 1.2, (N_SAMPLES, size))
+        return _sample(rng, name, size, N_SAMPLES)
+
     for name, spec in codegen_functions(lp).items():
         fun = spec.fun
         ext = res.load(name)
-        ins = _inputs(fun, seed=zlib.crc32(name.encode()))
+        rng = np.random.default_rng(zlib.crc32(name.encode()))
+        ins = [sample(rng, fun.name_in(i), fun.size1_in(i)) for i in range(fun.n_in())]
         for j, (got, ref) in enumerate(zip(_eval_many(ext, ins), _eval_many(fun, ins), strict=True)):
             err = _normwise_error(got, ref)
             assert err <= RTOL["double"], f"{name}.{fun.name_out(j)}: relative error {err:.3g}"
