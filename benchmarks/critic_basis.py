@@ -81,8 +81,7 @@ def velocity_coordinates(cl: ClosedLoop, z: ca.SX) -> ca.SX:
     The cost (11) is exactly quadratic in e. At t = 0 (the hover and the helix are stationary in the
     heading frame, so e(z, t) does not depend on t there).
     """
-    e = cl.error_coordinates.functions["velocity_error"](z, 0.0)
-    return ca.vertcat(z[0:6], e, z[12:14])
+    return cl.error_coordinates.velocity_coordinates(z)
 
 
 def velocity_riccati(cl: ClosedLoop) -> np.ndarray:

@@ -76,16 +76,12 @@ def taylor_fixed_point(cl: ClosedLoop, max_iter: int = 30) -> np.ndarray:
 
     For ``critic.learning = "taylor"``: the degree-d Taylor (Al'brekht) polynomial of the value in the
     basis' coordinates, which the learning converges to (its degree-2 block is the CARE solution in
-    those coordinates, checked in :func:`measure` against scipy).
+    those coordinates, checked in :func:`measure` against scipy). Uses the critic's own
+    ``Sola.projection`` Function, differentiated by CasADi for the Newton steps.
     """
-    from symheli.closed_loop import _VELOCITY_BASES
-    from symheli.taylor_projection import taylor_model, taylor_projection
-
-    ec = cl.error_coordinates
-    z = ec.system.x
-    coords = ec.velocity_coordinates(z) if cl.scenario.critic.basis in _VELOCITY_BASES else z
+    proj = cl.critic.projection
     G = ca.SX.sym("G", cl.L)
-    pi = taylor_projection(taylor_model(ec.system, cl.critic.projection_degree, coords, np.zeros(1)), G)
+    pi = proj(G)
     F = ca.Function("pi", [G], [pi, ca.jacobian(pi, G)])
     Gv = np.zeros(cl.L)
     for _ in range(max_iter):

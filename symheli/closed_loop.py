@@ -153,7 +153,9 @@ class ClosedLoop:
     n_held : int
         Size of the per-step held input w = (τ_d, ξ): 6 + 12.
     functions : dict of casadi.Function
-        ``closed_loop_rhs(s, t, w) -> sdot``;
+        ``closed_loop_rhs(s, t, w) -> sdot`` (with a sampled critic its Γ̂ block is 0: the weights
+        are held over the RK4 step); ``critic_update(s, t, w) -> Gamma_dot``, the tuning law at the
+        state (the sampled critic's Euler step, see :meth:`simulator`);
         ``closed_loop_outputs(s, t, w) ->`` :data:`OUTPUT_NAMES`;
         ``tracking_rhs(xa, u_e, t) -> xa_dot`` (xa = (x, xc), noise-free, u_e free);
         ``tracking_cost(xa, u_e, t) -> r`` (the integrand of (11));
@@ -409,6 +411,9 @@ class ClosedLoop:
     # ----------------------------------------------------------------- numeric
     def simulator(self, dt: float | None = None, chunk: int = 5000, backend: Backend = "auto") -> FixedStepSimulator:
         """The RK4 loop of ``closed_loop_rhs`` at step ``dt`` (default the scenario's), built once per argument set.
+
+        With a sampled critic (``critic.weight_update = "sampled"``) the step is
+        :meth:`_sampled_step`: RK4 with Γ̂ held plus the Euler step of the tuning law on due steps.
 
         Building the step and hashing it for the compiled-loop cache costs ~25 ms; a repeated
         :func:`~symheli.simulation.simulate` of the same closed loop reuses it.

@@ -322,6 +322,11 @@ class Sola:
         Named Functions of the terms (see :class:`SolaTerms`); ``phi`` and
         ``grad_phi`` take ``x``; ``W_hat`` takes ``(x, Gamma)``; the others
         take ``(x, Gamma, p)``. Each has one output named like the attribute.
+    projection : casadi.Function or None
+        ``Gamma -> Pi_H``: the projection term (point or Taylor-coefficient form) without its
+        gain, when one is configured; its zeros are the fixed points of the projected learning.
+    projection_degree : int
+        d of the Taylor-coefficient projection's basis (0 when it is not used).
     closed_loop : casadi.Function
         ``(x, Gamma, p, v) -> (xdot, Gamma_dot, r)``: the plant under
         u = û + v, the tuning law, and the running cost r = Q + uᵀRu.
@@ -382,24 +387,26 @@ class Sola:
         t = _terms(system, phi, J1x, Gamma, self.gains, points)
         self.n_projection = 0
         self.projection_degree = 0
+        self.projection: ca.Function | None = None
         if projection_points is not None and projection_coordinates is not None:
             raise ParameterError("give projection_points (the point projection) or projection_coordinates "
                                  "(the Taylor-coefficient projection), not both")
+        proj = None
         if projection_coordinates is not None:
             proj, self.projection_degree = _taylor_projection_term(
                 system, phi, Gamma, projection_coordinates, projection_parameter
             )
-            gp = v.positive("projection_gain", projection_gain)
-            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
         elif projection_points is not None:
             proj = _projection_term(system, phi, Gamma, projection_points, projection_parameter)
-            gp = v.positive("projection_gain", projection_gain)
             self.n_projection = int(np.asarray(projection_points).shape[1])
-            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
         elif projection_gain:
             raise ParameterError(
                 "projection_gain is set but neither projection_points nor projection_coordinates are given"
             )
+        if proj is not None:
+            gp = v.positive("projection_gain", projection_gain)
+            t = dataclasses.replace(t, Gamma_dot=t.Gamma_dot + gp * proj)
+            self.projection = ca.Function(f"{self.name}_projection", [Gamma], [proj], ["Gamma"], ["Pi_H"])
         self._terms_sx = t
         nm = self.name
         self.phi = ca.Function(f"{nm}_phi", [x], [t.phi], ["x"], ["phi"])
@@ -795,13 +802,12 @@ def _taylor_projection_term(
         raise ShapeError(f"projection_coordinates must be an SX column of {n} entries; "
                          f"got {getattr(coordinates, 'shape', None)}")
     probe = np.random.default_rng(7).normal(size=(n, 3))
+    a = np.array(ca.Function("a", [x], [phi]).map(3)(probe))
     degree = 0
     for d in (2, 3, 4):
         if len(monomials(n, 2, d)) != L:
             continue
-        ref = polynomial_basis(coordinates, d, 2)
-        a = np.array(ca.Function("a", [x], [phi]).map(3)(probe))
-        b = np.array(ca.Function("b", [x], [ref]).map(3)(probe))
+        b = np.array(ca.Function("b", [x], [polynomial_basis(coordinates, d, 2)]).map(3)(probe))
         if np.allclose(a, b, rtol=1e-12, atol=1e-12):
             degree = d
     if not degree:

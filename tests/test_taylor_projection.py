@@ -78,6 +78,8 @@ def test_cubic_taylor_fixed_point_is_the_closed_form_value_of_a_nonlinear_system
     res = sola.learn([0.3, -0.2], 40.0, probing=None)
     assert res.success
     np.testing.assert_allclose(res.final_weights, [0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], atol=1e-8)
+    # the learnt weights are a zero of the critic's own projection term
+    assert np.abs(np.array(sola.projection([0.5, 0, 1, 0, 0, 0, 0]))).max() < 1e-12
 
 
 def _ad_taylor(expr: ca.SX, y: ca.SX, degrees: tuple[int, ...]) -> dict[tuple[int, ...], float]:
