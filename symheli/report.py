@@ -355,18 +355,30 @@ def _interpretation(data: dict) -> list[str]:
     verr = [_sum_finite(e["horizon_value"], e["mesh_value"]) for e in ro["error_estimates"]]
     errs = [x for x in errs if x is not None]
     verr = [x for x in verr if x is not None]
-    if errs and verr and _finite(eps["p50"]):
-        ratio = eps["p50"] / max(max(errs), 1e-300)
-        verdict = (
-            "The ground truth is trustworthy here"
-            if ratio > 10
-            else "The ground truth is NOT clearly more accurate than the gaps here"
+    # per sample: the reference's own error in u_e* against that sample's gap ε_u
+    by_k = {e["k"]: _sum_finite(e["horizon_u0"], e["mesh_u0"]) for e in ro["error_estimates"]}
+    pairs = [(s["eps_u"], by_k[s["k"]]) for s in data.get("samples", [])
+             if s.get("success") and _finite(s.get("eps_u")) and by_k.get(s["k"]) is not None]
+    if errs and verr and pairs:
+        unresolved = [(g, e) for g, e in pairs if not g > 10 * e]
+        head = (
+            f"its estimated error in u_e* is at most {_fmt(max(errs), 2)} and in W* at most {_fmt(max(verr), 2)}"
         )
-        out.append(
-            f"- {verdict}: its estimated error in u_e* is at most {_fmt(max(errs), 2)} and "
-            f"in W* at most {_fmt(max(verr), 2)}, about {ratio:.1e} times smaller than the median gap ε_u = "
-            f"{_fmt(eps['p50'], 3)}. The gaps below are properties of the controllers, not of the reference."
-        )
+        if not unresolved:
+            worst = min(g / max(e, 1e-300) for g, e in pairs)
+            out.append(
+                f"- The ground truth is trustworthy here: {head}; at every sample it is at least "
+                f"{worst:.1e} times smaller than that sample's gap ε_u. The gaps below are properties of the "
+                "controllers, not of the reference."
+            )
+        else:
+            gmax = max(g for g, _ in unresolved)
+            out.append(
+                f"- The ground truth resolves the gap at {len(pairs) - len(unresolved)} of {len(pairs)} samples "
+                f"({head}). At the other {len(unresolved)} the gap ε_u (up to {_fmt(gmax, 2)}) is not 10× above "
+                "that sample's error estimate: there the learned law equals the optimum to within the ground "
+                "truth's accuracy, and ε_u is the size of what the reference can resolve, not a measured gap."
+            )
     elif ro["error_estimates"]:
         out.append("- The reference's own error could not be estimated at any successful sample.")
     else:
@@ -393,11 +405,19 @@ def _interpretation(data: dict) -> list[str]:
             "cancel exactly give a constant control at zero error, which cost (11) integrates over the whole horizon. "
             "A basis with ∇Φ(0) = 0 (e.g. `basis = \"quadratic\"`) has no bias."
         )
-    out.append(
-        "- The critic learns on the model error system (10), ė = f_e(e) + g u_e. That system is not the true error "
-        "dynamics off the reference (the feedforward reacts to e) and it is not stabilisable (see above), so its HJB "
-        "equation (14) has no solution to converge to; the optimum here is taken on the true closed loop."
-    )
+    if data.get("scenario", {}).get("critic", {}).get("formulation") == "augmented":
+        out.append(
+            "- The critic learns on the exact error coordinates z of the closed loop (formulation `augmented`, an "
+            "extension beyond the seed): ż = f_z(z, t) + g_z u_e is the true error dynamics and is stabilisable, so "
+            "its HJB equation has a solution, the optimum taken here on the same closed loop."
+        )
+    else:
+        out.append(
+            "- The critic learns on the model error system (10), ė = f_e(e) + g u_e. That system is not the true "
+            "error dynamics off the reference (the feedforward reacts to e) and it is not stabilisable (see above), "
+            "so its HJB equation (14) has no solution to converge to; the optimum here is taken on the true closed "
+            "loop."
+        )
     out.append(
         f"- The HJB residual |Ĥ| that the tuning law (24) drives down is {_fmt(st['hjb_residual_abs_last_half']['rms'], 3)} "
         f"(RMS over the last half of the flight) versus {_fmt(st['hjb_residual_abs']['sup'], 3)} at its worst: a small Ĥ "

@@ -337,6 +337,8 @@ def test_no_nan_in_report_prose_when_estimates_are_missing():
         "reference_ocp": {"error_estimates": [
             {"k": 0, "horizon_value": float("nan"), "mesh_value": 1e-8, "horizon_u0": None, "mesh_u0": 1e-7},
         ]},
+        "samples": [{"k": 0, "success": True, "eps_u": float("nan")}, {"k": 1, "success": True, "eps_u": 0.1},
+                    {"k": 2, "success": True, "eps_u": 0.2}],
     }  # fmt: skip
     text = "\n".join(_interpretation(data))
     assert "nan" not in text.lower() and "inf" not in text.lower()
@@ -346,6 +348,12 @@ def test_no_nan_in_report_prose_when_estimates_are_missing():
     )
     text = "\n".join(_interpretation(data))
     assert "trustworthy" in text and "nan" not in text.lower()
+    # a gap below the reference's own error is reported as unresolved, not as a measured gap
+    data["reference_ocp"]["error_estimates"].append(
+        {"k": 2, "horizon_value": 1e-9, "mesh_value": 1e-8, "horizon_u0": 0.05, "mesh_u0": 0.05}
+    )
+    text = "\n".join(_interpretation(data))
+    assert "resolves the gap at 1 of 2 samples" in text and "nan" not in text.lower()
 
 
 def test_non_finite_solution_is_a_failed_result():
