@@ -94,16 +94,9 @@ def taylor_fixed_point(cl: ClosedLoop, max_iter: int = 30) -> np.ndarray:
 
 
 def _coordinates_jacobian(cl: ClosedLoop) -> np.ndarray:
-    """T = ∂y/∂z(0) of the basis' coordinates (I for a basis on z): the quadratic block in z is TᵀP̂_yT."""
-    from symheli.closed_loop import _VELOCITY_BASES
-
-    ec = cl.error_coordinates
-    z = ec.system.x
-    if cl.scenario.critic.basis in _VELOCITY_BASES:
-        T = np.array(ca.Function("T", [z], [ca.jacobian(ec.velocity_coordinates(z), z)])(np.zeros(14)))
-    else:
-        T = np.eye(14)
-    return T
+    """T = ∂y/∂z(0) of the critic's coordinates (I for a basis on z): the quadratic block in z is TᵀP̂_yT."""
+    z = cl.error_coordinates.system.x
+    return np.array(ca.Function("T", [z], [ca.jacobian(cl.critic_coordinates, z)])(np.zeros(14)))
 
 
 def measure(name: str, n_points: int = 16) -> dict:

@@ -148,14 +148,17 @@ class ClosedLoop:
         ż = f_z(z, t) + g_z u_e, p = (t,)) when it is ``"augmented"``.
     error_coordinates : ErrorCoordinates or None
         The exact error coordinates (:mod:`symheli.error_coordinates`), augmented formulation only.
+    critic_coordinates : casadi.SX
+        The coordinates the critic's basis is built on, as an SX expression of the critic's state:
+        the state itself, or y(z) (``ErrorCoordinates.velocity_coordinates``) for the velocity bases.
     n_state : int
         Size of the simulation state s = (x, xc, Γ̂, J): 12 + 2 + L + 1.
     n_held : int
         Size of the per-step held input w = (τ_d, ξ): 6 + 12.
     functions : dict of casadi.Function
         ``closed_loop_rhs(s, t, w) -> sdot`` (with a sampled critic its Γ̂ block is 0: the weights
-        are held over the RK4 step); ``critic_update(s, t, w) -> Gamma_dot``, the tuning law at the
-        state (the sampled critic's Euler step, see :meth:`simulator`);
+        are held over the RK4 step); sampled critic only: ``critic_update(s, t, w) -> Gamma_dot``,
+        the tuning law at the state (its Euler step, see :meth:`simulator`);
         ``closed_loop_outputs(s, t, w) ->`` :data:`OUTPUT_NAMES`;
         ``tracking_rhs(xa, u_e, t) -> xa_dot`` (xa = (x, xc), noise-free, u_e free);
         ``tracking_cost(xa, u_e, t) -> r`` (the integrand of (11));
@@ -167,6 +170,7 @@ class ClosedLoop:
     controller: TrackingController = field(init=False)
     error_system: ControlAffine = field(init=False)
     error_coordinates: ErrorCoordinates | None = field(init=False)
+    critic_coordinates: ca.SX = field(init=False, repr=False, compare=False)
     critic: Sola = field(init=False)
     functions: dict[str, ca.Function] = field(init=False, repr=False)
     _diag: ca.Function | None = field(init=False, repr=False, default=None)
@@ -208,7 +212,8 @@ class ClosedLoop:
             basis = {**_BASES, **_VELOCITY_BASES}[cs.basis](coords)
         else:
             learned = err
-            basis = _BASES[cs.basis](learned.x)
+            coords = learned.x
+            basis = _BASES[cs.basis](coords)
         critic = Sola(
             learned,
             basis,
@@ -222,6 +227,7 @@ class ClosedLoop:
         object.__setattr__(self, "controller", controller)
         object.__setattr__(self, "error_system", err)
         object.__setattr__(self, "error_coordinates", ec)
+        object.__setattr__(self, "critic_coordinates", coords)
         object.__setattr__(self, "critic", critic)
         object.__setattr__(self, "functions", self._build())
 
@@ -381,9 +387,6 @@ class ClosedLoop:
         # and the controller's derivatives: same arithmetic, ~13–30 % fewer instructions
         fns = {
             "closed_loop_rhs": ca.Function("closed_loop_rhs", [s, t, w], [ca.cse(sdot)], ["s", "t", "w"], ["sdot"]),
-            "critic_update": ca.Function(
-                "critic_update", [s, t, w], [ca.cse(ex["Gamma_dot"])], ["s", "t", "w"], ["Gamma_dot"]
-            ),
             "closed_loop_outputs": ca.Function(
                 "closed_loop_outputs",
                 [s, t, w],
@@ -392,6 +395,10 @@ class ClosedLoop:
                 list(OUTPUT_NAMES),
             ),
         }
+        if sampled:
+            fns["critic_update"] = ca.Function(
+                "critic_update", [s, t, w], [ca.cse(ex["Gamma_dot"])], ["s", "t", "w"], ["Gamma_dot"]
+            )
         # the reference-OCP system: plant + controllers, u_e free, noise-free
         xa = ca.SX.sym("xa", 14)
         u_e = ca.SX.sym("u_e", 4)

@@ -71,8 +71,6 @@ class TaylorModel:
         The nonzero entries of C_y(y) = g_y R⁻¹ g_yᵀ, degrees 0 … d − 2.
     Q : Poly
         Q_y(y), degrees 2 … d (Q(0) = 0 and ∇Q(0) = 0 are required).
-    A : ndarray
-        ∂f_y/∂y(0), the linearisation in y.
     """
 
     n: int
@@ -80,7 +78,6 @@ class TaylorModel:
     f: list[Poly] = field(repr=False)
     C: dict[tuple[int, int], Poly] = field(repr=False)
     Q: Poly = field(repr=False)
-    A: np.ndarray = field(repr=False)
 
 
 def _taylor(expr: ca.SX, y: ca.SX, lo: int, hi: int) -> list[Poly]:
@@ -178,12 +175,7 @@ def taylor_model(
     low = {a: c for a, c in Q_poly.items() if len(a) < 2}
     if low:
         raise ParameterError(f"the state cost must vanish to second order at 0 (Q(0) = 0, ∇Q(0) = 0); got {low}")
-    A = np.zeros((n, n))
-    for k, poly in enumerate(f_poly):
-        for a, c in poly.items():
-            if len(a) == 1:
-                A[k, a[0]] = c
-    return TaylorModel(n=n, degree=degree, f=f_poly, C=C, Q=Q_poly, A=A)
+    return TaylorModel(n=n, degree=degree, f=f_poly, C=C, Q=Q_poly)
 
 
 def _grad_matrices(basis: list[tuple[int, ...]], n: int, d: int) -> tuple[list[tuple[int, ...]], list[dict]]:
