@@ -71,26 +71,14 @@ def _timed_flight(sc: Scenario, repeats: int = 3) -> tuple[SimulationResult, dic
     return sim, {k: float(np.median(w)) for k, w in walls.items()}
 
 
-def taylor_fixed_point(cl: ClosedLoop, max_iter: int = 30) -> np.ndarray:
+def taylor_fixed_point(cl: ClosedLoop) -> np.ndarray:
     """The weights at which the scenario's Taylor-coefficient projection Π_T Ĥ vanishes (Newton from Γ = 0).
 
-    For ``critic.learning = "taylor"``: the degree-d Taylor (Al'brekht) polynomial of the value in the
-    basis' coordinates, which the learning converges to (its degree-2 block is the CARE solution in
-    those coordinates, checked in :func:`measure` against scipy). Uses the critic's own
-    ``Sola.projection`` Function, differentiated by CasADi for the Newton steps.
+    :meth:`~symheli.closed_loop.ClosedLoop.albrekht_weights` (the critic's own ``Sola.projection``,
+    differentiated by CasADi, :func:`~symheli.taylor_projection.projection_fixed_point`); its degree-2
+    block is checked in :func:`measure` against scipy's CARE.
     """
-    proj = cl.critic.projection
-    G = ca.SX.sym("G", cl.L)
-    pi = proj(G)
-    F = ca.Function("pi", [G], [pi, ca.jacobian(pi, G)])
-    Gv = np.zeros(cl.L)
-    for _ in range(max_iter):
-        r, J = (np.array(a) for a in F(Gv))
-        dx = np.linalg.solve(J, -r.ravel())
-        Gv = Gv + dx
-        if np.linalg.norm(dx) <= 1e-13 * np.linalg.norm(Gv):
-            break
-    return Gv
+    return cl.albrekht_weights()
 
 
 def _coordinates_jacobian(cl: ClosedLoop) -> np.ndarray:

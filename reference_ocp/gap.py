@@ -113,7 +113,9 @@ _TOLERANCE_KEYS = ("tolerance_met", "value_error_estimate", "u0_error_estimate",
 
 
 # --------------------------------------------------------------------------- one state
-CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola")
+CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola", "albrekht")
+#: the kinds that fly the critic's law (22) with frozen weights Γ̂ (``parameter``)
+WEIGHT_KINDS = ("sola", "albrekht")
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,13 +127,17 @@ class Controller:
     name : str
         Column prefix in the rows (``J_<name>``, ``u_<name>``, ``eps_u_<name>``,
         ``ratio_<name>``); a Python identifier.
-    kind : {"zero", "lqr", "linear", "sola"}
+    kind : {"zero", "lqr", "linear", "sola", "albrekht"}
         ``"zero"``: u ≡ 0 (for the helicopter: feedforward only); ``"lqr"``:
         the problem's own LQR of its linearisation (at t0 for a time-varying
         problem); ``"linear"``: u = −K δx with the given ``parameter`` K;
-        ``"sola"``: the critic's û (22) with the given frozen weights Γ̂.
+        ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (learnt
+        online); ``"albrekht"``: the same law (22) with the offline fixed point of
+        the critic's Taylor-coefficient projection as the frozen weights
+        (:meth:`symheli.closed_loop.ClosedLoop.albrekht_weights`, computed by Newton
+        without flying) — the offline baseline of the same degree.
     parameter : array_like, optional
-        K (m × n) for ``"linear"``, Γ̂ (L,) for ``"sola"``; None otherwise.
+        K (m × n) for ``"linear"``, Γ̂ (L,) for ``"sola"`` and ``"albrekht"``; None otherwise.
     """
 
     name: str
@@ -143,7 +149,7 @@ class Controller:
             raise ValueError(f"controller name must be a Python identifier; got {self.name!r}")
         if self.kind not in CONTROLLER_KINDS:
             raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}; got {self.kind!r}")
-        needs = self.kind in ("linear", "sola")
+        needs = self.kind in ("linear", *WEIGHT_KINDS)
         if needs and self.parameter is None:
             raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter (gain or weights)")
         if not needs and self.parameter is not None:
@@ -279,7 +285,8 @@ class HelicopterProblem:
     The state is the closed-loop state xa = (x, ζ, ζ̇) ∈ R¹⁴ at time t0;
     controllers are flown by :meth:`HelicopterOCP.rollout` (``"zero"`` =
     feedforward only, ``"lqr"`` = :meth:`HelicopterOCP.lqr_gain` at t0,
-    ``"linear"`` = a given 4×14 gain, ``"sola"`` = frozen weights Γ̂).
+    ``"linear"`` = a given 4×14 gain, ``"sola"`` and ``"albrekht"`` = the critic's
+    law with frozen weights Γ̂).
     """
 
     def __init__(self, ocp: HelicopterOCP) -> None:
@@ -301,7 +308,7 @@ class HelicopterProblem:
         xa0 = ocp.check_state(state)
         if controller.kind == "zero":
             policy, par = "zero", np.zeros(0)
-        elif controller.kind == "sola":
+        elif controller.kind in WEIGHT_KINDS:
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
             if par.shape != (ocp.closed_loop.L,):
                 raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
@@ -320,7 +327,7 @@ class HelicopterProblem:
         """The :class:`~reference_ocp.helicopter.RolloutResult` of ``controller`` from (state, t0)."""
         if controller.kind == "zero":
             return self.ocp.rollout(state, t0, policy="zero")
-        if controller.kind == "sola":
+        if controller.kind in WEIGHT_KINDS:
             return self.ocp.rollout(state, t0, policy="sola", weights=controller.parameter)
         gain = self.ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
         return self.ocp.rollout(state, t0, policy="linear", gain=gain)

@@ -48,7 +48,7 @@ from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.system import ControlAffine
 
-from .gap import Controller, HelicopterProblem, evaluate_state
+from .gap import WEIGHT_KINDS, Controller, HelicopterProblem, evaluate_state
 from .infinite_horizon import InfiniteHorizonOCP
 from .options import CollocationOptions
 from .result import CollocationResult
@@ -256,9 +256,9 @@ class ControlAffineBuilder:
         for c in controllers:
             if c.kind == "linear" and c.parameter.shape != (self.m, self.n):
                 raise ShapeError(f"controller {c.name!r}: gain must be {self.m}x{self.n}; got {c.parameter.shape}")
-            if c.kind == "sola":
+            if c.kind in WEIGHT_KINDS:
                 if not self.has_basis:
-                    raise ParameterError(f"controller {c.name!r} (sola) needs basis=Φ(x); got basis=None")
+                    raise ParameterError(f"controller {c.name!r} ({c.kind}) needs basis=Φ(x); got basis=None")
                 if c.parameter.shape != (self.L,):
                     raise ShapeError(
                         f"controller {c.name!r}: weights must have {self.L} entries; got {c.parameter.shape}"

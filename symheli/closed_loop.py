@@ -175,6 +175,7 @@ class ClosedLoop:
     functions: dict[str, ca.Function] = field(init=False, repr=False)
     _diag: ca.Function | None = field(init=False, repr=False, default=None)
     _simulators: dict = field(init=False, repr=False, default_factory=dict)
+    _albrekht: np.ndarray | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -250,6 +251,31 @@ class ClosedLoop:
     def n_held(self) -> int:
         """Size of the held input (τ_d, ξ)."""
         return 18
+
+    def albrekht_weights(self) -> np.ndarray:
+        """The offline fixed point of the critic's Taylor-coefficient projection (``learning = "taylor"``).
+
+        Newton on Π_T Ĥ(Γ̂) = 0 (:func:`~symheli.taylor_projection.projection_fixed_point`, the
+        critic's own ``Sola.projection``): the degree-d Taylor (Al'brekht) polynomial of the value in
+        the basis' coordinates, computed without flying; the weights the online flow converges to.
+        Cached on the closed loop.
+
+        Raises
+        ------
+        ParameterError
+            If the critic does not learn by the Taylor-coefficient projection, or Newton fails.
+        """
+        if self.critic.projection_degree == 0 or self.critic.projection is None:
+            raise ParameterError(
+                f"the Al'brekht weights need critic.learning = 'taylor'; got {self.scenario.critic.learning!r}"
+            )
+        if self._albrekht is None:
+            from .taylor_projection import projection_fixed_point
+
+            w = projection_fixed_point(self.critic.projection)
+            w.setflags(write=False)
+            object.__setattr__(self, "_albrekht", w)
+        return self._albrekht
 
     # ------------------------------------------------------------------ symbolic
     def probing_expr(self, t: ca.SX, amplitude: ca.SX | None = None) -> ca.SX:

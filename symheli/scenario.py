@@ -385,7 +385,7 @@ class ReportSettings:
 
 
 SWEEP_SAMPLERS = ("sobol", "lhs", "uniform")
-SWEEP_CONTROLLERS = ("sola", "feedforward", "lqr")
+SWEEP_CONTROLLERS = ("sola", "albrekht", "feedforward", "lqr")
 STATE_NAMES = ("x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "wx", "wy", "wz")
 
 
@@ -412,8 +412,11 @@ class SweepSettings:
         hypercube) or ``"uniform"`` (independent uniform); seeded by the scenario seed.
     controllers : tuple of str
         Among ``"sola"`` (the critic's û_e with the weights learned in the
-        scenario's flight, frozen), ``"feedforward"`` (û_e ≡ 0) and ``"lqr"``
-        (LQR of the closed loop linearised on the reference at t).
+        scenario's flight, frozen), ``"albrekht"`` (the same law with the offline
+        Newton fixed point of the critic's Taylor-coefficient projection, frozen;
+        needs ``critic.learning = "taylor"``), ``"feedforward"`` (û_e ≡ 0) and ``"lqr"``
+        (LQR of the closed loop linearised on the reference at t). Empty (default):
+        all of them that apply to the scenario (:attr:`Scenario.sweep_controllers`).
     error_estimates : bool
         Estimate the reference's horizon and mesh errors at every sample.
     batch_size : int
@@ -431,7 +434,7 @@ class SweepSettings:
     velocity: float = 0.5
     angular_rate: float = 0.2
     sampler: str = "sobol"
-    controllers: tuple[str, ...] = SWEEP_CONTROLLERS
+    controllers: tuple[str, ...] = ()
     error_estimates: bool = True
     batch_size: int = 8
     slice: tuple[str, ...] = ("x", "vx")
@@ -555,6 +558,11 @@ class Scenario:
                 raise ScenarioError(
                     f"{name} must be a {typ.__name__}; got {type(getattr(self, name)).__name__}"
                 )
+        if "albrekht" in self.sweep.controllers and self.critic.learning != "taylor":
+            raise ScenarioError(
+                "sweep.controllers: 'albrekht' needs critic.learning = 'taylor' (the fixed point of its projection); "
+                f"got {self.critic.learning!r}"
+            )
         late = [t for t in self.sweep.times if t > self.duration]
         if late:
             raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
@@ -567,6 +575,14 @@ class Scenario:
             self.reference.build().check_feasible(0.0, self.duration, self.params.gravity, m)
         except SingularAttitudeError as exc:
             raise ScenarioError(f"reference: {exc}") from None
+
+    @property
+    def sweep_controllers(self) -> tuple[str, ...]:
+        """``sweep.controllers``, or (when empty) every sweep controller that applies: ``"albrekht"`` only
+        when the critic learns by the Taylor-coefficient projection."""
+        if self.sweep.controllers:
+            return self.sweep.controllers
+        return tuple(c for c in SWEEP_CONTROLLERS if c != "albrekht" or self.critic.learning == "taylor")
 
     @property
     def n_steps(self) -> int:

@@ -82,8 +82,15 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
     out = []
     flight = None
-    for name in settings.controllers:
-        if name == "sola":
+    names = scenario.replace(sweep=settings).sweep_controllers
+    for name in names:
+        if name == "albrekht":
+            from .closed_loop import closed_loop_for
+
+            if progress:
+                sys.stderr.write(f"symheli sweep: the offline Al'brekht weights of {scenario.name} (Newton) ...\n")
+            out.append(Controller("albrekht", "albrekht", np.asarray(closed_loop_for(scenario).albrekht_weights())))
+        elif name == "sola":
             from .simulation import simulate
 
             if progress:

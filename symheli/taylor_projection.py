@@ -28,6 +28,10 @@ point projection of the same basis would need millions, ``docs/critic.md``).
 
 Polynomials are dicts ``{α: coefficient}`` keyed by the sorted index tuple of the monomial
 (``(0, 0, 3)`` is y₀² y₃), the order of :func:`symheli.basis.polynomial_basis`.
+
+:func:`projection_fixed_point` solves Π_T Ĥ(Γ̂) = 0 offline by Newton's method: the weights the flow
+converges to, computed without flying (the controller kind ``"albrekht"`` of :mod:`reference_ocp.gap`
+flies them frozen).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ import numpy as np
 from .errors import ParameterError, ShapeError
 from .system import ControlAffine
 
-__all__ = ["TaylorModel", "monomials", "taylor_model", "taylor_projection"]
+__all__ = ["TaylorModel", "monomials", "projection_fixed_point", "taylor_model", "taylor_projection"]
 
 Poly = dict[tuple[int, ...], object]
 
@@ -289,3 +293,86 @@ def taylor_projection(model: TaylorModel, Gamma: ca.SX, basis: list[tuple[int, .
                             quad[out[key]].append((0.25 * c) * (v1 * v2))
     neg = ca.vertcat(*[ca.sum1(ca.vertcat(*q)) if q else ca.SX(0) for q in quad])
     return res - neg
+
+
+def projection_fixed_point(
+    projection: ca.Function, *, weights0: np.ndarray | None = None, rtol: float = 1e-12, max_iter: int = 30
+) -> np.ndarray:
+    """The weights Γ̂ at which a projection term Π Ĥ(Γ̂) vanishes, by Newton's method (offline).
+
+    For the Taylor-coefficient projection of degree d (:func:`taylor_projection`, the critic's
+    ``Sola.projection``) this is the degree-d Taylor (Al'brekht) polynomial of the value in the basis'
+    coordinates, the fixed point of the weight flow Γ̂̇ = α_p Π_T Ĥ(Γ̂): its degree-2 block solves the
+    CARE of the linearisation, and each higher block the linear equation of its degree given the lower
+    ones. Newton on the quadratic block is Kleinman's iteration (one Newton step is one Kleinman step),
+    so it converges to the stabilising solution from a start whose law stabilises the linearisation —
+    Γ̂ = 0 for a stable linearisation such as the helicopter's backstepping loop.
+
+    Parameters
+    ----------
+    projection : casadi.Function
+        ``Gamma (L, 1) -> Pi_H (L, 1)``, differentiable (its Jacobian is taken by CasADi AD).
+    weights0 : array_like, optional
+        Start of the iteration (default zeros).
+    rtol : float
+        Stop when the step is ≤ rtol·‖Γ̂‖.
+    max_iter : int
+        Newton steps at most; if the step has not reached ``rtol`` by then (round-off), the iterate is
+        accepted only when its residual ‖Π Ĥ‖ is ≤ 1e-10 max(1, ‖Π Ĥ(Γ̂₀)‖).
+
+    The zero returned is checked to be an attractor of the flow Γ̂̇ = α_p Π Ĥ(Γ̂) (every eigenvalue of
+    ∂Π/∂Γ̂ with negative real part; for the Taylor projection this is the stabilising Riccati solution
+    in the quadratic block): Newton can reach another zero from a non-stabilising start.
+
+    Returns
+    -------
+    ndarray
+        Γ̂ (L,).
+
+    Raises
+    ------
+    ParameterError
+        If ``projection`` is not a one-input, one-output Function of matching sizes, or Newton does
+        not converge (a singular Jacobian, a non-finite step, or ``max_iter`` steps without reaching
+        ``rtol`` and a final residual that is not small), or reaches a zero that is not an attractor.
+    """
+    if not isinstance(projection, ca.Function) or projection.n_in() != 1 or projection.n_out() != 1:
+        raise ParameterError(f"projection must be a casadi.Function Gamma -> Pi_H; got {projection!r}")
+    L = projection.size1_in(0)
+    if projection.size_in(0) != (L, 1) or projection.size_out(0) != (L, 1):
+        raise ParameterError(
+            f"projection must map (L, 1) to (L, 1); got {projection.size_in(0)} -> {projection.size_out(0)}"
+        )
+    G = ca.SX.sym("G", L)
+    pi = projection(G)
+    F = ca.Function("projection_newton", [G], [pi, ca.jacobian(pi, G)])
+    Gv = np.zeros(L) if weights0 is None else np.asarray(weights0, dtype=float).reshape(L)
+    r0 = None
+    for _ in range(max_iter):
+        r, J = (np.array(a) for a in F(Gv))
+        r = r.ravel()
+        r0 = np.linalg.norm(r) if r0 is None else r0
+        try:
+            dx = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            raise ParameterError("projection_fixed_point: the Jacobian of the projection is singular") from None
+        if not np.isfinite(dx).all():
+            raise ParameterError("projection_fixed_point: a Newton step is not finite")
+        Gv = Gv + dx
+        if np.linalg.norm(dx) <= rtol * max(np.linalg.norm(Gv), 1e-300):
+            break
+    else:
+        res = float(np.linalg.norm(np.array(F(Gv)[0]).ravel()))
+        if not np.isfinite(res) or res > 1e-10 * max(r0, 1.0):
+            raise ParameterError(
+                f"projection_fixed_point: Newton did not converge in {max_iter} steps (residual {res:.3g})"
+            )
+    # the flow's attractor: every eigenvalue of ∂Π/∂Γ̂ in the open left half-plane (for the Taylor
+    # projection: the quadratic block's closed loop is stable, i.e. the stabilising Riccati solution)
+    growth = float(np.max(np.linalg.eigvals(np.array(F(Gv)[1])).real))
+    if not growth < 0:
+        raise ParameterError(
+            f"projection_fixed_point: Newton reached a zero that is not an attractor of the flow "
+            f"(max Re eig ∂Π/∂Γ̂ = {growth:.3g} >= 0: not the stabilising solution); start from stabilising weights"
+        )
+    return Gv

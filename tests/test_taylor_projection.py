@@ -21,7 +21,7 @@ from symheli.basis import polynomial_basis, quadratic_basis, quadratic_weights
 from symheli.critic import Sola, _projection_term
 from symheli.errors import ParameterError, ShapeError
 from symheli.system import ControlAffine
-from symheli.taylor_projection import monomials, taylor_model, taylor_projection
+from symheli.taylor_projection import monomials, projection_fixed_point, taylor_model, taylor_projection
 
 
 def _vl_system() -> ControlAffine:
@@ -80,6 +80,41 @@ def test_cubic_taylor_fixed_point_is_the_closed_form_value_of_a_nonlinear_system
     np.testing.assert_allclose(res.final_weights, [0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], atol=1e-8)
     # the learnt weights are a zero of the critic's own projection term
     assert np.abs(np.array(sola.projection([0.5, 0, 1, 0, 0, 0, 0]))).max() < 1e-12
+
+
+def test_newton_fixed_point_is_the_care_solution_and_the_closed_form_value() -> None:
+    """projection_fixed_point (offline Newton, no flight): the CARE weights (scipy) of an LQ problem, and
+    the exact value (½, 0, 1, 0 …) of the Vamvoudakis–Lewis system with the cubic basis.
+
+    Both linearisations are unstable, so Newton (= Kleinman on the quadratic block) starts from the
+    weights of another stabilising Riccati solution (of Q = I); from Γ̂ = 0, not a stabilising start, it
+    reaches a zero that is no attractor of the flow and says so."""
+    sys, A, B, Q, R = _lq_system()
+    sola = Sola(sys, quadratic_basis, projection_coordinates=sys.x, projection_gain=2.0)
+    P = sla.solve_continuous_are(A, B, Q, R)
+    start = quadratic_weights(sla.solve_continuous_are(A, B, np.eye(3), R))
+    np.testing.assert_allclose(projection_fixed_point(sola.projection, weights0=start), quadratic_weights(P),
+                               rtol=1e-10)
+    vl = _vl_system()
+    sola3 = Sola(vl, lambda x: polynomial_basis(x, 3, 2), projection_coordinates=vl.x, projection_gain=5.0)
+    A_vl = np.array([[-1.0, 1.0], [-0.5, 4.0]])  # the linearisation at 0, g(0) = (0, 3)
+    P1 = sla.solve_continuous_are(A_vl, np.array([[0.0], [3.0]]), np.eye(2), np.eye(1))
+    start = np.concatenate([quadratic_weights(P1), np.zeros(4)])
+    np.testing.assert_allclose(projection_fixed_point(sola3.projection, weights0=start), [0.5, 0, 1, 0, 0, 0, 0],
+                               atol=1e-12)
+    with pytest.raises(ParameterError, match="not an attractor"):
+        projection_fixed_point(sola3.projection)
+
+
+def test_newton_fixed_point_refuses_bad_input_and_reports_non_convergence() -> None:
+    G = ca.SX.sym("G", 2)
+    with pytest.raises(ParameterError, match="projection must be a casadi.Function"):
+        projection_fixed_point(lambda g: g)  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="map"):
+        projection_fixed_point(ca.Function("f", [G], [G[0]]))
+    # G² + 1 = 0 has no real root: Newton wanders and says so
+    with pytest.raises(ParameterError, match="projection_fixed_point"):
+        projection_fixed_point(ca.Function("f", [G], [G**2 + 1]), weights0=[0.3, 0.7], max_iter=20)
 
 
 def _ad_taylor(expr: ca.SX, y: ca.SX, degrees: tuple[int, ...]) -> dict[tuple[int, ...], float]:
