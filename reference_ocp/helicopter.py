@@ -172,6 +172,11 @@ class HelicopterOCP:
         else:
             self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
             self.closed_loop = ClosedLoop(self.scenario)
+        if self.scenario.plant is not None:
+            raise ParameterError(
+                "scenario has a [plant] table: the reference OCP on the model is not its ground truth "
+                "(the true-plant ground truth is not available yet)"
+            )
         self.options = options_from_report(self.scenario.report) if options is None else options
         if not isinstance(self.options, CollocationOptions):
             raise ParameterError(f"options must be a CollocationOptions; got {type(self.options).__name__}")

@@ -34,6 +34,7 @@ from .errors import ParameterError
 from .integrators import Backend, FixedStepSimulator, rk4_step
 from .model import HelicopterModel
 from .reference import Reference
+from .rotations import rotation_matrix
 from .scenario import Scenario
 from .system import ControlAffine
 from .tracking import TrackingController
@@ -162,11 +163,15 @@ class ClosedLoop:
         ``closed_loop_outputs(s, t, w) ->`` :data:`OUTPUT_NAMES`;
         ``tracking_rhs(xa, u_e, t) -> xa_dot`` (xa = (x, xc), noise-free, u_e free);
         ``tracking_cost(xa, u_e, t) -> r`` (the integrand of (11));
-        ``tracking_error(xa, t) -> e``; ``probing(t) -> v``.
+        ``tracking_error(xa, t) -> e``; ``probing(t) -> v``; with a ``[plant]`` table
+        ``true_tracking_rhs(xa, u_e, t)`` (``tracking_rhs`` on the true plant).
+    plant : HelicopterModel
+        The flown plant: ``model`` itself, or the ``[plant]`` table's true parameters.
     """
 
     scenario: Scenario
     model: HelicopterModel = field(init=False)
+    plant: HelicopterModel = field(init=False)
     controller: TrackingController = field(init=False)
     error_system: ControlAffine = field(init=False)
     error_coordinates: ErrorCoordinates | None = field(init=False)
@@ -224,6 +229,9 @@ class ClosedLoop:
             **extra,
         )
         object.__setattr__(self, "model", model)
+        # the flown plant: the model itself, or the [plant] table's true parameters (controllers keep the model)
+        plant = model if sc.plant is None else HelicopterModel(sc.plant_params, sc.singularity_margin)
+        object.__setattr__(self, "plant", plant)
         object.__setattr__(self, "controller", controller)
         object.__setattr__(self, "error_system", err)
         object.__setattr__(self, "error_coordinates", ec)
@@ -377,7 +385,7 @@ class ClosedLoop:
         x, xc, Gamma = s[0:12], s[12:14], s[14 : 14 + L]
         tau_d, xi = w[0:6], w[6:18]
         ex = self.loop_expressions(x, xc, Gamma, t, xi)
-        xdot = self.model.rhs_expr(x, ex["U"], tau_d)
+        xdot = self.plant_rhs_expr(x, ex["U"], tau_d, t)
         sampled = self.scenario.critic.weight_update == "sampled"
         # sampled: Γ̂ is held over the RK4 step (its block of sdot is 0) and advanced once per step
         # by the Euler step of ``critic_update`` (see ``simulator``)
@@ -413,7 +421,24 @@ class ClosedLoop:
         fns["tracking_cost"] = ca.Function("tracking_cost", [xa, u_e, t], [ca.cse(r)], ["xa", "u_e", "t"], ["r"])
         fns["tracking_error"] = ca.Function("tracking_error", [xa, t], [ca.cse(e)], ["xa", "t"], ["e"])
         fns["probing"] = ca.Function("probing", [t], [self.probing_expr(t)], ["t"], ["v"])
+        if self.scenario.plant is not None:
+            # the same loop on the true plant ([plant]): what the true-plant ground truth is posed on
+            xa_dot_true = ca.vertcat(self.plant_rhs_expr(xa[0:12], ctl["u_d"] + u_e, None, t), ctl["xc_dot"])
+            fns["true_tracking_rhs"] = ca.Function(
+                "true_tracking_rhs", [xa, u_e, t], [ca.cse(xa_dot_true)], ["xa", "u_e", "t"], ["xa_dot"]
+            )
         return fns
+
+    def plant_rhs_expr(self, x: ca.SX, U: ca.SX, tau_d: ca.SX | None, t: ca.SX) -> ca.SX:
+        """ẋ of the flown plant: the model's (5)–(6), or with a ``[plant]`` table the true parameters and the
+        wind and gust force (inertial, F_w + F_g(t)) added to τ_d as (R(Θ)ᵀ F, 0)."""
+        pl = self.scenario.plant
+        if pl is None:
+            return self.model.rhs_expr(x, U, tau_d)
+        if pl.has_force:
+            tau_w = ca.vertcat(rotation_matrix(x[3:6]).T @ pl.force_expr(t), ca.SX.zeros(3))
+            tau_d = tau_w if tau_d is None else tau_d + tau_w
+        return self.plant.rhs_expr(x, U, tau_d)
 
     # ----------------------------------------------------------------- numeric
     def simulator(self, dt: float | None = None, chunk: int = 5000, backend: Backend = "auto") -> FixedStepSimulator:

@@ -37,6 +37,7 @@ from .tracking import TrackingGains
 __all__ = [
     "CriticSettings",
     "DisturbanceSettings",
+    "PlantSettings",
     "ReferenceSpec",
     "ReportSettings",
     "Scenario",
@@ -314,6 +315,105 @@ class DisturbanceSettings:
         return any(getattr(self, f.name) > 0 for f in dataclasses.fields(self))
 
 
+PLANT_PARAM_KEYS = ("mass", "inertia", "gravity", "Q_M", "Q_T", "p")
+"""The ``[params]`` keys a ``[plant]`` table may override (the true plant only)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantSettings:
+    """The true plant, where it differs from the model ``[params]`` (an extension beyond the seed).
+
+    The controllers, the critic, the error coordinates f_z and the generated C keep the nominal
+    ``[params]``; only the flown plant (and the true-plant ground truth,
+    :mod:`reference_ocp.true_plant`) uses these values.
+
+    Parameters
+    ----------
+    mass, inertia, gravity, Q_M, Q_T, p
+        Overrides of the :class:`~symheli.params.HeliParams` field of the same name (same units
+        and constraints); None (the default) keeps the nominal value.
+    wind : tuple of 3 float
+        Constant wind force F_w [N] on the centre of mass, in the inertial NED frame.
+    gust_amplitude : tuple of 3 float
+        Peak force A [N] (inertial NED) of a "1 − cosine" discrete gust
+        F_g(t) = ½ A (1 − cos(2π (t − t_g)/ℓ)) for t_g ≤ t ≤ t_g + ℓ, 0 otherwise
+        (the discrete gust shape of MIL-F-8785C / CS-25.341, as a force): it rises smoothly from 0,
+        peaks at A at t_g + ℓ/2 and returns to 0 at t_g + ℓ, with a continuous first derivative.
+    gust_start : float
+        t_g [s] ≥ 0.
+    gust_length : float
+        ℓ [s] > 0.
+
+    Notes
+    -----
+    The plant's generalised force gains τ_w = (R(Θ)ᵀ (F_w + F_g(t)), 0): the force acts at the centre
+    of mass, so it adds no torque. It is added to the bounded disturbance τ_d of ``[disturbance]``.
+    """
+
+    mass: float | None = None
+    inertia: tuple[tuple[float, float, float], ...] | None = None
+    gravity: float | None = None
+    Q_M: float | None = None
+    Q_T: float | None = None
+    p: tuple[float, float, float] | None = None
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_amplitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_start: float = 0.0
+    gust_length: float = 1.0
+
+    def __post_init__(self) -> None:
+        given = self.overrides()
+        if given:
+            checked = HeliParams(**given)  # the HeliParams checks; ParameterError names the field
+            for key in given:
+                object.__setattr__(self, key, getattr(checked, key))
+        object.__setattr__(self, "wind", tuple(float(x) for x in v.vector("wind", self.wind, 3)))
+        object.__setattr__(
+            self, "gust_amplitude", tuple(float(x) for x in v.vector("gust_amplitude", self.gust_amplitude, 3))
+        )
+        object.__setattr__(self, "gust_start", v.nonnegative("gust_start", self.gust_start))
+        object.__setattr__(self, "gust_length", v.positive("gust_length", self.gust_length))
+
+    def overrides(self) -> dict[str, Any]:
+        """The ``[params]`` fields this table overrides, by name."""
+        return {k: getattr(self, k) for k in PLANT_PARAM_KEYS if getattr(self, k) is not None}
+
+    def params(self, nominal: HeliParams) -> HeliParams:
+        """The true plant's parameters: ``nominal`` with the overrides."""
+        return dataclasses.replace(nominal, **self.overrides())
+
+    @property
+    def has_force(self) -> bool:
+        """True if a wind or a gust acts."""
+        return any(self.wind) or any(self.gust_amplitude)
+
+    def force_expr(self, t: Any) -> Any:
+        """F_w + F_g(t) [N], inertial NED, as an SX expression of ``t`` (CasADi; C¹ in t)."""
+        import casadi as ca
+
+        A = ca.DM(self.gust_amplitude)
+        tau = (t - self.gust_start) / self.gust_length
+        inside = ca.logic_and(tau >= 0, tau <= 1)
+        gust = ca.if_else(inside, 0.5 * (1 - ca.cos(2 * math.pi * tau)), 0) * A
+        return ca.DM(self.wind) + gust
+
+    def force(self, t: np.ndarray) -> np.ndarray:
+        """F_w + F_g(t) [N] at the times ``t``, shape (len(t), 3) (numpy)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tau = (t - self.gust_start) / self.gust_length
+        shape = np.where((tau >= 0) & (tau <= 1), 0.5 * (1 - np.cos(2 * math.pi * tau)), 0.0)
+        return np.asarray(self.wind)[None, :] + shape[:, None] * np.asarray(self.gust_amplitude)[None, :]
+
+    def to_dict(self) -> dict:
+        """JSON/TOML-serialisable representation (only the overrides that are set)."""
+        out: dict[str, Any] = {}
+        for key, val in self.overrides().items():
+            out[key] = [list(r) for r in val] if key == "inertia" else (list(val) if key == "p" else val)
+        out.update(wind=list(self.wind), gust_amplitude=list(self.gust_amplitude), gust_start=self.gust_start,
+                   gust_length=self.gust_length)
+        return out
+
+
 @dataclass(frozen=True, kw_only=True)
 class ReportSettings:
     """Settings of the optimality-gap report (``symheli report``) and its reference OCPs.
@@ -506,6 +606,9 @@ class Scenario:
         x(0) − x_ref(0): offset of (ρ, Θ, v, ω) from the state on the reference.
     singularity_margin : float
         A run stops when |θ| ≥ π/2 − margin; references are refused likewise.
+    plant : PlantSettings or None
+        The true plant where it differs from ``params`` (overrides, wind, gust); None (default):
+        the plant is the model.
     """
 
     name: str = "helix"
@@ -521,6 +624,7 @@ class Scenario:
     sweep: SweepSettings = field(default_factory=SweepSettings)
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
+    plant: PlantSettings | None = None
 
     def __post_init__(self) -> None:
         check_name("name", self.name)
@@ -550,11 +654,11 @@ class Scenario:
             ("disturbance", DisturbanceSettings),
             ("report", ReportSettings),
             ("sweep", SweepSettings),
+            ("plant", (PlantSettings, type(None))),
         ):
             if not isinstance(getattr(self, name), typ):
-                raise ScenarioError(
-                    f"{name} must be a {typ.__name__}; got {type(getattr(self, name)).__name__}"
-                )
+                what = "a PlantSettings or None" if name == "plant" else f"a {typ.__name__}"
+                raise ScenarioError(f"{name} must be {what}; got {type(getattr(self, name)).__name__}")
         late = [t for t in self.sweep.times if t > self.duration]
         if late:
             raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
@@ -565,8 +669,15 @@ class Scenario:
             raise ScenarioError(f"singularity_margin must be < pi/2; got {m!r}")
         try:
             self.reference.build().check_feasible(0.0, self.duration, self.params.gravity, m)
+            if self.plant is not None and self.plant_params.gravity != self.params.gravity:
+                self.reference.build().check_feasible(0.0, self.duration, self.plant_params.gravity, m)
         except SingularAttitudeError as exc:
             raise ScenarioError(f"reference: {exc}") from None
+
+    @property
+    def plant_params(self) -> HeliParams:
+        """The flown plant's parameters: ``params`` with the ``[plant]`` overrides (``params`` without one)."""
+        return self.params if self.plant is None else self.plant.params(self.params)
 
     @property
     def n_steps(self) -> int:
@@ -596,6 +707,7 @@ class Scenario:
             },
             "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
             "sweep": {f.name: _plain(getattr(self.sweep, f.name)) for f in dataclasses.fields(self.sweep)},
+            **({} if self.plant is None else {"plant": self.plant.to_dict()}),
         }
 
     @classmethod
@@ -616,6 +728,7 @@ class Scenario:
             "disturbance": DisturbanceSettings,
             "report": ReportSettings,
             "sweep": SweepSettings,
+            "plant": PlantSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}
@@ -687,7 +800,7 @@ def _build_section(cls: type, value: Any, where: str) -> Any:
         if key not in valid:
             raise ScenarioError(f"{where}: unknown key {key!r}; valid keys: {sorted(valid)}")
     converted = {k: (tuple(val) if isinstance(val, list) else val) for k, val in value.items()}
-    if cls is HeliParams and "inertia" in converted:
+    if cls in (HeliParams, PlantSettings) and isinstance(converted.get("inertia"), tuple):
         converted["inertia"] = tuple(tuple(r) if isinstance(r, list) else r for r in converted["inertia"])
     try:
         return cls(**converted)
