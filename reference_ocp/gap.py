@@ -45,7 +45,7 @@ __all__ = [
     "summary_statistics",
 ]
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "1.1"  # 1.1: "upsilon" (states of Υ off the flight) and "headline"
 CHANNELS = ("thrust", "w1", "w2", "w3")
 
 
@@ -372,6 +372,118 @@ def report_controllers(weights: np.ndarray) -> tuple[Controller, ...]:
     return (Controller("sola", "sola", weights), Controller("feedforward", "zero"), Controller("lqr", "lqr"))
 
 
+#: A flight sample is in the learning transient when ‖Γ̂(t_k)‖ ≤ this fraction of ‖Γ̂(T)‖ (Γ̂ ≈ 0: the
+#: law is feedforward only there, whatever the critic would learn).
+TRANSIENT_WEIGHT_FRACTION = 1e-2
+
+
+def learning_transient(weights: np.ndarray, ks: Sequence[int], idx: Sequence[int]) -> list[int]:
+    """The flight samples k (at step ``idx[k]``) whose weights are ≈ 0: ‖Γ̂(t_k)‖ ≤
+    :data:`TRANSIENT_WEIGHT_FRACTION` · ‖Γ̂(T)‖ (all samples when the final weights are 0)."""
+    final = float(np.linalg.norm(weights[-1]))
+    return [k for k, i in zip(ks, idx, strict=True)
+            if float(np.linalg.norm(weights[i])) <= TRANSIENT_WEIGHT_FRACTION * final or final == 0.0]
+
+
+def upsilon_controllers(sc: Scenario, weights: np.ndarray) -> tuple[Controller, ...]:
+    """The controllers at the report's Υ states: SOLA with the final flown weights, the offline Al'brekht
+    baseline (when the critic learns by the Taylor projection), feedforward only, LQR."""
+    from symheli.closed_loop import closed_loop_for
+
+    out = [Controller("sola", "sola", weights)]
+    if sc.critic.learning == "taylor":
+        out.append(Controller("albrekht", "albrekht", np.asarray(closed_loop_for(sc).albrekht_weights())))
+    return (*out, Controller("feedforward", "zero"), Controller("lqr", "lqr"))
+
+
+def upsilon_samples(
+    sc: Scenario,
+    problem: HelicopterProblem,
+    weights: np.ndarray,
+    k0: int = 0,
+    *,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> dict:
+    """The report's states off the flight: ``report.upsilon_samples`` states of the scenario's Υ.
+
+    Drawn by :func:`symheli.sweep_cli.sample_upsilon` with the scenario seed (the same seed gives the
+    same states: the first K_Υ states of ``symheli sweep`` with that seed), each solved cold with its
+    error estimates (the tolerance of ``[report]``); a state whose solve fails or misses the tolerance
+    is a row with its status, counted and kept out of the statistics.
+
+    Returns
+    -------
+    dict
+        ``{"samples": K_Υ, "seed", "bounds", "controllers", "rows": [...], "failed": [{"k", "status"}],
+        "statistics": {name: {"ratio": stats, "eps_u": stats}}}``.
+    """
+    from symheli.sweep_cli import sample_upsilon
+
+    Ku = sc.report.upsilon_samples
+    controllers = upsilon_controllers(sc, weights) if Ku else ()
+    out: dict = {
+        "samples": Ku,
+        "seed": sc.seed,
+        "bounds": sc.sweep.bounds.tolist(),
+        "times": list(sc.sweep.sample_times(sc.duration)),
+        "controllers": [c.name for c in controllers],
+        "rows": [],
+    }
+    if Ku:
+        t, delta, xa = sample_upsilon(sc, sc.sweep, Ku, sc.seed)
+        for j in range(Ku):
+            ev = evaluate_state(problem, xa[j], float(t[j]), controllers=controllers,
+                                estimate_error=sc.report.error_samples != "none")
+            r = ev.row
+            row = {"j": j, "t": float(t[j]), "delta": delta[j].tolist(), "state": xa[j].tolist(),
+                   "success": r["success"], "status": r["status"], "message": r["message"],
+                   **{k: r[k] for k in _TOLERANCE_KEYS if k in r}}
+            if r["success"]:
+                row.update(W_star=r["W_star"], u_star=r["u_star"])
+            for c in controllers:
+                row[f"J_{c.name}"] = _f(r[f"J_{c.name}"])
+                row[f"ratio_{c.name}"] = r.get(f"ratio_{c.name}")
+                row[f"eps_u_{c.name}"] = r.get(f"eps_u_{c.name}")
+            out["rows"].append(row)
+            if progress is not None:
+                progress(k0 + j + 1, k0 + Ku, f"Υ state {j}: {r['status']}")
+    good = [r for r in out["rows"] if r["success"]]
+    out["failed"] = [{"j": r["j"], "status": r["status"]} for r in out["rows"] if not r["success"]]
+    out["statistics"] = {
+        c: {
+            "ratio": summary_statistics(np.array([r[f"ratio_{c}"] or np.nan for r in good])),
+            "eps_u": summary_statistics(np.array([r[f"eps_u_{c}"] for r in good])),
+        }
+        for c in out["controllers"]
+    }
+    return out
+
+
+def headline(rows: list[dict], transient: list[int], upsilon: dict) -> dict:
+    """J/J* of each controller along the flight (learning transient excluded), in the learning
+    transient (sample by sample) and over Υ: the report's headline, three separate sets."""
+    along = [r for r in rows if r["success"] and r["k"] not in transient]
+    names = (("sola", "ratio_sola"), ("feedforward", "ratio_feedforward"), ("lqr", "ratio_lqr"))
+    return {
+        "along_flight": {
+            "samples": len(along),
+            "ks": [r["k"] for r in along],
+            **{n: summary_statistics(np.array([r[key] or np.nan for r in along])) for n, key in names},
+        },
+        "learning_transient": [
+            {"k": r["k"], "t": r["t"], "success": r["success"],
+             **{n: r.get(key) for n, key in names}}
+            for r in rows if r["k"] in transient
+        ],
+        "over_upsilon": {
+            "samples": upsilon["samples"],
+            "succeeded": sum(1 for r in upsilon["rows"] if r["success"]),
+            **{n: v["ratio"] for n, v in upsilon["statistics"].items()},
+        },
+        "transient_weight_fraction": TRANSIENT_WEIGHT_FRACTION,
+    }
+
+
 def compute_gap(
     scenario: Scenario | str | None = None,
     *,
@@ -456,6 +568,10 @@ def compute_gap(
             progress(k + 1, K, f"t={tk:.3g} s: {r['status']}")
     timings["ocp_solves"] = float(np.sum(solve_times))
     timings["ocp_solve_each"] = [float(x) for x in solve_times]
+    t_u = time.perf_counter()
+    upsilon = upsilon_samples(sc, problem, sim.weights[-1], K, progress=progress)
+    timings["upsilon_samples"] = time.perf_counter() - t_u
+    transient = learning_transient(sim.weights, [r["k"] for r in rows], idx)
 
     good = [r for r in rows if r["success"]]
     eps = np.array([r["eps_u"] for r in good]) if good else np.zeros(0)
@@ -502,6 +618,8 @@ def compute_gap(
             "error_estimates": ref_err,
         },
         "samples": rows,
+        "upsilon": upsilon,
+        "headline": headline(rows, transient, upsilon),
         "statistics": {
             "samples_total": K,
             "samples_failed": K - len(good),

@@ -37,6 +37,8 @@ DATA_SCHEMA = {
     "flight": dict,
     "reference_ocp": dict,
     "samples": list,
+    "upsilon": dict,
+    "headline": dict,
     "statistics": dict,
 }
 """Top-level keys of data.json and their types (see :func:`validate_data`)."""
@@ -213,6 +215,7 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         f"symheli {__version__}, CasADi {ca.__version__}. Regenerate with "
         f"`symheli report --scenario {sc['name']} --seed {sc['seed']}`; `data.json` holds every number below.",
         "",
+        *_headline_lines(data),
         "## Scenario",
         "",
         f"- reference: `{json.dumps(sc['reference'])}`",
@@ -290,6 +293,8 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         f"Failed samples: {st['samples_failed']} of {st['samples_total']} (kept out of the statistics).",
         "",
+        *_upsilon_lines(data),
+        "",
         "## Statistics over the successful samples",
         "",
         "| quantity | sup | RMS | p50 | p90 |",
@@ -342,6 +347,88 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
     ]
     _ = good
     return "\n".join(lines)
+
+
+_NAMES = {"sola": "SOLA", "albrekht": "Al'brekht (offline)", "feedforward": "feedforward only", "lqr": "LQR"}
+
+
+def _ratio_cell(stats: dict | None) -> str:
+    if not stats or not stats.get("count"):
+        return "—"
+    return f"{_fmt(stats['p50'], 5)} / {_fmt(stats['p90'], 5)} / {_fmt(stats['sup'], 5)}"
+
+
+def _headline_lines(data: dict) -> list[str]:
+    """J/J* along the flight (learning transient apart) and over Υ: three separate lines."""
+    h = data.get("headline")
+    if not h:
+        return []
+    af, ou = h["along_flight"], h["over_upsilon"]
+    out = ["## Headline: J/J* (p50 / p90 / sup)", ""]
+    out.append(
+        f"- **Along the flight** ({af['samples']} samples at the flown states, the learning transient excluded): "
+        + "; ".join(f"{_NAMES[n]} {_ratio_cell(af.get(n))}" for n in ("sola", "feedforward", "lqr"))
+        + "."
+    )
+    tr = h["learning_transient"]
+    if tr:
+        cells = []
+        for r in tr:
+            if r["success"]:
+                cells.append(f"k = {r['k']} (t = {r['t']:.3g} s): SOLA {_fmt(r['sola'], 5)}, LQR {_fmt(r['lqr'], 5)}")
+            else:
+                cells.append(f"k = {r['k']} (t = {r['t']:.3g} s): failed")
+        out.append(
+            f"- **Learning transient** (‖Γ̂(t_k)‖ ≤ {h['transient_weight_fraction']:g}·‖Γ̂(T)‖, i.e. Γ̂ ≈ 0: the law is "
+            "feedforward only there): " + "; ".join(cells) + "."
+        )
+    else:
+        out.append("- **Learning transient**: no sample has Γ̂ ≈ 0.")
+    if ou["samples"]:
+        names = [n for n in ("sola", "albrekht", "feedforward", "lqr") if n in ou]
+        out.append(
+            f"- **Over Υ** ({ou['succeeded']} of {ou['samples']} states of the scenario's set Υ solved to the "
+            "tolerance, SOLA with the final flown weights): "
+            + "; ".join(f"{_NAMES[n]} {_ratio_cell(ou[n])}" for n in names)
+            + ". The set-level measurement with many states is `symheli sweep`."
+        )
+    else:
+        out.append("- **Over Υ**: no states drawn (`[report] upsilon_samples = 0`).")
+    out.append("")
+    return out
+
+
+def _upsilon_lines(data: dict) -> list[str]:
+    """The table of the report's Υ states (off the flight)."""
+    up = data.get("upsilon")
+    if not up or not up["samples"]:
+        return []
+    b = up["bounds"]
+    names = up["controllers"]
+    out = [
+        "## Off the flight: states of Υ",
+        "",
+        f"{up['samples']} states drawn from the scenario's Υ (`[sweep]`: δ per component within ±{b[0]:g} m, "
+        f"±{b[3]:g} rad, ±{b[6]:g} m/s, ±{b[9]:g} rad/s of the reference state at t ∈ "
+        f"{{{', '.join(f'{t:g}' for t in up['times'])}}} s; Sobol' seed {up['seed']}: the first {up['samples']} "
+        "states of `symheli sweep` with that seed), each solved cold to the tolerance. SOLA flies the final "
+        "flown weights Γ̂(T), frozen.",
+        "",
+        "| j | t [s] | max‖δ_i‖/b_i | status | W* | " + " | ".join(f"J_{n}/J*" for n in names) + " |",
+        "|---|---|---|---|---|" + "---|" * len(names),
+    ]
+    bounds = np.where(np.asarray(b) > 0, np.asarray(b), 1.0)
+    for r in up["rows"]:
+        size = float(np.max(np.abs(np.asarray(r["delta"])) / bounds))
+        if r["success"]:
+            cells = " | ".join(_fmt(r[f"ratio_{n}"], 5) for n in names)
+            out.append(f"| {r['j']} | {r['t']:.3g} | {size:.2f} | {r['status']} | {_fmt(r['W_star'])} | {cells} |")
+        else:
+            out.append(f"| {r['j']} | {r['t']:.3g} | {size:.2f} | **failed: {r['status']}** | — | "
+                       + " | ".join("—" for _ in names) + " |")
+    out += ["", f"Failed Υ states: {len(up['failed'])} of {up['samples']} (listed above, kept out of the statistics).",
+            ""]
+    return out
 
 
 def _interpretation(data: dict) -> list[str]:

@@ -423,6 +423,10 @@ class ReportSettings:
     samples : int
         Number K of sample times t_k = k·duration/K, k = 0 … K−1; 1 ≤ K ≤
         :data:`~symheli.limits.MAX_SAMPLES`.
+    upsilon_samples : int
+        Number K_Υ ≥ 0 of further states, off the flight, drawn from the scenario's set Υ
+        (``[sweep]``, :func:`symheli.sweep_cli.sample_upsilon` with the scenario seed: the first K_Υ
+        states of ``symheli sweep`` with the same seed). Default 8.
     horizon : float
         Horizon T [s] of the reference problem (a long horizon stands in for ∞;
         its error is measured by doubling it); T/1 ms ≤ :data:`~symheli.limits.MAX_HORIZON_STEPS`.
@@ -445,6 +449,7 @@ class ReportSettings:
     """
 
     samples: int = 8
+    upsilon_samples: int = 8
     horizon: float = 20.0
     intervals: int = 100
     degree: int = 3
@@ -460,6 +465,9 @@ class ReportSettings:
                 raise ParameterError(f"{name} must be a positive integer; got {val!r}")
         if self.degree > 9:
             raise ParameterError(f"degree must be <= 9; got {self.degree!r}")
+        u = self.upsilon_samples
+        if isinstance(u, bool) or not isinstance(u, int) or not 0 <= u <= limits.MAX_SAMPLES:
+            raise ParameterError(f"upsilon_samples must be an integer in [0, {limits.MAX_SAMPLES}]; got {u!r}")
         if self.samples > limits.MAX_SAMPLES:
             raise ParameterError(
                 f"samples must be <= {limits.MAX_SAMPLES} (the documented limit); got {self.samples!r}"

@@ -56,7 +56,7 @@ def sample_upsilon(
     """
     from scipy.stats import qmc
 
-    from .closed_loop import ClosedLoop
+    from .closed_loop import closed_loop_for
 
     times = settings.sample_times(scenario.duration)
     d = 12 + (1 if len(times) > 1 else 0)
@@ -71,7 +71,7 @@ def sample_upsilon(
     delta = settings.bounds * (2.0 * U[:, :12] - 1.0)
     ti = np.minimum((U[:, 12] * len(times)).astype(int), len(times) - 1) if d == 13 else np.zeros(samples, int)
     t = np.array([times[i] for i in ti], dtype=float)
-    ctl = ClosedLoop(scenario).controller
+    ctl = closed_loop_for(scenario).controller
     ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
     xa = np.array([np.concatenate([ref[tk][0] + dk, ref[tk][1]]) for tk, dk in zip(t, delta, strict=True)])
     return t, delta, xa

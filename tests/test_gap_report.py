@@ -85,6 +85,28 @@ def test_data_validates_and_is_consistent(data, report_dir):
     assert "wall_time" not in json.dumps(data)
 
 
+def test_report_adds_states_of_upsilon_and_separates_the_headline(data, report_dir):
+    """The Υ states are the sweep's first states with the same seed; the headline keeps the learning
+    transient (Γ̂ ≈ 0 at sample 0) apart from the along-flight statistics."""
+    from symheli.sweep_cli import sample_upsilon
+
+    sc = _scenario(samples=3, error_samples="first")
+    up = data["upsilon"]
+    assert up["samples"] == sc.report.upsilon_samples == len(up["rows"]) == 1
+    _, _, xa = sample_upsilon(sc, sc.sweep, 4, sc.seed)  # a longer draw starts with the same states
+    np.testing.assert_array_equal(np.array([r["state"] for r in up["rows"]]), xa[:1])
+    assert up["controllers"] == ["sola", "feedforward", "lqr"]  # no Al'brekht baseline: not a Taylor critic
+    for r in up["rows"]:
+        assert r["success"] and r["J_lqr"] >= r["W_star"] * (1 - 1e-6)
+    h = data["headline"]
+    assert [r["k"] for r in h["learning_transient"]] == [0]  # Γ̂(0) = 0
+    assert h["along_flight"]["ks"] == [1, 2] and h["along_flight"]["sola"]["count"] == 2
+    assert h["over_upsilon"]["succeeded"] == 1
+    md = (report_dir / "report.md").read_text()
+    for head in ("**Along the flight**", "**Learning transient**", "**Over Υ**", "## Off the flight: states of Υ"):
+        assert head in md
+
+
 def test_validate_data_rejects_broken_documents(data):
     bad = json.loads(json.dumps(data))
     del bad["statistics"]

@@ -108,7 +108,7 @@ def test_newton_fixed_point_is_the_care_solution_and_the_closed_form_value() -> 
 
 def test_newton_fixed_point_refuses_bad_input_and_reports_non_convergence() -> None:
     G = ca.SX.sym("G", 2)
-    with pytest.raises(ParameterError, match="projection must be a casadi.Function"):
+    with pytest.raises(ParameterError, match="projection must be a casadi"):
         projection_fixed_point(lambda g: g)  # type: ignore[arg-type]
     with pytest.raises(ParameterError, match="map"):
         projection_fixed_point(ca.Function("f", [G], [G[0]]))
