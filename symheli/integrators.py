@@ -252,24 +252,8 @@ def _digest(fun: ca.Function) -> str:
     return hit[1]
 
 
-def map_over_trajectory(
-    fun: ca.Function, columns: list[np.ndarray], *, chunk: int = 5000, backend: Backend = "auto"
-) -> list[np.ndarray]:
-    """Evaluate ``fun`` at every row of the given arrays (a trajectory), vectorised.
-
-    ``fun``'s inputs must be column vectors; ``columns[i]`` has shape
-    (N, size1_in(i)) (or (N,) for scalars). The evaluation runs a ``map`` of
-    ``chunk`` calls — compiled to C (cached per process and machine) unless
-    ``backend="vm"`` — with zero-copy buffers; the last chunk is padded.
-
-    Returns
-    -------
-    list of ndarray
-        One array per output, shape (N, size1_out(j)) (or (N,) for scalars).
-    """
-    N = len(columns[0])
-    cols = [np.asarray(c, dtype=float).reshape(N, -1) for c in columns]
-    chunk = max(1, min(chunk, N))
+def _mapped(fun: ca.Function, chunk: int, backend: Backend) -> tuple:
+    """The ``map`` of ``chunk`` calls of ``fun`` (compiled unless ``backend="vm"``), with its buffers; cached."""
     key = (_digest(fun), chunk, backend)
     if key not in _MAPS:
         mf = fun.map(f"{fun.name()}_map{chunk}", "serial", chunk, [], [])
@@ -287,10 +271,35 @@ def map_over_trajectory(
         for j, a in enumerate(outs):
             buf.set_res(j, memoryview(a))
         _MAPS[key] = (mf, (buf, trigger), ins, outs)
-    _, (_buf, trigger), ins, outs = _MAPS[key]
-    results = [np.empty((N, o.shape[1])) for o in outs]
+    return _MAPS[key]
+
+
+def map_over_trajectory(
+    fun: ca.Function, columns: list[np.ndarray], *, chunk: int = 5000, backend: Backend = "auto"
+) -> list[np.ndarray]:
+    """Evaluate ``fun`` at every row of the given arrays (a trajectory), vectorised.
+
+    ``fun``'s inputs must be column vectors; ``columns[i]`` has shape
+    (N, size1_in(i)) (or (N,) for scalars). The evaluation runs a ``map`` of
+    ``chunk`` calls — compiled to C (cached per process and machine) unless
+    ``backend="vm"`` — with zero-copy buffers. A trajectory shorter than ``chunk``
+    is one map of N calls; the remainder r of a longer one runs in a map of the
+    next power of two ≥ r calls (≤ ``chunk``), padded, instead of a padded whole
+    chunk (a 6 001-state flight: 6 024 evaluations instead of 10 000).
+
+    Returns
+    -------
+    list of ndarray
+        One array per output, shape (N, size1_out(j)) (or (N,) for scalars).
+    """
+    N = len(columns[0])
+    cols = [np.asarray(c, dtype=float).reshape(N, -1) for c in columns]
+    chunk = max(1, min(chunk, N))
+    results = [np.empty((N, fun.size1_out(j))) for j in range(fun.n_out())]
     for a in range(0, N, chunk):
         b = min(N, a + chunk)
+        size = chunk if b - a == chunk else min(chunk, 1 << (b - a - 1).bit_length())
+        _, (_buf, trigger), ins, outs = _mapped(fun, size, backend)
         for dst, src in zip(ins, cols, strict=True):
             dst[: b - a] = src[a:b]
             dst[b - a :] = src[b - 1]

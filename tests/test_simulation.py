@@ -175,3 +175,22 @@ def test_failed_result_round_trips(tmp_path) -> None:
 def test_save_refuses_unknown_suffix(small_result: SimulationResult, tmp_path) -> None:
     with pytest.raises(ValueError, match=r"\.npz or \.json"):
         small_result.save(tmp_path / "run.csv")
+
+
+@pytest.mark.parametrize("N", [5, 16, 18, 21, 23])
+def test_map_over_trajectory_equals_the_pointwise_evaluation(N: int) -> None:
+    """Whole chunks, a power-of-two tail map and a short trajectory all give the pointwise values."""
+    import casadi as ca
+
+    from symheli.integrators import map_over_trajectory
+
+    x = ca.SX.sym("x", 3)
+    t = ca.SX.sym("t")
+    f = ca.Function("f_map_test", [x, t], [ca.sin(x) * t, ca.sumsqr(x) + t])
+    X = np.random.default_rng(N).normal(size=(N, 3))
+    T = np.linspace(0, 1, N)
+    a, b = map_over_trajectory(f, [X, T], chunk=8, backend="vm")
+    for i in range(N):
+        r = f(X[i], T[i])
+        np.testing.assert_array_equal(a[i], np.array(r[0]).ravel())
+        assert b[i] == float(r[1])
