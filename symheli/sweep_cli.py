@@ -275,6 +275,10 @@ def helicopter_sweep(
             "failed": stats["failed"],
             "failed_status": stats["failed_status"],
         },
+        "failed_samples": [
+            {"index": r["index"], "t0": r["t0"], "status": r["status"], "message": r["message"]}
+            for r in ordered if not r["success"]
+        ],
         "statistics": stats,
         "cluster": cluster,
         "wall_time_this_run": wall,
@@ -398,6 +402,8 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
         f"{json.dumps(s['counts']['failed_status']) if s['counts']['failed'] else ''} (failed samples are kept in the "
         "table with their status and out of the statistics).",
         "",
+        *_failed_lines(s),
+        *_excess_lines(st),
         "## Statistics over the successful samples",
         "",
         "| controller | ε_u sup | ε_u RMS | ε_u p50 | ε_u p90 | ε_u p99 | J/J* p50 | J/J* p90 | J/J* p99 | J/J* sup | "
@@ -431,6 +437,37 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _failed_lines(s: dict) -> list[str]:
+    """Every refused or failed sample, listed (they are counted above and kept out of the statistics)."""
+    failed = s.get("failed_samples") or []
+    if not failed:
+        return []
+    out = ["| failed sample | t0 [s] | status | message |", "|---|---|---|---|"]
+    for f in failed:
+        msg = str(f["message"]).replace("|", "\\|").replace("\n", " ")[:160]
+        out.append(f"| {f['index']} | {f['t0']:g} | {f['status']} | {msg} |")
+    return [*out, ""]
+
+
+def _excess_lines(st: dict) -> list[str]:
+    """The excess J/J* − 1 at p90 of each controller against LQR's, and SOLA against the offline baseline."""
+    c = st["controllers"]
+    p90 = {n: v["ratio"]["p90"] for n, v in c.items() if v["ratio"]["p90"] is not None}
+    if "lqr" not in p90:
+        return []
+    lq = p90["lqr"] - 1
+    parts = [f"{n} {_fmt(p - 1, 3)}" + (f" ({_fmt((p - 1) / lq, 3)}× LQR's)" if n != "lqr" and lq > 0 else "")
+             for n, p in p90.items()]
+    out = [f"Excess J/J* − 1 at p90: {', '.join(parts)}."]
+    if "sola" in p90 and "albrekht" in p90:
+        out.append(
+            f"The online critic (sola) against its offline baseline of the same degree (albrekht): J/J* p90 "
+            f"{_fmt(p90['sola'], 6)} vs {_fmt(p90['albrekht'], 6)}, a relative difference of "
+            f"{_fmt(p90['sola'] / p90['albrekht'] - 1, 3)}."
+        )
+    return [" ".join(out), ""]
 
 
 # ------------------------------------------------------------------ command line
