@@ -33,6 +33,7 @@ from symheli.simulation import SimulationResult, simulate
 
 from .helicopter import HelicopterOCP, isolated_error_system_check, options_from_report
 from .result import CollocationResult
+from .true_plant import TruePlantOCP, ground_truth_ocp
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -404,7 +405,7 @@ def compute_gap(
     timings["flight"] = time.perf_counter() - t_start
 
     t_b = time.perf_counter()
-    ocp = HelicopterOCP(sc, options_from_report(rs))
+    ocp = ground_truth_ocp(sc, options_from_report(rs))  # with a [plant] table: W*_true (true_plant.py)
     timings["ocp_build"] = time.perf_counter() - t_b
     cl = ocp.closed_loop
     pbh = isolated_error_system_check(cl)
@@ -493,6 +494,8 @@ def compute_gap(
             "tolerance": {"tol": rs.tol, "u_tol": rs.u_tol, "checked_at": rs.error_samples},
             "isolated_error_system_pbh": pbh.describe(),
             "error_estimates": ref_err,
+            **({"ground_truth": {"kind": "true_plant", "trim": ocp.trim.as_dict()}}
+               if isinstance(ocp, TruePlantOCP) else {}),
         },
         "samples": rows,
         "statistics": {

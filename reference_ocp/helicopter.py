@@ -172,11 +172,6 @@ class HelicopterOCP:
         else:
             self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
             self.closed_loop = ClosedLoop(self.scenario)
-        if self.scenario.plant is not None:
-            raise ParameterError(
-                "scenario has a [plant] table: the reference OCP on the model is not its ground truth "
-                "(the true-plant ground truth is not available yet)"
-            )
         self.options = options_from_report(self.scenario.report) if options is None else options
         if not isinstance(self.options, CollocationOptions):
             raise ParameterError(f"options must be a CollocationOptions; got {type(self.options).__name__}")
@@ -185,8 +180,8 @@ class HelicopterOCP:
         if not (isinstance(rollout_dt, float) and 0 < rollout_dt <= 0.05):
             raise ParameterError(f"rollout_dt must be a float in (0, 0.05]; got {rollout_dt!r}")
         self.rollout_dt = rollout_dt
-        fns = self.closed_loop.functions
-        self.F, self.L = fns["tracking_rhs"], fns["tracking_cost"]
+        self._trim_input = np.zeros(4)  # u_e on the reference (the true-plant problem: its trim, true_plant.py)
+        self.F, self.L = self._problem_functions()
         t_start = time.perf_counter()
         self.ocp = CollocationOCP(self.F, self.L, 14, 4, self.options, name="heli_ocp")
         self.build_time = time.perf_counter() - t_start
@@ -195,6 +190,16 @@ class HelicopterOCP:
         self._xr: ca.Function | None = None
         self._hf: ca.Function | None = None
         self._tail_care: tuple[tuple[np.ndarray, ...], np.ndarray] | None = None
+
+    def _problem_functions(self) -> tuple[ca.Function, ca.Function]:
+        """(F, L) of the problem: ``tracking_rhs`` and ``tracking_cost`` of the closed loop on the model."""
+        if self.scenario.plant is not None:
+            raise ParameterError(
+                "scenario has a [plant] table: the reference OCP on the model is not its ground truth; "
+                "use reference_ocp.true_plant.TruePlantOCP (the same problem on the true plant)"
+            )
+        fns = self.closed_loop.functions
+        return fns["tracking_rhs"], fns["tracking_cost"]
 
     @property
     def horizon(self) -> float:
@@ -326,7 +331,7 @@ class HelicopterOCP:
             return np.array(xr.map(t.shape[1])(t))
 
         def u_fn(t: np.ndarray) -> np.ndarray:
-            return np.zeros((4, np.atleast_1d(t).size))
+            return np.repeat(self._trim_input[:, None], np.atleast_1d(t).size, axis=1)
 
         return x_fn, u_fn
 
@@ -493,7 +498,7 @@ class HelicopterOCP:
         """(A_δ, B_δ, Q_δ, R) of the linearisation on the reference at time t (see :meth:`lqr_gain`)."""
         f, xr_fun = self._linearisation()
         xr = np.array(xr_fun(t)).reshape(-1)
-        A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
+        A, B, Je, D = (np.array(M) for M in f(xr, self._trim_input, t))
         Dinv = np.linalg.inv(D)
         Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
         return A @ Dinv, B, Q_d, np.diag(self.scenario.critic.B_e)

@@ -280,9 +280,9 @@ class HelicopterBuilder:
 
     def build(self) -> HelicopterProblem:
         """Closed loop + collocation NLP (seconds; once per worker thread)."""
-        from .helicopter import HelicopterOCP
+        from .true_plant import ground_truth_ocp
 
-        return HelicopterProblem(HelicopterOCP(self.scenario, self.options))
+        return HelicopterProblem(ground_truth_ocp(self.scenario, self.options))  # W*_true with a [plant] table
 
     def check_controllers(self, controllers: Sequence[Controller]) -> None:
         """Refuse a gain that is not 4×14 (SOLA weight counts are checked by the rollout)."""

@@ -1,0 +1,131 @@
+"""The true-plant ground truth (issue 22, part 2): reference_ocp.true_plant.
+
+Independent truths: the hover trim in a constant wind from the force balance (tilt atan(F/(m_t ḡ)),
+thrust ‖(F, m_t ḡ)‖); the trim held by the true loop under scipy's adaptive integrator; the
+no-mismatch problem equal to the nominal one; and the value near the trim equal to the Riccati
+form δᵀPδ of the true loop's linearisation computed by central finite differences (an LQ plant
+with a known offset and its closed-form optimum).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from scipy.integrate import solve_ivp
+
+from reference_ocp.options import CollocationOptions
+from reference_ocp.true_plant import TruePlantOCP, true_trim
+from symheli.closed_loop import ClosedLoop
+from symheli.errors import ParameterError
+from symheli.scenario import PlantSettings, load_scenario
+
+WIND = (2.0, -1.0, 0.5)
+
+
+def _hover(plant: PlantSettings, **changes):
+    sc = load_scenario("hover")
+    return sc.replace(plant=plant, **changes)
+
+
+def _true_hover() -> PlantSettings:
+    J = np.diag([0.18 * 1.3, 0.34 * 0.7, 0.28 * 1.3])
+    return PlantSettings(mass=8.2 * 1.2, inertia=tuple(map(tuple, J)), wind=WIND)
+
+
+def test_hover_trim_is_the_force_balance_and_the_true_loop_holds_it() -> None:
+    cl = ClosedLoop(_hover(_true_hover()))
+    tr = true_trim(cl)
+    m, g = 8.2 * 1.2, 9.81
+    F = np.array(WIND)
+    # the thrust axis −R e3 balances m ḡ e3 + F: R e3 ∝ (F + m ḡ e3), heading 0
+    b = (F + m * g * np.array([0, 0, 1.0])) / np.linalg.norm(F + m * g * np.array([0, 0, 1.0]))
+    phi, theta = -math.asin(b[1]), math.atan2(b[0], b[2])
+    assert tr.delta[3] == pytest.approx(phi, abs=1e-12) and tr.delta[4] == pytest.approx(theta, abs=1e-12)
+    np.testing.assert_allclose(tr.delta[[0, 1, 2, 5, 6, 7, 8, 9, 10, 11]], 0.0, atol=1e-12)
+    ocp_state = np.array(ClosedLoop(load_scenario("hover")).controller.state_on_reference(0.0))
+    zeta = 8.2 * 9.81 + tr.delta[12]
+    assert zeta + tr.u[0] == pytest.approx(np.linalg.norm(F + m * g * np.array([0, 0, 1.0])), rel=1e-12)
+    # held by the true loop with the constant correction u*, under an independent adaptive integrator
+    import casadi as ca
+
+    from symheli.error_coordinates import _heading_frame_inverse
+
+    ts = ca.SX.sym("t")
+    xa_star = np.array(ca.Function("x", [ts], [_heading_frame_inverse(cl.controller, ca.DM(tr.delta), ts)])(0.0))
+    xa_star = xa_star.reshape(-1)
+    np.testing.assert_allclose(xa_star[0:3], ocp_state[0:3], atol=1e-12)
+    F_true = cl.functions["true_tracking_rhs"]
+    sol = solve_ivp(lambda t, y: np.array(F_true(y, tr.u, t)).ravel(), (0.0, 5.0), xa_star, rtol=1e-12, atol=1e-12,
+                    method="DOP853", dense_output=False)
+    assert sol.success
+    assert float(np.max(np.abs(sol.y - xa_star[:, None]))) < 1e-9
+
+
+def test_without_mismatch_the_true_problem_is_the_nominal_one() -> None:
+    sc = load_scenario("small")
+    cl = ClosedLoop(sc.replace(plant=PlantSettings(mass=sc.params.mass)))
+    tr = true_trim(cl)
+    np.testing.assert_allclose(tr.delta, 0.0, atol=1e-11)
+    np.testing.assert_allclose(tr.u, 0.0, atol=1e-10)
+    opts = CollocationOptions(degree=3, intervals=10, horizon=2.0, expand="interval")
+    ocp = TruePlantOCP(closed_loop=cl, options=opts)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        t = float(rng.uniform(0, 4))
+        xa = np.concatenate([cl.controller.state_on_reference(t), cl.controller.initial_extension(t)])
+        xa += rng.normal(scale=0.05, size=14)
+        u = rng.normal(size=4)
+        np.testing.assert_allclose(np.array(ocp.F(xa, u, t)), np.array(cl.functions["tracking_rhs"](xa, u, t)),
+                                   rtol=1e-13, atol=1e-13)
+        assert float(ocp.L(xa, u, t)) == pytest.approx(float(cl.functions["tracking_cost"](xa, u, t)), rel=1e-9,
+                                                        abs=1e-14)
+
+
+def test_a_trim_that_is_not_stationary_is_refused() -> None:
+    sc = load_scenario("small")
+    with pytest.raises(ParameterError, match="stationary"):
+        true_trim(ClosedLoop(sc.replace(plant=PlantSettings(wind=(2.0, 0.0, 0.0)))))
+    with pytest.raises(ParameterError, match="gust"):
+        true_trim(ClosedLoop(sc.replace(plant=PlantSettings(gust_amplitude=(1.0, 0.0, 0.0)))))
+    with pytest.raises(ParameterError, match=r"\[plant\]"):
+        TruePlantOCP(sc)
+
+
+def _fd_jacobian(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    cols = []
+    for i in range(x.size):
+        d = np.zeros(x.size)
+        d[i] = h
+        cols.append((f(x + d) - f(x - d)) / (2 * h))
+    return np.array(cols).T
+
+
+def test_value_near_the_trim_is_the_riccati_form_of_the_finite_difference_linearisation() -> None:
+    """An LQ plant with a known offset: the true loop linearised at its trim (A, B by central finite
+    differences of true_tracking_rhs, J_e of tracking_error), cost (e − e*)ᵀQ(e − e*) + (u − u*)ᵀB_e(u − u*):
+    the optimum from xa* + εd is ε² dᵀPd with P the CARE solution."""
+    sc = _hover(_true_hover(), report=load_scenario("hover").report)
+    opts = CollocationOptions(degree=3, intervals=40, horizon=24.0, grading=20.0, tol=1e-12, expand="interval")
+    ocp = TruePlantOCP(sc, opts)
+    cl = ocp.closed_loop
+    xs = ocp.reference_state(0.0)
+    us = ocp.trim.u
+    F = cl.functions["true_tracking_rhs"]
+    A = _fd_jacobian(lambda x: np.array(F(x, us, 0.0)).ravel(), xs)
+    B = _fd_jacobian(lambda u: np.array(F(xs, u, 0.0)).ravel(), us)
+    Je = _fd_jacobian(lambda x: np.array(cl.functions["tracking_error"](x, 0.0)).ravel(), xs)
+    Q = Je.T @ np.diag(sc.critic.Q) @ Je
+    R = np.diag(sc.critic.B_e)
+    P = sla.solve_continuous_are(A, B, Q + 1e-12 * np.eye(14), R)
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=14) * np.r_[np.full(3, 1.0), np.full(3, 0.1), np.full(6, 0.3), 1.0, 1.0]
+    eps = 1e-3
+    res = ocp.solve(xs + eps * d, 0.0, warm_start=False)
+    assert res.success, res.message
+    assert res.value == pytest.approx(eps**2 * d @ P @ d, rel=3e-3)
+    # the optimal first control is the LQ law from the trim
+    K = np.linalg.solve(R, B.T @ P)
+    np.testing.assert_allclose(np.asarray(res.u0).ravel() - us, -K @ (eps * d), atol=3e-3 * eps * np.abs(K @ d).max())
