@@ -25,8 +25,11 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -36,7 +39,7 @@ from symheli._validation import vector as _vector
 from symheli.errors import ParameterError, ShapeError
 from symheli.interrupt import call_interruptibly, check_interrupt
 
-from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces
+from .interval_nlp import IntervalPieces, assemble_nlp, interval_pieces, mesh_parameters
 from .newton_kkt import NewtonKKT
 from .options import CollocationOptions
 from .result import CollocationResult, ErrorEstimate, PolynomialTrajectory
@@ -117,6 +120,7 @@ class CollocationOCP:
         x_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
         u_bounds: tuple[Sequence[float], Sequence[float]] | None = None,
         name: str = "ocp",
+        _like_of: CollocationOCP | None = None,
     ) -> None:
         t_start = time.perf_counter()
         if not isinstance(options, CollocationOptions):
@@ -146,7 +150,9 @@ class CollocationOCP:
         self._bounded = bool(
             np.any(np.isfinite(self._x_bounds)) or np.any(np.isfinite(self._u_bounds))
         )
-        self.interval = self._interval_function()
+        # a problem on another mesh of the same F, L and scheme (_like) has the same interval Function and pieces
+        self.interval = self._interval_function() if _like_of is None else _like_of.interval
+        self._shared_pieces = None if _like_of is None else _like_of.pieces
         self._warm_solver: ca.Function | None = None
         self._build_nlp()
         self._last: CollocationResult | None = None
@@ -195,27 +201,37 @@ class CollocationOCP:
         self._ubx = np.concatenate([np.tile(xub, nx_nodes), np.tile(uub, d * N)])
         self._callbacks: dict[str, ca.Function] = {}
         self._lag_p: ca.Function | None = None
+        self._mesh_p = np.zeros(0)  # mesh parameters appended to P (compiled mode)
         self.pieces: IntervalPieces | None = None
+        self._newton: NewtonKKT | None = None
         if self.options.expand == "compiled":
-            self.pieces = interval_pieces(self.interval, n, compile=True)
-            asm = assemble_nlp(
-                self.pieces, n=n, m=m, degree=d, interior=s.interior, n_cont=n if s.name == "legendre" else 0,
-                npar=self.np, mesh=self.mesh, terminal_cost=self.terminal_cost, name=self.name,
-            )
-            self._nlp, self._callbacks, self._lag_p = asm.nlp, asm.callbacks, asm.lagrangian_p_gradient
-        else:
-            self._nlp = self._mapped_nlp()
+            self.pieces = self._shared_pieces or interval_pieces(self.interval, n, compile=True)
+            self._mesh_p = mesh_parameters(self.mesh)
+            st = _structure(self)
+            self._nlp, self._callbacks, self._lag_p = st.nlp, st.callbacks, st.lagrangian_p_gradient
+            self._newton, self.solver, self._warm_solver = st.newton, st.solver, st.warm_solver
+            return
+        self._nlp = self._mapped_nlp()
+        self.solver = self._make_solver(warm=False)
+
+    def _structure_parts(self) -> _Structure:
+        """Assemble the compiled-mode NLP of this problem's interval count (mesh as parameters) and its solvers."""
+        n, m, d, s = self.n, self.m, self.options.degree, self.scheme
+        asm = assemble_nlp(
+            self.pieces, n=n, m=m, degree=d, interior=s.interior, n_cont=n if s.name == "legendre" else 0,
+            npar=self.np, mesh=self.mesh, terminal_cost=self.terminal_cost, name=self.name,
+        )
+        self._nlp, self._callbacks = asm.nlp, asm.callbacks
         # warm re-solves of an unbounded Radau NLP: Newton–Riccati on the KKT conditions, with the
         # same compiled pieces (reference_ocp.newton_kkt); IPOPT is the fallback
-        self._newton: NewtonKKT | None = None
-        if (self.pieces is not None and s.name == "radau" and not self._bounded
-                and self.options.warm_solver == "newton"):
-            self._newton = NewtonKKT(self.pieces, n=n, m=m, degree=d, mesh=self.mesh, npar=self.np,
-                                     terminal_cost=self.terminal_cost)
-        self.solver = self._make_solver(warm=False)
+        newton = None
+        if s.name == "radau" and not self._bounded and self.options.warm_solver == "newton":
+            newton = NewtonKKT(self.pieces, n=n, m=m, degree=d, mesh=self.mesh, npar=self.np,
+                               terminal_cost=self.terminal_cost)
         # with compiled pieces a second solver costs ~10 ms: build it now, so that warm
         # re-solves (which start IPOPT from the given multipliers) never pay for it
-        self._warm_solver = self._make_solver(warm=True) if self._callbacks else None
+        return _Structure(asm.nlp, asm.callbacks, asm.lagrangian_p_gradient, newton,
+                          self._make_solver(warm=False), self._make_solver(warm=True))
 
     def _mapped_nlp(self) -> dict:
         """The NLP as a ``map`` of the interval Function (CasADi derives the callbacks)."""
@@ -332,7 +348,7 @@ class CollocationOCP:
         pv = _vector("p", p if p is not None else [], self.np)
         warm = self.options.warm_start if warm_start is None else bool(warm_start)
         args: dict[str, Any] = {
-            "p": np.concatenate([x0, [t0], pv]),
+            "p": np.concatenate([x0, [t0], pv, self._mesh_p]),
             "lbx": self._lbx,
             "ubx": self._ubx,
             "lbg": 0.0,
@@ -360,7 +376,7 @@ class CollocationOCP:
         newton = None
         if dual is not None and self._newton is not None:
             newton = self._newton.solve(np.asarray(args["x0"], dtype=float), np.asarray(dual[1], dtype=float),
-                                        x0, t0, pv, tol=self.options.tol)
+                                        x0, t0, pv, tol=self.options.tol, mesh=self.mesh)
             check_interrupt()
         try:
             if newton is not None and newton.converged:
@@ -535,6 +551,7 @@ class CollocationOCP:
         return CollocationOCP(
             self.F, self.L, self.n, self.m, opts, self.terminal_cost,
             mesh=mesh, x_bounds=self._x_bounds, u_bounds=self._u_bounds, name=f"{self.name}_{suffix}",
+            _like_of=self if opts is self.options else None,
         )
 
     # --------------------------------------------------------------- packing
@@ -592,6 +609,58 @@ class CollocationOCP:
             f"scheme={self.scheme.name!r}, degree={self.options.degree}, intervals={self.intervals}, "
             f"horizon={self.horizon:g}, variables={self._nw})"
         )
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What a compiled-mode problem of N intervals needs, independent of the breakpoints (parameters)."""
+
+    nlp: dict
+    callbacks: dict
+    lagrangian_p_gradient: ca.Function
+    newton: NewtonKKT | None
+    solver: ca.Function
+    warm_solver: ca.Function
+
+
+#: How many assembled NLP structures (one per interval count and problem) each thread keeps.
+STRUCTURE_CACHE = 64
+
+_STRUCTURES: OrderedDict[tuple, _Structure] = OrderedDict()
+_STRUCTURES_LOCK = threading.Lock()
+
+
+def clear_structures() -> None:
+    """Forget the assembled NLP structures of this process (as in a new process)."""
+    with _STRUCTURES_LOCK:
+        _STRUCTURES.clear()
+
+
+def _structure(ocp: CollocationOCP) -> _Structure:
+    """The assembled NLP, its IPOPT solvers and Newton solver for ``ocp``'s interval count, built once.
+
+    Keyed by the interval pieces' digest, the sizes, the terminal cost, the bounds' presence, the
+    IPOPT options, the warm solver and the thread (an IPOPT solver is not shared between threads):
+    the refined and adapted meshes of a sweep have a few hundred distinct breakpoint sets but far
+    fewer interval counts, so their problems reuse one NLP per count (mesh as parameters,
+    :func:`~reference_ocp.interval_nlp.mesh_parameters`) instead of assembling one per mesh. The
+    last :data:`STRUCTURE_CACHE` structures per process are kept (least recently used dropped).
+    """
+    term = "" if ocp.terminal_cost is None else hashlib.sha256(ocp.terminal_cost.serialize().encode()).hexdigest()
+    key = (ocp.pieces.digest, ocp.n, ocp.m, ocp.np, ocp.scheme.name, ocp.options.degree, ocp.intervals, term,
+           ocp._bounded, ocp.options.warm_solver, repr(sorted(ocp.options.ipopt_options.items())),
+           threading.get_ident())
+    with _STRUCTURES_LOCK:
+        hit = _STRUCTURES.pop(key, None)
+        if hit is not None:
+            _STRUCTURES[key] = hit
+            return hit
+    built = ocp._structure_parts()
+    with _STRUCTURES_LOCK:
+        _STRUCTURES[key] = built
+        while len(_STRUCTURES) > STRUCTURE_CACHE:
+            _STRUCTURES.popitem(last=False)
+    return built
 
 
 def _check_signature(label: str, fn: object, n: int, m: int, *, rows_out: int) -> int | None:

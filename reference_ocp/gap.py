@@ -299,9 +299,10 @@ class HelicopterProblem:
         """
         ocp = self.ocp
         xa0 = ocp.check_state(state)
-        if controller.kind == "zero":
-            policy, par = "zero", np.zeros(0)
-        elif controller.kind == "sola":
+        if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
+            res = ocp.zero_run(xa0, float(t0))
+            return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
+        if controller.kind == "sola":
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
             if par.shape != (ocp.closed_loop.L,):
                 raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")

@@ -190,6 +190,9 @@ class HelicopterOCP:
         self._xr: ca.Function | None = None
         self._hf: ca.Function | None = None
         self._tail_care: tuple[tuple[np.ndarray, ...], np.ndarray] | None = None
+        self._zero_last: tuple[tuple[bytes, float], object] | None = None
+        self._lq_cache: dict[float, tuple[np.ndarray, ...]] = {}
+        self._lqr_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def horizon(self) -> float:
@@ -292,8 +295,8 @@ class HelicopterOCP:
         Returns ``(x_fn, u_fn)``, callables of absolute time (linear interpolation of
         the fixed-step rollout), the form :meth:`CollocationOCP.solve` accepts.
         """
-        ro = self.rollout(xa0, t0, policy="zero")
-        tt, xa = ro.t, ro.xa
+        ro = self.zero_run(xa0, t0)
+        tt, xa = ro.t, ro.x[:, :14]
 
         def x_fn(t: np.ndarray) -> np.ndarray:
             t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -303,6 +306,23 @@ class HelicopterOCP:
             return np.zeros((4, np.atleast_1d(t).size))
 
         return x_fn, u_fn
+
+    def zero_run(self, xa0: np.ndarray, t0: float):
+        """The fixed-step RK4 run of the feedforward-only closed loop (u_e ≡ 0) over the horizon from (xa0, t0).
+
+        The :class:`~symheli.integrators.FixedStepResult` of (xa, running cost); the last one is kept, so
+        that a sample's feedforward baseline (:meth:`HelicopterProblem.controller_cost`) and its cold
+        guess (:meth:`feedforward_guess`) integrate once.
+        """
+        xa0 = self.check_state(xa0)
+        key = (xa0.tobytes(), float(t0))
+        if self._zero_last is not None and self._zero_last[0] == key:
+            return self._zero_last[1]
+        n = round(self.horizon / self.rollout_dt)
+        sim, _ = self._rollout_simulator("zero", 0)
+        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.zeros((n, 0)))
+        self._zero_last = (key, res)
+        return res
 
     def tail_guess(self, xa0: np.ndarray, t0: float) -> tuple:
         """Initial guess for a solve from xa0 at t0 that starts (nearly) on the reference: the tail.
@@ -479,19 +499,27 @@ class HelicopterOCP:
         quadratic cost of (11), Q_δ = J_eᵀ diag(Q) J_e (J_e = ∂e/∂xa) and B_e,
         solved with scipy's CARE. Returns (K, P).
         """
-        A_d, B_d, Q_d, R = self._lq_matrices(t)
-        P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
-        K = np.linalg.solve(R, B_d.T @ P)
-        return K, P
+        t = float(t)
+        hit = self._lqr_cache.get(t)
+        if hit is None:  # one CARE per reference time (a sweep has a few)
+            A_d, B_d, Q_d, R = self._lq_matrices(t)
+            P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
+            K = np.linalg.solve(R, B_d.T @ P)
+            hit = _remember(self._lqr_cache, t, (K, P))
+        return hit[0].copy(), hit[1].copy()
 
     def _lq_matrices(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A_δ, B_δ, Q_δ, R) of the linearisation on the reference at time t (see :meth:`lqr_gain`)."""
-        f, xr_fun = self._linearisation()
-        xr = np.array(xr_fun(t)).reshape(-1)
-        A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
-        Dinv = np.linalg.inv(D)
-        Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
-        return A @ Dinv, B, Q_d, np.diag(self.scenario.critic.B_e)
+        t = float(t)
+        hit = self._lq_cache.get(t)
+        if hit is None:
+            f, xr_fun = self._linearisation()
+            xr = np.array(xr_fun(t)).reshape(-1)
+            A, B, Je, D = (np.array(M) for M in f(xr, np.zeros(4), t))
+            Dinv = np.linalg.inv(D)
+            Q_d = Dinv.T @ Je.T @ np.diag(self.scenario.critic.Q) @ Je @ Dinv
+            hit = _remember(self._lq_cache, t, (A @ Dinv, B, Q_d, np.diag(self.scenario.critic.B_e)))
+        return tuple(M.copy() for M in hit)  # type: ignore[return-value]
 
     def lqr_tail_model(self, xa: np.ndarray, t: float, p: np.ndarray | None = None) -> tuple[float, np.ndarray] | None:
         """Quadratic model of the optimal cost beyond t from xa near the reference (``'lqr_tail'``).
@@ -533,6 +561,14 @@ class HelicopterOCP:
         P = sla.solve_continuous_are(A_d, B_d, Q_d + 1e-12 * np.eye(14), R)
         self._tail_care = (ref[:3], P)
         return P
+
+
+def _remember(cache: dict, key: float, value: tuple, size: int = 256) -> tuple:
+    """Store ``value`` under ``key`` in a small per-problem cache (emptied when it reaches ``size``)."""
+    if len(cache) >= size:
+        cache.clear()
+    cache[key] = value
+    return value
 
 
 def _same_matrices(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], rtol: float = 1e-8) -> bool:

@@ -59,6 +59,7 @@ __all__ = [
     "assemble_stagewise_nlp",
     "clear_loaded_pieces",
     "interval_pieces",
+    "mesh_parameters",
 ]
 
 #: Optimisation level of the compiled pieces. -O1 is the measured compromise on the
@@ -225,6 +226,18 @@ def _nonzeros(M: ca.SX) -> ca.SX:
     return ca.vertcat(*nz) if nz else ca.SX(0, 1)
 
 
+def mesh_parameters(mesh: np.ndarray) -> np.ndarray:
+    """The mesh as NLP parameters: (τ_0 … τ_{N−1}, h_0 … h_{N−1}, T), appended to P = (x0, t0, p).
+
+    :func:`assemble_nlp` and :class:`~reference_ocp.newton_kkt.NewtonKKT` take the interval start
+    times τ_k, lengths h_k = τ_{k+1} − τ_k and the horizon T as parameters, so that one assembled NLP
+    (and its IPOPT solver) serves every mesh with the same number of intervals: the arithmetic is
+    that of constant breakpoints (t_k = t0 + τ_k, the same h_k), so the solutions are the same.
+    """
+    mesh = np.asarray(mesh, dtype=float).reshape(-1)
+    return np.concatenate([mesh[:-1], np.diff(mesh), mesh[-1:]])
+
+
 @dataclass(frozen=True)
 class AssembledNLP:
     """The NLP of one mesh, ready for ``nlpsol``.
@@ -232,11 +245,12 @@ class AssembledNLP:
     Attributes
     ----------
     nlp : dict
-        ``{"x", "p", "f", "g"}`` (MX; f and g from the ``map`` of the eval piece).
+        ``{"x", "p", "f", "g"}`` (MX; f and g from the ``map`` of the eval piece); the parameter
+        vector is P = (x0, t0, p, :func:`mesh_parameters`), so the NLP serves any mesh of N intervals.
     callbacks : dict
         ``{"grad_f", "jac_g", "hess_lag"}`` nlpsol options.
     lagrangian_p_gradient : casadi.Function
-        ``(w, P, sigma, lam_g) -> ∂(σ f + λᵀ g)/∂P`` for P = (x0, t0, p).
+        ``(w, P, sigma, lam_g) -> ∂(σ f + λᵀ g)/∂(x0, t0, p)`` (the mesh parameters of P excluded).
     """
 
     nlp: dict
@@ -271,15 +285,17 @@ def assemble_nlp(
     ng_loc = nd + n_cont
     ng = ng_loc * N
     w = ca.MX.sym("w", nw)
-    P = ca.MX.sym("P", n + 1 + npar)
+    nP = n + 1 + npar
+    P = ca.MX.sym("P", nP + 2 * N + 1)  # (x0, t0, p, mesh_parameters(mesh))
     sigma = ca.MX.sym("sigma")
     lam_g = ca.MX.sym("lam_g", ng)
-    x0, t0, p = P[:n], P[n], P[n + 1 :]
+    x0, t0, p = P[:n], P[n], P[n + 1 : nP]
+    tau, hk, T = P[nP : nP + N], P[nP + N : nP + 2 * N], P[nP + 2 * N]
     Xm = ca.reshape(w[:a], n, N)
     Xi = ca.reshape(w[a : a + b], n * interior, N) if interior else ca.MX(0, N)
     Uc = ca.reshape(w[a + b :], m * d, N)
     V = ca.vertcat(ca.horzcat(x0, Xm[:, : N - 1]), Xi, Xm, Uc)
-    Q = ca.vertcat(t0 + ca.DM(mesh[:-1]).T, ca.DM(np.diff(mesh)).T, ca.repmat(p, 1, N))
+    Q = ca.vertcat(t0 + tau.T, hk.T, ca.repmat(p, 1, N))
     lam_parts = [ca.reshape(lam_g[: nd * N], nd, N)]
     if n_cont:
         lam_parts.append(ca.reshape(lam_g[nd * N :], n_cont, N))
@@ -300,7 +316,7 @@ def assemble_nlp(
     # terminal cost Φ(x_N, t0 + T, p), expanded (small)
     term = _terminal_pieces(terminal_cost, n, npar, f"{name}_terminal") if terminal_cost is not None else None
     xN = Xm[:, N - 1]
-    tN = t0 + float(mesh[-1])
+    tN = t0 + T
 
     # f and g: the map of the eval piece (compiled with its reverse derivative, which nlpsol
     # needs to build its multiplier Function; the SX piece when nothing is compiled)

@@ -60,7 +60,7 @@ import numpy as np
 from symheli.compiled import CompilerUnavailableError, compile_function
 from symheli.integrators import BufferedFunction
 
-from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded, terminal_expression
+from .interval_nlp import COMPILE_FLAGS, IntervalPieces, loaded, mesh_parameters, terminal_expression
 
 __all__ = ["NewtonKKT", "NewtonOutcome"]
 
@@ -129,17 +129,19 @@ class NewtonKKT:
         self.ne = ne = n * d  # eliminated variables (X_k, s_{k+1}) = defect rows
         a_, b_ = n * N, ni * N
         nw = a_ + b_ + mu * N
-        mesh = np.asarray(mesh, dtype=float)
+        self.mesh = np.asarray(mesh, dtype=float)
         w, lam = ca.MX.sym("w", nw), ca.MX.sym("lam", ne * N)
-        P = ca.MX.sym("P", n + 1 + npar)
-        x0, t0, p = P[:n], P[n], P[n + 1 :]
+        nP = n + 1 + npar
+        P = ca.MX.sym("P", nP + 2 * N + 1)  # (x0, t0, p, mesh_parameters(mesh)): any mesh of N intervals
+        x0, t0, p = P[:n], P[n], P[n + 1 : nP]
+        tau, hk, T = P[nP : nP + N], P[nP + N : nP + 2 * N], P[nP + 2 * N]
         Xm = ca.reshape(w[:a_], n, N)
         Xi = ca.reshape(w[a_ : a_ + b_], ni, N) if ni else ca.MX(0, N)
         Uc = ca.reshape(w[a_ + b_ :], mu, N)
         V = ca.vertcat(ca.horzcat(x0, Xm[:, : N - 1]), Xi, Xm, Uc)
-        Q = ca.vertcat(t0 + ca.DM(mesh[:-1]).T, ca.DM(np.diff(mesh)).T, ca.repmat(p, 1, N))
+        Q = ca.vertcat(t0 + tau.T, hk.T, ca.repmat(p, 1, N))
         LAM = ca.reshape(lam, ne, N)
-        sN, tN = Xm[:, N - 1], t0 + float(mesh[-1])
+        sN, tN = Xm[:, N - 1], t0 + T
         if terminal_cost is not None:
             xs, ts, ps, phi_x = terminal_expression(terminal_cost, n, npar)
             Hx, gx = ca.hessian(phi_x, xs)
@@ -179,10 +181,18 @@ class NewtonKKT:
 
     # ------------------------------------------------------------------- solve
     def solve(self, w: np.ndarray, lam_g: np.ndarray, x0: np.ndarray, t0: float, p: np.ndarray, *,
-              tol: float, max_iter: int = 6) -> NewtonOutcome:
-        """Newton steps from (w, λ) until the KKT residual is ≤ ``tol`` (see the module docstring)."""
+              tol: float, max_iter: int = 6, mesh: np.ndarray | None = None) -> NewtonOutcome:
+        """Newton steps from (w, λ) until the KKT residual is ≤ ``tol`` (see the module docstring).
+
+        ``mesh``: breakpoints (N + 1) of the problem solved (default: the mesh this was built with;
+        any mesh of the same N intervals, which are parameters of the compiled Functions).
+        """
         N, ne = self.N, self.ne
-        P = np.concatenate([np.asarray(x0, dtype=float), [float(t0)], np.asarray(p, dtype=float).reshape(-1)])
+        mesh = self.mesh if mesh is None else np.asarray(mesh, dtype=float)
+        if mesh.shape != (N + 1,):
+            raise ValueError(f"mesh must have {N + 1} breakpoints; got {mesh.shape}")
+        P = np.concatenate([np.asarray(x0, dtype=float), [float(t0)], np.asarray(p, dtype=float).reshape(-1),
+                            mesh_parameters(mesh)])
         w, lam = np.array(w, dtype=float), np.array(lam_g, dtype=float)
         # work arrays of fixed pattern for this solve (the scatters overwrite the same entries each
         # step); not kept between solves: at N = 4000 they would hold ~0.2 GB per problem
@@ -271,6 +281,18 @@ class NewtonKKT:
 
 #: Threads of the batched interval solves (LAPACK releases the GIL; the intervals are independent).
 _SOLVE_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def set_solve_threads(threads: int) -> None:
+    """Threads of the batched interval solves in this process (1 on a sweep worker that owns one core).
+
+    The split is over independent intervals, so the results do not depend on it; only the CPU time
+    does (measured: 2 threads cost ~12 % more CPU per helix sweep sample than 1, for a shorter wall time).
+    """
+    global _SOLVE_THREADS
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer; got {threads!r}")
+    _SOLVE_THREADS = threads
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 

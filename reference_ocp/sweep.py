@@ -297,7 +297,11 @@ _CACHE_LOCK = threading.Lock()
 
 
 def _cache() -> dict:
-    """The problem cache of this Dask worker (or of this process outside a worker)."""
+    """The problem cache of this Dask worker (or of this process outside a worker).
+
+    A worker with one thread owns one core: its Newton interval solves run in that thread
+    (:func:`~reference_ocp.newton_kkt.set_solve_threads`; the rows do not depend on it).
+    """
     try:
         from distributed import get_worker
 
@@ -309,6 +313,10 @@ def _cache() -> dict:
         if store is None:
             store = {}
             worker._symheli_problems = store
+            if getattr(worker, "state", None) is not None and getattr(worker.state, "nthreads", 0) == 1:
+                from .newton_kkt import set_solve_threads
+
+                set_solve_threads(1)
     return store
 
 

@@ -44,11 +44,12 @@ def test_assembled_callbacks_equal_casadi_ad_of_the_plain_nlp(scheme, degree):
     for _ in range(3):
         w = rng.normal(size=comp.variables)
         P = np.r_[rng.normal(size=2), rng.uniform(0, 2), 1.0 + rng.uniform()]
+        Pc = np.r_[P, inlp.mesh_parameters(comp.mesh)]  # the compiled NLP takes the mesh as parameters
         sig, lg = rng.uniform(0.5, 2), rng.normal(size=comp.constraints)
         f, gf, g, J, H, gp = ref(w, P, sig, lg)
-        f2, gf2 = cb["grad_f"](w, P)
-        g2, J2 = cb["jac_g"](w, P)
-        H2 = cb["hess_lag"](w, P, sig, lg)
+        f2, gf2 = cb["grad_f"](w, Pc)
+        g2, J2 = cb["jac_g"](w, Pc)
+        H2 = cb["hess_lag"](w, Pc, sig, lg)
         scale = 1 + float(np.max(np.abs(np.array(H))))
         np.testing.assert_allclose(float(f2), float(f), rtol=1e-13)
         np.testing.assert_allclose(np.array(gf2).ravel(), np.array(gf).ravel(), rtol=1e-12, atol=1e-12)
@@ -57,7 +58,7 @@ def test_assembled_callbacks_equal_casadi_ad_of_the_plain_nlp(scheme, degree):
         np.testing.assert_allclose(np.array(ca.densify(J2)), np.array(ca.densify(J)), atol=1e-12)
         np.testing.assert_allclose(np.array(ca.densify(H2)), np.array(ca.densify(H)), atol=1e-12 * scale)
         assert H2.sparsity().is_triu()
-        gp2 = comp._lag_p(w, P, sig, lg)
+        gp2 = comp._lag_p(w, Pc, sig, lg)
         np.testing.assert_allclose(np.array(gp2).ravel(), np.array(gp).ravel(), rtol=1e-12, atol=1e-11)
 
 
@@ -176,3 +177,30 @@ def test_stagewise_layout_has_the_same_optimum_with_fatrop_and_exact_callbacks(s
     np.testing.assert_allclose(np.array(sol["lam_g"]).ravel()[sw.g_rows], ref["_lam_g"], atol=1e-7)
     np.testing.assert_allclose(np.array(sw.lagrangian_p_gradient(sol["x"], P, 1.0, sol["lam_g"])).ravel()[:2],
                                ref.value_gradient, atol=1e-7)
+
+
+def test_one_nlp_per_interval_count_serves_every_mesh():
+    """Two meshes of 12 intervals share one assembled NLP (mesh as parameters); the answer on mesh B is the
+    same, bit for bit, as from an NLP assembled on B itself, and equals the plain expanded NLP on B."""
+    from reference_ocp.collocation import clear_structures
+
+    a = _problem()
+    mesh_b = np.sort(np.r_[0.0, np.random.default_rng(5).uniform(0.05, 2.9, size=11), 3.3])
+    b = a._like(mesh_b, "b")
+    assert b.intervals == a.intervals and b.solver is a.solver and b._newton is a._newton
+    x0 = np.array([0.4, -0.2])
+    res_b = b.solve(x0, 0.3, p=[1.3])
+    warm_b = b.solve(x0 + 1e-3, 0.3, p=[1.3], warm_start=True)  # the Newton–Riccati re-solve on mesh B
+    clear_structures()
+    fresh = a._like(mesh_b, "b_fresh")
+    assert fresh.solver is not a.solver
+    res_f = fresh.solve(x0, 0.3, p=[1.3])
+    warm_f = fresh.solve(x0 + 1e-3, 0.3, p=[1.3], warm_start=True)
+    assert res_b.success and warm_b.status == warm_f.status == "Newton_Converged"
+    for r, f in ((res_b, res_f), (warm_b, warm_f)):
+        assert r.value == f.value and np.array_equal(r["_w"], f["_w"]) and np.array_equal(r.u0, f.u0)
+        np.testing.assert_array_equal(r.value_gradient, f.value_gradient)
+    plain = CollocationOCP(a.F, a.L, 2, 1, a.options.replace(expand="nlp"), a.terminal_cost, mesh=mesh_b)
+    ref = plain.solve(x0, 0.3, p=[1.3])
+    np.testing.assert_allclose(res_b.value, ref.value, rtol=1e-11)
+    np.testing.assert_allclose(res_b.value_gradient, ref.value_gradient, rtol=1e-8, atol=1e-10)
