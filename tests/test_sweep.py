@@ -107,6 +107,24 @@ def test_controller_columns(in_process):
     assert st["controllers"]["zero"]["eps_u"]["sup"] >= st["controllers"]["zero"]["eps_u"]["p99"]
 
 
+def test_albrekht_kind_flies_the_offline_fixed_point(converse):
+    """kind "albrekht": the law (22) at the Newton fixed point of the Taylor projection, computed offline —
+    here V* = x1² + x2² exactly (closed form), so the weights are (1, 0, 1) and the cost ratio is 1."""
+    from symheli.critic import Sola
+    from symheli.taylor_projection import projection_fixed_point
+
+    system, _, _ = converse
+    sola = Sola(system, quadratic_basis, projection_coordinates=system.x, projection_gain=1.0)
+    # the linearisation is unstable: Newton starts from stabilising weights (V = 2|x|²), not from 0
+    w = projection_fixed_point(sola.projection, weights0=[2.0, 0.0, 2.0])
+    np.testing.assert_allclose(w, [1.0, 0.0, 1.0], atol=1e-10)
+    res = sweep(system, ss.states(3), controllers=[Controller("alb", "albrekht", w)], basis=quadratic_basis(system.x))
+    assert res.success.all()
+    np.testing.assert_allclose(res.ratios["alb"], 1.0, atol=1e-6)
+    with pytest.raises(ValueError, match="needs a parameter"):
+        Controller("alb", "albrekht")
+
+
 def test_linear_quadratic_matches_care():
     system = ss.coupled_lq()
     X = ss.states(4, seed=11)

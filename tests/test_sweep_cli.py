@@ -29,6 +29,7 @@ FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "ep
 
 def _tiny(tmp_path: Path, sweep: str = "samples = 6\nbatch_size = 2\n", name: str = "tiny") -> Path:
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
+    text = text.split("\n[sweep]")[0]  # small's own Υ, replaced by the test's table
     # a coarse mesh with a loose requested tolerance: no refinement loop (issue 11), seconds per run
     text = re.sub(r"(?m)^tol = .*$", "tol = 0.01", re.sub(r"(?m)^u_tol = .*$", "u_tol = 0.1", text))
     assert "tol = 0.01" in text and "u_tol = 0.1" in text
@@ -52,6 +53,7 @@ def _one_error_line(err: str) -> str:
         ("position = -1.0\n", "position must be non-negative"),
         ("times = [1.0, 99.0]\n", "sweep.times must lie in [0, duration"),
         ('controllers = ["sola", "mpc"]\n', "controllers must be distinct names among"),
+        ('controllers = ["albrekht"]\n', "'albrekht' needs critic.learning = 'taylor'"),
         ("samples = 0\n", "samples must be a positive integer"),
         ('slice = ["x"]\n', "slice must be two distinct names"),
         ("error_estimates = 1\n", "error_estimates must be true or false"),
