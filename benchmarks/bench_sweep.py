@@ -131,9 +131,9 @@ def bench_sweep(
     """
     from reference_ocp.helicopter import options_from_report
     from reference_ocp.sweep import HelicopterBuilder
+    from symheli.cli.sweep import _controllers, helicopter_sweep, sample_upsilon
     from symheli.scenario import SweepSettings, load_scenario
     from symheli.simulation import simulate
-    from symheli.sweep_cli import _controllers, helicopter_sweep, sample_upsilon
 
     if quick:
         samples, scenario = 8, "small"

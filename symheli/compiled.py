@@ -44,6 +44,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from .interrupt import check_interrupt
 from .io import sha256_file
 
 __all__ = [
@@ -304,6 +305,7 @@ def compile_function(
         if not writable:
             msg = f"compile cache {str(directory)!r} is read-only and has no verified {lib.name}"
             raise _refuse(CacheError(msg))
+        check_interrupt()  # a Ctrl-C CasADi swallowed while building ``fun``: stop before the compiler runs
         try:
             _build(source, fun.name(), compiler, flags, lib, sidecar, key)
         except OSError as exc:  # no space, read-only file system, …

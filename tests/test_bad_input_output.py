@@ -324,7 +324,7 @@ def _write(path: Path, text: str) -> Path:
 
 def test_no_nan_in_report_prose_when_estimates_are_missing():
     """The "trustworthy … at most nan" sentence: with non-finite or missing estimates, no NaN is printed."""
-    from symheli.report import _interpretation
+    from symheli.cli.gap_report import _interpretation
 
     stat = {"count": 2, "sup": 1.0, "rms": 0.5, "p50": 0.1, "p90": 0.9}
     nan_stat = {"count": 0, "sup": None, "rms": None, "p50": None, "p90": None}

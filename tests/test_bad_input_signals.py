@@ -224,7 +224,7 @@ def test_an_error_after_a_recorded_interrupt_is_an_interrupt(monkeypatch, capsys
             pass  # … which a library swallows, then fails for that reason
         raise RuntimeError("KeyboardInterruptException")
 
-    monkeypatch.setattr(cli, "_cmd_scenarios", command)
+    monkeypatch.setattr(cli.scenarios, "run", command)
     assert cli.main(["scenarios"]) == 130
     err = capsys.readouterr().err
     assert err.strip() == "symheli scenarios: interrupted; previous output left unchanged"

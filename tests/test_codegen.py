@@ -20,7 +20,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from symheli.codegen import CFLAGS, GeneratedFunction, codegen_functions, generate, register_cli
+from symheli.cli.codegen import register as register_cli
+from symheli.codegen import CFLAGS, GeneratedFunction, codegen_functions, generate
 from symheli.compiled import CompilerUnavailableError
 from symheli.controller_step import SampledDataLoop, simulate_sampled
 from symheli.errors import ParameterError
@@ -433,8 +434,6 @@ def test_runtime_parameters_are_regeneration_for_every_shipped_scenario(scenario
 def test_cli_bad_name_is_one_line(tmp_path, capsys):
     from symheli import cli
 
-    if "codegen" not in cli._EXTRA_COMMANDS:
-        pytest.skip("codegen not registered in symheli.cli")
     assert cli.main(["codegen", "--out", str(tmp_path / "x"), "--no-build", "--name", "a b*/"]) != 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--name" in err and "a b*/" in err
@@ -446,10 +445,8 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 
     blocker = tmp_path / "f"
     blocker.write_text("")
-    if "codegen" not in cli._EXTRA_COMMANDS:  # the lead hooks register_cli into symheli.cli
-        with pytest.raises(OutputError):
-            _cli(["codegen", "--out", str(blocker / "x"), "--no-build"])
-        pytest.skip("codegen not registered in symheli.cli yet")
+    with pytest.raises(OutputError):  # the command itself raises; the dispatcher makes it one line
+        _cli(["codegen", "--out", str(blocker / "x"), "--no-build"])
     assert cli.main(["codegen", "--out", str(blocker / "x"), "--no-build"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(blocker / "x") in err

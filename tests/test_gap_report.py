@@ -1,4 +1,4 @@
-"""Tests of the optimality-gap computation and report (issue 7): reference_ocp.gap, symheli.report.
+"""Tests of the optimality-gap computation and report (issue 7): reference_ocp.gap, symheli.cli.gap_report.
 
 Run on the 4 s ``small`` scenario with a reduced reference mesh so that one
 report takes a few seconds; the full ``small`` report config is exercised by
@@ -17,9 +17,9 @@ import pytest
 
 import reference_ocp.gap as gap_mod
 from reference_ocp.helicopter import HelicopterOCP
-from symheli import report as report_mod
+from symheli.cli import gap_report as report_mod
+from symheli.cli.gap_report import validate_data, write_report
 from symheli.io import MARKER, output_directory
-from symheli.report import validate_data, write_report
 from symheli.scenario import load_scenario
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from symheli.cli import main
+from symheli.cli.sweep import sample_upsilon
 from symheli.scenario import load_scenario
-from symheli.sweep_cli import sample_upsilon
 
 SMALL = Path(__file__).resolve().parents[1] / "symheli" / "scenarios" / "small.toml"
 FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "eps_u_vs_perturbation.png",

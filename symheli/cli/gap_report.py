@@ -1,4 +1,4 @@
-"""The optimality-gap report: ``symheli report`` (the main job).
+"""The optimality-gap report of a scenario's flight, written by ``symheli report`` (the main job).
 
 :func:`write_report` runs :func:`reference_ocp.gap.compute_gap` and writes,
 atomically (the folder appears only when complete), to ``reports/<scenario>/``:
@@ -23,11 +23,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import __version__
-from .interrupt import handling_interrupts
-from .io import check_output_target, dumps_json, output_directory, write_json, write_text
-from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
-from .scenario import Scenario, load_scenario
+from reference_ocp.gap import compute_gap
+
+from .. import __version__
+from ..interrupt import handling_interrupts
+from ..io import check_output_target, dumps_json, output_directory, write_json, write_text
+from ..plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
+from ..scenario import Scenario, load_scenario
 
 __all__ = ["DATA_SCHEMA", "validate_data", "write_report"]
 
@@ -442,8 +444,6 @@ def write_report(
         For a bad scenario, or an output location that is unwritable or not
         symheli's to replace (checked before any work; see :mod:`symheli.io`).
     """
-    from reference_ocp.gap import compute_gap
-
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
     check_output_target(out)

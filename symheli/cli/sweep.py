@@ -23,7 +23,9 @@ Output folder (``--out``, default ``runs/<scenario>_sweep``):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import logging
 import math
 import os
 import sys
@@ -33,12 +35,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import qmc
+from tqdm import tqdm
 
-from .cli import _nonneg_int, _positive_int
-from .errors import ParameterError
-from .scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
+from reference_ocp.gap import Controller
+from reference_ocp.helicopter import options_from_report
+from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
 
-__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register_cli", "sample_upsilon"]
+from ..closed_loop import ClosedLoop
+from ..errors import ParameterError
+from ..io import _register, check_writable, claim_directory, write_owned
+from ..plotting import plt, save_figure
+from ..scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
+from ..simulation import simulate
+from .args import add_scenario, nonneg_int, positive_int
+
+__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register", "run", "sample_upsilon"]
 
 SUMMARY_SCHEMA_VERSION = "1.0"
 _MANIFEST = "sweep.json"
@@ -54,10 +66,6 @@ def sample_upsilon(
     has more than one; sample k depends only on (sampler, seed, k) for Sobol'
     and uniform, on (seed, K) for the Latin hypercube.
     """
-    from scipy.stats import qmc
-
-    from .closed_loop import ClosedLoop
-
     times = settings.sample_times(scenario.duration)
     d = 12 + (1 if len(times) > 1 else 0)
     if settings.sampler == "sobol":
@@ -78,14 +86,10 @@ def sample_upsilon(
 
 
 def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
-    from reference_ocp.gap import Controller
-
     out = []
     flight = None
     for name in settings.controllers:
         if name == "sola":
-            from .simulation import simulate
-
             if progress:
                 sys.stderr.write(f"symheli sweep: flying {scenario.name} ({scenario.duration:g} s) to learn Γ̂ ...\n")
             sim = simulate(scenario)
@@ -101,9 +105,7 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 def _connect(workers: int | None, scheduler: str | None):
     """A Dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes."""
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # the Dask cluster is the sweep's only use of distributed
 
     if scheduler is not None:
         try:
@@ -160,11 +162,6 @@ def helicopter_sweep(
     quiet : bool
         No progress bar.
     """
-    from reference_ocp.helicopter import options_from_report
-    from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
-
-    from .io import _register, check_writable, claim_directory, write_owned
-
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     st = sc.sweep
     K = st.samples if samples is None else samples
@@ -223,8 +220,6 @@ def helicopter_sweep(
     try:
         cluster = _cluster_info(client)
         if show:
-            from tqdm import tqdm
-
             bar = tqdm(total=K, unit="sample", desc=f"sweep {sc.name}", file=sys.stderr, dynamic_ncols=True)
 
         def progress(done: int, total: int) -> None:
@@ -296,8 +291,6 @@ def _upsilon(sc: Scenario, st: SweepSettings) -> dict:
 
 
 def _options_dict(options) -> dict:
-    import dataclasses
-
     d = {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
     d["ipopt"] = dict(options.ipopt)
     return d
@@ -312,8 +305,6 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 
 def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers, out: Path) -> dict[str, str]:
-    from .plotting import plt, save_figure
-
     good = [r for r in rows if r["success"]]
     figs: dict[str, str] = {}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -427,7 +418,8 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 
 
 # ------------------------------------------------------------------ command line
-def _cmd_sweep(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the sweep of ``--scenario`` into ``--out`` and print one summary line."""
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
     try:
@@ -450,18 +442,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_cli(sub: argparse._SubParsersAction, name: str) -> None:
+def register(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
     """Add the ``sweep`` sub-command to ``symheli``'s parser."""
     s = sub.add_parser(name, help="the optimality gap over the set Υ of initial states (on Dask)")
-    s.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
-    s.add_argument("--samples", type=_positive_int, default=None, help="number K of samples (default: [sweep] samples)")
-    s.add_argument("--seed", type=_nonneg_int, default=None, help="seed of the sampler (default: the scenario's seed)")
+    add_scenario(s)
+    s.add_argument("--samples", type=positive_int, default=None, help="number K of samples (default: [sweep] samples)")
+    s.add_argument("--seed", type=nonneg_int, default=None, help="seed of the sampler (default: the scenario's seed)")
     g = s.add_mutually_exclusive_group()
     g.add_argument(
-        "--workers", type=_positive_int, default=None, help="processes of a local Dask cluster (default: cores)"
+        "--workers", type=positive_int, default=None, help="processes of a local Dask cluster (default: cores)"
     )
     g.add_argument("--scheduler", default=None, metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
     s.add_argument("--out", default=None, help="output directory (default: runs/<scenario>_sweep)")
     s.add_argument("--resume", action="store_true", help="continue the sweep in --out, computing only missing rows")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_cmd_sweep)
+    s.set_defaults(func=run)
+    return s
