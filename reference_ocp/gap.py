@@ -28,8 +28,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from symheli.closed_loop import closed_loop_for
 from symheli.scenario import Scenario, load_scenario
 from symheli.simulation import SimulationResult, simulate
+from symheli.upsilon import sample_upsilon
 
 from .helicopter import HelicopterOCP, isolated_error_system_check, options_from_report
 from .result import CollocationResult
@@ -390,8 +392,6 @@ def learning_transient(weights: np.ndarray, ks: Sequence[int], idx: Sequence[int
 def upsilon_controllers(sc: Scenario, weights: np.ndarray) -> tuple[Controller, ...]:
     """The controllers at the report's Υ states: SOLA with the final flown weights, the offline Al'brekht
     baseline (when the critic learns by the Taylor projection), feedforward only, LQR."""
-    from symheli.closed_loop import closed_loop_for
-
     out = [Controller("sola", "sola", weights)]
     if sc.critic.learning == "taylor":
         out.append(Controller("albrekht", "albrekht", np.asarray(closed_loop_for(sc).albrekht_weights())))
@@ -408,7 +408,7 @@ def upsilon_samples(
 ) -> dict:
     """The report's states off the flight: ``report.upsilon_samples`` states of the scenario's Υ.
 
-    Drawn by :func:`symheli.sweep_cli.sample_upsilon` with the scenario seed (the same seed gives the
+    Drawn by :func:`symheli.upsilon.sample_upsilon` with the scenario seed (the same seed gives the
     same states: the first K_Υ states of ``symheli sweep`` with that seed), each solved cold with its
     error estimates (the tolerance of ``[report]``); a state whose solve fails or misses the tolerance
     is a row with its status, counted and kept out of the statistics.
@@ -419,8 +419,6 @@ def upsilon_samples(
         ``{"samples": K_Υ, "seed", "bounds", "controllers", "rows": [...], "failed": [{"k", "status"}],
         "statistics": {name: {"ratio": stats, "eps_u": stats}}}``.
     """
-    from symheli.sweep_cli import sample_upsilon
-
     Ku = sc.report.upsilon_samples
     controllers = upsilon_controllers(sc, weights) if Ku else ()
     out: dict = {

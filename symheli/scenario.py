@@ -425,7 +425,7 @@ class ReportSettings:
         :data:`~symheli.limits.MAX_SAMPLES`.
     upsilon_samples : int
         Number K_Υ ≥ 0 of further states, off the flight, drawn from the scenario's set Υ
-        (``[sweep]``, :func:`symheli.sweep_cli.sample_upsilon` with the scenario seed: the first K_Υ
+        (``[sweep]``, :func:`symheli.upsilon.sample_upsilon` with the scenario seed: the first K_Υ
         states of ``symheli sweep`` with the same seed). Default 8.
     horizon : float
         Horizon T [s] of the reference problem (a long horizon stands in for ∞;
