@@ -47,6 +47,11 @@ __all__ = [
 
 SCHEMA_VERSION = "1.0"
 CHANNELS = ("thrust", "w1", "w2", "w3")
+CHANNEL_UNITS = ("N", "N·m", "N·m", "N·m")
+
+#: A sample is in the learning transient when ‖Γ̂(t_k)‖ ≤ this fraction of the largest ‖Γ̂‖ of the flight
+#: (Γ̂ ≈ 0: the critic has not learned yet; at t = 0 with Γ̂(0) = 0, û_e = 0 and ε_u = ‖u_e*‖).
+TRANSIENT_FRACTION = 0.01
 
 
 @dataclass
@@ -351,6 +356,8 @@ def report_row(evaluation: dict) -> dict:
             eps_u_channels=r["eps_u_channels_sola"],
             eps_u_lqr=r["eps_u_lqr"],
             eps_u_feedforward=r["eps_u_feedforward"],
+            eps_u_channels_lqr=r["eps_u_channels_lqr"],
+            eps_u_channels_feedforward=r["eps_u_channels_feedforward"],
             ratio_sola=r["ratio_sola"],
             ratio_feedforward=r["ratio_feedforward"],
             ratio_lqr=r["ratio_lqr"],
@@ -434,14 +441,15 @@ def compute_gap(
         solve_times.append(time.perf_counter() - t_s)
         r = report_row(ev.row)
         row.update(
-            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias))
+            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias)),
+            weights_norm=float(np.linalg.norm(Gk)),
         )
         row.update(r)
         if r["success"]:
             res = ev.result
             previous = res
             row["value_gap"] = abs(r["W_star"] - W_hat)
-            tt = np.linspace(tk, tk + min(rs.horizon, 10.0), 400)
+            tt = np.linspace(tk, tk + float(res.get("horizon", rs.horizon)), 400)  # the whole horizon solved
             trajectories.append({"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T})
         else:
             trajectories.append(None)
@@ -452,6 +460,10 @@ def compute_gap(
     timings["ocp_solve_each"] = [float(x) for x in solve_times]
 
     good = [r for r in rows if r["success"]]
+    # the learning transient: samples where the critic has not learned yet (Γ̂ ≈ 0), stated apart
+    w_max = float(np.max(np.linalg.norm(sim.weights, axis=1)))
+    transient = [r["k"] for r in rows if r["weights_norm"] <= TRANSIENT_FRACTION * w_max]
+    learned = [r for r in good if r["k"] not in transient]
     eps = np.array([r["eps_u"] for r in good]) if good else np.zeros(0)
     chans = np.array([r["eps_u_channels"] for r in good]) if good else np.zeros((0, 4))
     half = sim.t >= 0.5 * sim.t[-1]
@@ -501,6 +513,19 @@ def compute_gap(
             "samples_failed": K - len(good),
             "eps_u": summary_statistics(eps),
             "eps_u_channels": {c: summary_statistics(chans[:, j]) for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_lqr": {c: summary_statistics(np.array([r["eps_u_channels_lqr"][j] for r in good]))
+                                   for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_feedforward": {
+                c: summary_statistics(np.array([r["eps_u_channels_feedforward"][j] for r in good]))
+                for j, c in enumerate(CHANNELS)},
+            "learning_transient": {
+                "criterion": f"‖Γ̂(t_k)‖ ≤ {TRANSIENT_FRACTION:g}·max_t ‖Γ̂(t)‖",
+                "samples": transient,
+                "after": {key: summary_statistics(np.array([r[key] or np.nan for r in learned]))
+                          for key in ("eps_u", "ratio_sola", "ratio_feedforward", "ratio_lqr")},
+                "after_channels": {c: summary_statistics(np.array([r["eps_u_channels"][j] for r in learned]))
+                                   for j, c in enumerate(CHANNELS)},
+            },
             "eps_u_lqr": summary_statistics(np.array([r["eps_u_lqr"] for r in good])),
             "eps_u_feedforward": summary_statistics(np.array([r["eps_u_feedforward"] for r in good])),
             "value_gap": summary_statistics(np.array([r["value_gap"] for r in good])),

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from .scheme import CollocationScheme, lagrange_basis
 
@@ -136,7 +135,29 @@ class ErrorEstimate:
         return {"value": self.value, "u0": self.u0, "success": self.success, "status": self.status}
 
 
-class CollocationResult(OptimizeResult):
+class _Result(dict):
+    """A dict whose keys are also attributes (the behaviour of ``scipy.optimize.OptimizeResult``,
+    without importing scipy.optimize: ~0.4 s at the start of every CLI command)."""
+
+    def __getattr__(self, name: str):
+        try:
+            return self[name]
+        except KeyError as exc:
+            raise AttributeError(name) from exc
+
+    __setattr__ = dict.__setitem__  # type: ignore[assignment]
+    __delattr__ = dict.__delitem__  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        keys = sorted(k for k in self if not k.startswith("_"))
+        width = max(map(len, keys), default=0) + 1
+        return "\n".join(f"{k.rjust(width)}: {self[k]!r}" for k in keys)
+
+    def __dir__(self) -> list[str]:
+        return list(self.keys())
+
+
+class CollocationResult(_Result):
     """Solution of a :class:`~reference_ocp.collocation.CollocationOCP`.
 
     Keys (also attributes)

@@ -357,7 +357,9 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
     def interrupted() -> int:
-        sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+        note = getattr(args, "interrupt_note", None)  # a command's own account of what an interrupt kept
+        text = note() if callable(note) else "interrupted; previous output left unchanged"
+        sys.stderr.write(f"\nsymheli {args.command}: {text}\n")  # one line, whatever was interrupted
         return 130
 
     with handling_interrupts(), warnings.catch_warnings():

@@ -25,7 +25,8 @@ __all__ = [
 ]
 
 
-def _decimate(n: int, max_points: int = 4000) -> slice:
+def _decimate(n: int, max_points: int = 1500) -> slice:
+    """Every k-th point so that at most ~``max_points`` are drawn (a 7-inch figure at 110 dpi is 770 px wide)."""
     return slice(None, None, max(1, n // max_points))
 
 
@@ -49,7 +50,7 @@ def plot_tracking_errors(ax, t: np.ndarray, delta1: np.ndarray, e_psi: np.ndarra
         arts += ax.semilogy(t[s], np.abs(delta1[s, i]) + 1e-16, lw=1.0, label=f"|δ1,{lab}| [m]")
     arts += ax.semilogy(t[s], np.abs(e_psi[s]) + 1e-16, "k", lw=1.0, label="|ψ_d − ψ| [rad]")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("tracking error")
+    ax.set_ylabel("tracking error [m, rad]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     return arts
@@ -63,8 +64,8 @@ def plot_controls(axes, t: np.ndarray, u_d: np.ndarray, u_e: np.ndarray) -> list
     for i, lab in enumerate(names):
         arts += axes[0].plot(t[s], u_d[s, i], lw=1.0, label=lab)
         arts += axes[1].plot(t[s], u_e[s, i], lw=1.0, label=lab)
-    axes[0].set_ylabel("u_d")
-    axes[1].set_ylabel("û_e")
+    axes[0].set_ylabel("u_d [N, N·m]")
+    axes[1].set_ylabel("û_e [N, N·m]")
     axes[1].set_xlabel("t [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -72,21 +73,41 @@ def plot_controls(axes, t: np.ndarray, u_d: np.ndarray, u_e: np.ndarray) -> list
     return arts
 
 
-def plot_weights(ax, t: np.ndarray, weights: np.ndarray) -> list:
-    """Critic weights Γ̂(t), one line per weight."""
+def plot_weights(ax, t: np.ndarray, weights: np.ndarray, largest: int = 5) -> list:
+    """Critic weights: the norm ‖Γ̂(t)‖ and the ``largest`` weights Γ̂_i(t) (by final |Γ̂_i|), labelled by index i.
+
+    The other weights are drawn as thin grey lines without labels (a figure of L labelled lines is unreadable).
+    """
     s = _decimate(len(t))
-    arts = ax.plot(t[s], weights[s], lw=0.8)
+    W = np.asarray(weights, dtype=float)
+    L = W.shape[1] if W.ndim == 2 else 0
+    order = np.argsort(-np.abs(W[-1])) if L else np.zeros(0, int)
+    top = order[: min(largest, L)]
+    arts = []
+    rest = np.setdiff1d(np.arange(L), top)
+    if rest.size:
+        arts += ax.plot(t[s], W[s][:, rest], color="0.75", lw=0.5)
+        arts[-1].set_label(f"the other {rest.size} weights")
+    for i in top:
+        arts += ax.plot(t[s], W[s, i], lw=1.0, label=f"Γ̂_{i}")
+    arts += ax.plot(t[s], np.linalg.norm(W[s], axis=1), "k", lw=1.6, label="‖Γ̂‖")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("Γ̂")
+    ax.set_ylabel("critic weight [–]")
     ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="best", ncol=2)
     return arts
 
 
 def save_figure(fig, path: str | Path) -> Path:
-    """Save a figure to PNG atomically and close it."""
+    """Save a figure to PNG atomically and close it.
+
+    Laid out by ``tight_layout`` (one text-extent pass) rather than ``bbox_inches="tight"`` (a whole
+    extra draw): measured, it halves the time of a report's figures.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    fig.tight_layout()
+    fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(path)
     return path

@@ -26,6 +26,7 @@ import numpy as np
 from . import __version__
 from .interrupt import handling_interrupts
 from .io import check_output_target, dumps_json, output_directory, write_json, write_text
+from .markdown import Comparison, fmt, table, verdict_lines
 from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
 from .scenario import Scenario, load_scenario
 
@@ -97,10 +98,16 @@ def _sum_finite(*xs: object) -> float | None:
     return float(sum(xs))  # type: ignore[arg-type]
 
 
+_COST = "cost (11)"  # the unit of W*, Ŵ and J: the weights Q and B_e of (11) make it a number
+
+
 def _figures(gap, out: Path) -> dict[str, str]:
+    from reference_ocp.gap import CHANNEL_UNITS, CHANNELS
+
     sim = gap.simulation
     rows = gap.data["samples"]
     good = [r for r in rows if r["success"]]
+    horizon = gap.data["reference_ocp"]["horizon"]
     figs: dict[str, str] = {}
 
     fig = plt.figure(figsize=(6, 5))
@@ -116,61 +123,58 @@ def _figures(gap, out: Path) -> dict[str, str]:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_weights(ax, sim.t, sim.weights)
-    ax.set_title(f"critic weights Γ̂(t), L = {sim.weights.shape[1]}")
+    ax.set_title(f"critic weights Γ̂(t): the norm and the 5 largest of L = {sim.weights.shape[1]}")
     figs["weights"] = save_figure(fig, out / "weights.png").name
 
-    names = ("thrust u [N]", "w1 [N·m]", "w2 [N·m]", "w3 [N·m]")
+    first = next((tr for tr in gap.ocp_trajectories if tr is not None), None)
     fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
+    tr_, tg = [r["t"] for r in rows], [r["t"] for r in good]
     for j, ax in enumerate(axes):
-        ax.plot([r["t"] for r in rows], [r["u_hat"][j] for r in rows], "o", label="û_e (SOLA)")
-        ax.plot([r["t"] for r in good], [r["u_star"][j] for r in good], "kx", ms=8, label="u_e* (reference)")
-        ax.plot([r["t"] for r in good], [r["u_lqr"][j] for r in good], "s", mfc="none", label="u_e LQR")
-        first = next((tr for tr in gap.ocp_trajectories if tr is not None), None)
+        ax.plot(tr_, [r["u_hat"][j] for r in rows], "o", label="û_e (SOLA)")
+        ax.plot(tg, [r["u_star"][j] for r in good], "kx", ms=8, label="u_e* (reference)")
+        ax.plot(tg, [r["u_lqr"][j] for r in good], "s", mfc="none", label="u_e LQR")
         if first is not None:
-            ax.plot(
-                first["t"], first["u_e"][:, j], "k-", lw=0.8, alpha=0.6, label="u_e*(t) from first sample"
-            )
-        ax.set_ylabel(names[j])
+            ax.plot(first["t"], first["u_e"][:, j], "k-", lw=0.8, alpha=0.6,
+                    label=f"u_e*(t) of the first sample over its {first['t'][-1] - first['t'][0]:g} s horizon")
+        ax.set_ylabel(f"{CHANNELS[j]} [{CHANNEL_UNITS[j]}]")
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("t [s]")
+    axes[0].set_title("feedback term u_e at the sample times t_k")
     figs["controls"] = save_figure(fig, out / "controls.png").name
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy([r["t"] for r in good], [r["eps_u"] for r in good], "o-", label="ε_u SOLA = ‖u_e* − û_e‖")
-    ax.semilogy([r["t"] for r in good], [r["eps_u_lqr"] for r in good], "s--", label="‖u_e* − u_LQR‖")
-    ax.semilogy(
-        [r["t"] for r in good], [r["eps_u_feedforward"] + 1e-16 for r in good], "^:", label="‖u_e*‖ (û_e ≡ 0)"
-    )
-    errs = [
-        e for e in gap.data["reference_ocp"]["error_estimates"] if e["horizon_u0"] is not None and e["mesh_u0"] is not None
-    ]
-    if errs:
-        ax.semilogy(
-            [rows[e["k"]]["t"] for e in errs],
-            [e["horizon_u0"] + e["mesh_u0"] + 1e-16 for e in errs],
-            "r*",
-            ms=10,
-            label="estimated error of u_e* itself",
-        )
-    ax.set_xlabel("t_k [s]")
-    ax.set_ylabel("control gap")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="center right")
+    # ε_u per channel (the 2-norm mixes N and N·m)
+    errs = {e["k"]: e for e in gap.data["reference_ocp"]["error_estimates"]
+            if e["horizon_u0"] is not None and e["mesh_u0"] is not None}
+    fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.semilogy(tg, [r["eps_u_channels"][j] + 1e-16 for r in good], "o-", label="SOLA |u_e* − û_e|")
+        ax.semilogy(tg, [r["eps_u_channels_lqr"][j] + 1e-16 for r in good], "s--", label="LQR |u_e* − u_LQR|")
+        ax.semilogy(tg, [r["eps_u_channels_feedforward"][j] + 1e-16 for r in good], "^:",
+                    label="feedforward only |u_e*|")
+        if errs:
+            ks = [k for k in errs if rows[k]["success"]]
+            ax.semilogy([rows[k]["t"] for k in ks], [errs[k]["horizon_u0"] + errs[k]["mesh_u0"] + 1e-16 for k in ks],
+                        "r*", ms=9, label="estimated error of u_e* itself (max over channels)")
+        ax.set_ylabel(f"{CHANNELS[j]} [{CHANNEL_UNITS[j]}]")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[0].set_title("control gap ε_u per channel at the sample times")
+    axes[-1].set_xlabel("t_k [s]")
     figs["eps_u"] = save_figure(fig, out / "eps_u.png").name
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot([r["t"] for r in good], [r["W_star"] for r in good], "kx-", label="W* (reference)")
-    ax.plot([r["t"] for r in rows], [r["W_hat"] for r in rows], "o-", label="Ŵ = Γ̂ᵀΦ(e)")
+    ax.plot(tg, [r["W_star"] for r in good], "kx-", label="W* (reference)")
+    ax.plot(tr_, [r["W_hat"] for r in rows], "o-", label="Ŵ = Γ̂ᵀΦ (critic)")
     ax.set_xlabel("t_k [s]")
     ax.set_yscale("symlog", linthresh=1e-5)
-    ax.set_ylabel("value (symlog, linear below 1e-5)")
+    ax.set_ylabel(f"value [{_COST}] (symlog, linear below 1e-5)")
     ax.grid(True, alpha=0.3)
     ax.legend()
     figs["value"] = save_figure(fig, out / "value.png").name
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    tk = np.array([r["t"] for r in good])
+    tk = np.array(tg)
     w = 0.8 * (np.min(np.diff(tk)) if len(tk) > 1 else 1.0) / 4
     for j, (key, lab) in enumerate(
         (("W_star", "J* (optimal)"), ("J_lqr", "LQR"), ("J_feedforward", "feedforward only"),
@@ -179,7 +183,7 @@ def _figures(gap, out: Path) -> dict[str, str]:
         ax.bar(tk + (j - 1.5) * w, [r[key] for r in good], width=w, label=lab)
     ax.set_yscale("log")
     ax.set_xlabel("t_k [s]")
-    ax.set_ylabel(f"cost over {gap.data['reference_ocp']['horizon']:g} s")
+    ax.set_ylabel(f"cost over {horizon:g} s from x(t_k) [{_COST}]")
     ax.legend(fontsize=8)
     figs["costs"] = save_figure(fig, out / "costs.png").name
     return figs
@@ -200,18 +204,107 @@ def _tolerance_line(ro: dict) -> str:
     )
 
 
+def _err(x: object) -> str:
+    """An error estimate as an upper bound to one significant digit, rounded up ("≤ 3e-10").
+
+    Error estimates are differences of nearly equal solutions: they change by up to ~0.2 % between
+    machines (BLAS kernels, :data:`MACHINE_DEPENDENT`), so more digits would not reproduce.
+    """
+    if not _finite(x):
+        return "—"
+    v = float(x)  # type: ignore[arg-type]
+    if v <= 0:
+        return "0"
+    e = int(np.floor(np.log10(v)))
+    m = int(np.ceil(round(v / 10.0**e, 6)))
+    if m >= 10:
+        m, e = 1, e + 1
+    return f"≤ {m}e{e:+03d}".replace("e+00", "").replace("e-0", "e-").replace("e+0", "e+")
+
+
+#: Rows of the statistics table: (data.json key under "statistics", label, unit). Data-driven, so that
+#: other sample sets (e.g. states off the flight) can be added as rows.
+STATISTICS_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("eps_u", "ε_u (SOLA), 2-norm over the channels", "N, N·m mixed"),
+    ("eps_u_lqr", "‖u_e* − u_LQR‖", "N, N·m mixed"),
+    ("eps_u_feedforward", "‖u_e*‖ (feedforward only)", "N, N·m mixed"),
+    ("value_gap", "|W* − Ŵ|", _COST),
+    ("ratio_sola", "J_SOLA(Γ̂ frozen)/J*", "–"),
+    ("ratio_feedforward", "J_ff/J*", "–"),
+    ("ratio_lqr", "J_LQR/J*", "–"),
+    ("u_hat_bias_norm", "‖û_e(e = 0)‖ (bias of the learned law)", "N, N·m mixed"),
+    ("hjb_residual_abs", "|Ĥ| along the run", "cost (11) per s"),
+    ("hjb_residual_abs_last_half", "|Ĥ| over the last half", "cost (11) per s"),
+)
+
+#: Fields of data.json that differ between machines with the same package versions, and by how much
+#: (measured: OPENBLAS_CORETYPE=Haswell / Sandybridge / the default kernel on one machine, helix;
+#: tests/test_report_reproducible.py). Everything else is byte-identical; report.md rounds to what reproduces.
+MACHINE_DEPENDENT = {
+    "every float of the solutions (W*, u_e*, J, ratios, ε_u, statistics)": "1e-8 relative or 1e-12 absolute",
+    "error estimates (horizon_error, mesh_error, value_error_estimate, u0_error_estimate, "
+    "reference_ocp.error_estimates)": "2e-2 relative",
+    "samples[].message (prints the Newton residual)": "text",
+}
+
+
+def _gap_verdict(data: dict) -> list[str]:
+    """The three verdict lines of a gap report (:func:`symheli.markdown.verdict_lines`)."""
+    st = data["statistics"]
+    lt = st.get("learning_transient", {})
+    after = lt.get("after", {})
+    rows = data["samples"]
+    trans = [r for r in rows if r["k"] in set(lt.get("samples", []))]
+    counted = [r for r in rows if r["success"] and r["k"] not in {t["k"] for t in trans}]
+    tmin = min((r["t"] for r in counted), default=None)
+
+    def comp(key: str, label: str) -> Comparison:
+        s = after.get(key) or {}
+        return Comparison(label, s.get("p50"), s.get("sup"))
+
+    where = (f"{len(counted)} samples from t = {fmt(tmin, 3)} s, after the learning transient"
+             if counted else "no sample after the learning transient")
+    ch = lt.get("after_channels", {})
+    if ch:
+        from reference_ocp.gap import CHANNEL_UNITS
+
+        eps = ", ".join(f"{c} {fmt(v.get('p50'), 2)} {u}" for (c, v), u in zip(ch.items(), CHANNEL_UNITS, strict=True))
+        where += f"; median ε_u per channel: {eps}"
+    if trans:
+        parts = []
+        for r in trans:
+            if r["success"]:
+                parts.append(f"t = {fmt(r['t'], 3)} s (‖Γ̂‖ = {fmt(r['weights_norm'], 2)}, so û_e ≈ 0 and ε_u = "
+                             f"{fmt(r['eps_u'], 3)} ≈ ‖u_e*‖ = {fmt(r['eps_u_feedforward'], 3)}; J_SOLA/J* = "
+                             f"{fmt(r['ratio_sola'], 3)})")
+            else:
+                parts.append(f"t = {fmt(r['t'], 3)} s (reference solve failed)")
+        transient = (f"{len(trans)} sample(s) before the critic has learned ({lt.get('criterion', '')}): "
+                     + "; ".join(parts) + ". They set the sup of ε_u in the tables below and are left out of "
+                     "the two lines above.")
+    else:
+        transient = f"no sample has Γ̂ ≈ 0 ({lt.get('criterion', 'criterion not recorded')})."
+    return verdict_lines(comp("ratio_sola", "SOLA, Γ̂(t_k) frozen"),
+                         [comp("ratio_feedforward", "feedforward only"), comp("ratio_lqr", "LQR")], where, transient)
+
+
 def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
+    from reference_ocp.gap import CHANNEL_UNITS
+
     sc = data["scenario"]
     st = data["statistics"]
     fl = data["flight"]
     ro = data["reference_ocp"]
     rows = data["samples"]
-    good = [r for r in rows if r["success"]]
     lines = [
         f"# Optimality-gap report: `{sc['name']}`",
         "",
+        *_gap_verdict(data),
+        "",
         f"symheli {__version__}, CasADi {ca.__version__}. Regenerate with "
-        f"`symheli report --scenario {sc['name']} --seed {sc['seed']}`; `data.json` holds every number below.",
+        f"`symheli report --scenario {sc['name']} --seed {sc['seed']}`; `data.json` holds every number below "
+        "(costs in the units of cost (11), the weights Q and B_e making it a number; controls in N (thrust) and "
+        "N·m (torques w1–w3)).",
         "",
         "## Scenario",
         "",
@@ -228,10 +321,10 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         "## Flight (online learning)",
         "",
-        f"Status `{fl['status']}`: {fl['message']}. Final position error {_fmt(fl['final_position_error'])} m, "
-        f"heading error {_fmt(fl['final_heading_error'])} rad; sup of the position error over the last half "
-        f"{_fmt(fl['sup_position_error_last_half'])} m. ‖Γ̂‖ final {_fmt(fl['final_weights_norm'])}, "
-        f"max {_fmt(fl['max_weights_norm'])}.",
+        f"Status `{fl['status']}`: {fl['message']}. Final position error {fmt(fl['final_position_error'])} m, "
+        f"heading error {fmt(fl['final_heading_error'])} rad; sup of the position error over the last half "
+        f"{fmt(fl['sup_position_error_last_half'])} m. ‖Γ̂‖ final {fmt(fl['final_weights_norm'])}, "
+        f"max {fmt(fl['max_weights_norm'])}.",
         "",
         f"![path]({figs['path']}) ![errors]({figs['errors']})",
         "",
@@ -246,81 +339,69 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         _tolerance_line(ro),
         "",
-        "Its own error: the horizon error is the cost of the tail beyond t_k + T (a tail solve from x(t_k + T)), "
-        "the mesh error a Richardson estimate from the bisected mesh; the horizon and mesh are refined until their "
-        "sum meets the tolerance:",
+        "Its own error: the horizon error is the cost of the tail beyond t_k + T (the LQR tail model where it "
+        "applies and certifies the tolerance, else a tail solve from x(t_k + T)), the mesh error a Richardson "
+        "estimate from the bisected mesh; the horizon and mesh are refined until their sum meets the tolerance. "
+        "Estimates are upper bounds to one digit (they reproduce to ~0.2 % across machines):",
         "",
-        "| sample | horizon error in W* | mesh error in W* | horizon error in u_e* | mesh error in u_e* | "
-        "tolerance met | T [s] | intervals |",
-        "|---|---|---|---|---|---|---|---|",
     ]
     by_k = {r["k"]: r for r in rows}
+    est_rows = []
     for e in ro["error_estimates"]:
         r = by_k.get(e["k"], {})
-        lines.append(
-            f"| {e['k']} | {_fmt(e['horizon_value'], 3)} | {_fmt(e['mesh_value'], 3)} | "
-            f"{_fmt(e['horizon_u0'], 3)} | {_fmt(e['mesh_u0'], 3)} | {_met(r.get('tolerance_met'))} | "
-            f"{_fmt(r.get('ocp_horizon'), 3)} | {_fmt(r.get('ocp_intervals'))} |"
-        )
+        est_rows.append([e["k"], _err(e["horizon_value"]), _err(e["mesh_value"]), _err(e["horizon_u0"]),
+                         _err(e["mesh_u0"]), _met(r.get("tolerance_met")), fmt(r.get("ocp_horizon"), 3),
+                         fmt(r.get("ocp_intervals"))])
     if not ro["error_estimates"]:
-        lines.append("| — | not estimated | | | | | | |")
-    lines += [
-        "",
-        "## Per sample",
-        "",
-        "| k | t_k [s] | status | tolerance met | W* | Ŵ | ε_u = ‖u_e* − û_e‖ | ‖u_e* − u_LQR‖ | ‖u_e*‖ | "
-        "J_SOLA/J* | J_ff/J* | J_LQR/J* |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+        est_rows.append(["—", "not estimated", "", "", "", "", "", ""])
+    lines += [table(["sample", f"horizon error in W* [{_COST}]", f"mesh error in W* [{_COST}]",
+                     "horizon error in u_e* [N, N·m]", "mesh error in u_e* [N, N·m]", "tolerance met", "T [s]",
+                     "intervals"], est_rows), ""]
+    sample_rows = []
     for r in rows:
         met = _met(r.get("tolerance_met"))
         if r["success"]:
-            lines.append(
-                f"| {r['k']} | {r['t']:.3g} | {r['status']} | {met} | {_fmt(r['W_star'])} | {_fmt(r['W_hat'])} | "
-                f"{_fmt(r['eps_u'])} | {_fmt(r['eps_u_lqr'])} | {_fmt(r['eps_u_feedforward'])} | "
-                f"{_fmt(r['ratio_sola'])} | {_fmt(r['ratio_feedforward'])} | {_fmt(r['ratio_lqr'])} |"
-            )
+            ch = r["eps_u_channels"]
+            sample_rows.append([r["k"], fmt(r["t"], 3), r["status"], met, fmt(r.get("weights_norm"), 3),
+                                fmt(r["W_star"]), fmt(r["W_hat"]), fmt(ch[0], 3), fmt(max(ch[1:]), 3),
+                                fmt(r["ratio_sola"]), fmt(r["ratio_feedforward"]), fmt(r["ratio_lqr"])])
         else:
-            lines.append(
-                f"| {r['k']} | {r['t']:.3g} | **failed: {r['status']}** | {met} | — | {_fmt(r['W_hat'])} | "
-                "— | — | — | — | — | — |"
-            )
-    e = st["eps_u"]
+            sample_rows.append([r["k"], fmt(r["t"], 3), f"**failed: {r['status']}**", met,
+                                fmt(r.get("weights_norm"), 3), "—", fmt(r["W_hat"]), "—", "—", "—", "—", "—"])
     lines += [
+        "## Per sample",
+        "",
+        table(["k", "t_k [s]", "status", "tolerance met", "‖Γ̂(t_k)‖ [–]", f"W* [{_COST}]", f"Ŵ [{_COST}]",
+               "ε_u thrust [N]", "ε_u torques, max [N·m]", "J_SOLA/J* [–]", "J_ff/J* [–]", "J_LQR/J* [–]"],
+              sample_rows),
         "",
         f"Failed samples: {st['samples_failed']} of {st['samples_total']} (kept out of the statistics).",
         "",
         "## Statistics over the successful samples",
         "",
-        "| quantity | sup | RMS | p50 | p90 |",
-        "|---|---|---|---|---|",
+        "Over every successful sample, the learning transient included (the verdict above leaves it out).",
+        "",
+        table(["quantity", "unit", "sup", "RMS", "p50", "p90"],
+              [[lab, unit, fmt(st[key]["sup"]), fmt(st[key]["rms"]), fmt(st[key]["p50"]), fmt(st[key]["p90"])]
+               for key, lab, unit in STATISTICS_ROWS if key in st]),
+        "",
+        "ε_u per channel (each in its own unit):",
+        "",
     ]
-    for key, lab in (
-        ("eps_u", "ε_u (SOLA)"),
-        ("eps_u_lqr", "‖u_e* − u_LQR‖"),
-        ("eps_u_feedforward", "‖u_e*‖ (feedforward only)"),
-        ("value_gap", "|W* − Ŵ|"),
-        ("ratio_sola", "J_SOLA(Γ̂ frozen)/J*"),
-        ("ratio_feedforward", "J_ff/J*"),
-        ("ratio_lqr", "J_LQR/J*"),
-        ("u_hat_bias_norm", "‖û_e(e = 0)‖ (bias of the learned law)"),
-        ("hjb_residual_abs", "|Ĥ| along the run"),
-        ("hjb_residual_abs_last_half", "|Ĥ| over the last half"),
-    ):
-        s = st[key]
-        lines.append(f"| {lab} | {_fmt(s['sup'])} | {_fmt(s['rms'])} | {_fmt(s['p50'])} | {_fmt(s['p90'])} |")
-    lines.append("")
-    lines.append(
-        "ε_u per channel (sup / RMS): "
-        + ", ".join(f"{c} {_fmt(v['sup'], 3)} / {_fmt(v['rms'], 3)}" for c, v in st["eps_u_channels"].items())
-    )
+    chan_rows = []
+    for key, lab in (("eps_u_channels", "SOLA |u_e* − û_e|"), ("eps_u_channels_lqr", "LQR |u_e* − u_LQR|"),
+                     ("eps_u_channels_feedforward", "feedforward only |u_e*|")):
+        if key in st:
+            chan_rows.append([lab] + [f"{fmt(v['p50'], 3)} / {fmt(v['sup'], 3)}" for v in st[key].values()])
+    names = list(st["eps_u_channels"])
+    lines += [table(["controller (p50 / sup)"] + [f"{c} [{u}]" for c, u in zip(names, CHANNEL_UNITS, strict=True)],
+                    chan_rows), ""]
     cs = st["cost_from_start"]
     lines += [
-        "",
-        f"Cost from the start over {cs['window']:g} s: online learning run (with probing, disturbances and noise) "
-        f"J_SOLA = {_fmt(cs['J_sola_online'])}; optimal J* = {_fmt(cs['J_star'])} "
-        f"(ratio {_fmt(cs['ratio'])}); the final learned weights frozen and flown noise-free from the start: "
-        f"{_fmt(cs['J_sola_frozen_final_weights_from_start'])}.",
+        f"Cost from the start over {cs['window']:g} s [{_COST}]: online learning run (with probing, disturbances "
+        f"and noise) J_SOLA = {fmt(cs['J_sola_online'])}; optimal J* = {fmt(cs['J_star'])} "
+        f"(ratio J_SOLA/J* from the start {fmt(cs['ratio'])}, not the per-sample ratio above); the final learned "
+        f"weights frozen and flown noise-free from the start: {fmt(cs['J_sola_frozen_final_weights_from_start'])}.",
         "",
         f"![controls]({figs['controls']})",
         "",
@@ -334,13 +415,18 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
     lines += _interpretation(data)
     lines += [
         "",
-        "## Timings",
+        "## Reproducibility and timings",
         "",
-        "Wall times (flight, OCP build, each solve) are in `timings.json`, the only file of this folder that "
-        "differs between two runs of the same scenario and seed.",
+        "The same scenario and seed give the same `data.json` and `report.md`, byte for byte, on one machine. On "
+        "another machine with the same package versions the BLAS kernels (OPENBLAS_CORETYPE, CPU type) change "
+        "round-off: `data.json` then differs in these fields, by at most (`machine_dependent` in `data.json`):",
+        "",
+        *[f"- {k}: {v}" for k, v in MACHINE_DEPENDENT.items()],
+        "",
+        "This file rounds to what reproduces (4 significant digits; error estimates to a 1-digit upper bound). "
+        "Wall times are in `timings.json`, which differs between any two runs.",
         "",
     ]
-    _ = good
     return "\n".join(lines)
 
 
@@ -361,14 +447,12 @@ def _interpretation(data: dict) -> list[str]:
              if s.get("success") and _finite(s.get("eps_u")) and by_k.get(s["k"]) is not None]
     if errs and verr and pairs:
         unresolved = [(g, e) for g, e in pairs if not g > 10 * e]
-        head = (
-            f"its estimated error in u_e* is at most {_fmt(max(errs), 2)} and in W* at most {_fmt(max(verr), 2)}"
-        )
+        head = f"its estimated error in u_e* is {_err(max(errs))} and in W* {_err(max(verr))}"
         if not unresolved:
             worst = min(g / max(e, 1e-300) for g, e in pairs)
             out.append(
                 f"- The ground truth is trustworthy here: {head}; at every sample it is at least "
-                f"{worst:.1e} times smaller than that sample's gap ε_u. The gaps below are properties of the "
+                f"{10.0 ** np.floor(np.log10(worst)):.0e} times smaller than that sample's gap ε_u. The gaps below are properties of the "
                 "controllers, not of the reference."
             )
         else:
@@ -383,9 +467,12 @@ def _interpretation(data: dict) -> list[str]:
         out.append("- The reference's own error could not be estimated at any successful sample.")
     else:
         out.append("- The reference's own error was not estimated in this run (error_samples = 'none').")
+    after = st.get("learning_transient", {}).get("after", {}).get("eps_u", {})
     out.append(
         f"- Near-optimality bound of Theorem 3: the learned feedback term is within ε_u ≤ {_fmt(eps['sup'], 3)} "
-        f"(sup over the samples; RMS {_fmt(eps['rms'], 3)}) of the optimal u_e*. For scale, the feedforward-only "
+        f"(sup over the samples, the learning transient included; RMS {_fmt(eps['rms'], 3)}; after the transient "
+        f"≤ {_fmt(after.get('sup'), 3)}) of the optimal u_e*, the 2-norm over thrust [N] and torques [N·m] (per "
+        f"channel in the table above). For scale, the feedforward-only "
         f"controller (û_e ≡ 0) is {_fmt(st['eps_u_feedforward']['sup'], 3)} away (sup), and an LQR on the "
         f"linearised closed loop {_fmt(st['eps_u_lqr']['sup'], 3)}."
     )
@@ -393,7 +480,8 @@ def _interpretation(data: dict) -> list[str]:
     if rs["count"]:
         verdict = "better than" if _finite(rs["p50"]) and _finite(rf["p50"]) and rs["p50"] < rf["p50"] else "worse than"
         out.append(
-            f"- In cost, the learned controller with its weights frozen at t_k costs a median {_fmt(rs['p50'], 3)}× the "
+            f"- In cost over every sample (the learning transient included), the learned controller with its weights "
+            f"frozen at t_k costs a median {_fmt(rs['p50'], 3)}× the "
             f"optimum from the same state ({verdict} feedforward only, {_fmt(rf['p50'], 3)}×; LQR {_fmt(rl['p50'], 3)}×). "
             "A ratio of 1 is optimal."
         )
@@ -449,6 +537,7 @@ def write_report(
     check_output_target(out)
     with handling_interrupts():  # Ctrl-C stops the report, also from Python (CasADi would swallow it)
         gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
+        gap.data["machine_dependent"] = dict(MACHINE_DEPENDENT)  # static: which fields differ between machines
         validate_data(json.loads(dumps_json(gap.data)))
         with output_directory(out) as tmp:
             figs = _figures(gap, tmp)

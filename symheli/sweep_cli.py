@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -36,6 +35,7 @@ import numpy as np
 
 from .cli import _nonneg_int, _positive_int
 from .errors import ParameterError
+from .markdown import Comparison, fmt, table, verdict_lines
 from .scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
 
 __all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register_cli", "sample_upsilon"]
@@ -303,34 +303,45 @@ def _options_dict(options) -> dict:
     return d
 
 
-def _fmt(x: Any, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "—"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
+#: Units of the plant-state perturbation components δ (STATE_NAMES order).
+_STATE_UNITS = ("m",) * 3 + ("rad",) * 3 + ("m/s",) * 3 + ("rad/s",) * 3
 
 
 def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers, out: Path) -> dict[str, str]:
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import LogLocator, NullFormatter
+
+    from reference_ocp.sweep import RATIO_THRESHOLD
+
     from .plotting import plt, save_figure
 
     good = [r for r in rows if r["success"]]
     figs: dict[str, str] = {}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for c in controllers:
-        for ax, key in zip(axes, ("eps_u", "ratio"), strict=True):
-            v = np.sort([r[f"{key}_{c.name}"] for r in good if r[f"{key}_{c.name}"] is not None])
-            if v.size:
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=c.name)
+        e = np.sort([r[f"eps_u_{c.name}"] for r in good if r[f"eps_u_{c.name}"] is not None])
+        if e.size:
+            axes[0].step(e, np.arange(1, e.size + 1) / e.size, where="post", label=c.name)
+        # the excess cost J/J* − 1 on a log axis: decades from 1e-4 to 1e3 label without overlap
+        x = np.sort([r[f"ratio_{c.name}"] - 1.0 for r in good if r[f"ratio_{c.name}"] is not None])
+        if x.size:
+            axes[1].step(np.maximum(x, 1e-9), np.arange(1, x.size + 1) / x.size, where="post", label=c.name)
     axes[0].set_xscale("log")
-    axes[0].set_xlabel("ε_u = ‖u_e* − û_e‖")
+    axes[0].set_xlabel("ε_u = ‖u_e* − π‖₂ [N, N·m mixed]")
     axes[1].set_xscale("log")
-    axes[1].axvline(1.05, color="k", lw=0.6, ls=":")
-    axes[1].set_xlabel("J / J*")
+    axes[1].axvline(RATIO_THRESHOLD - 1.0, color="k", lw=0.8, ls=":")
+    axes[1].set_xlabel("excess cost J/J* − 1 [–]")
     for ax in axes:
-        ax.set_ylabel("fraction of samples")
+        ax.xaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_ylabel("fraction of samples [–]")
+        ax.set_ylim(0, 1.02)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+    axes[0].legend(fontsize=8)
+    handles, labels = axes[1].get_legend_handles_labels()
+    handles.append(Line2D([], [], color="k", lw=0.8, ls=":"))
+    labels.append(f"J/J* = {RATIO_THRESHOLD:g} (near-optimal)")
+    axes[1].legend(handles, labels, fontsize=8)
     figs["ecdf"] = save_figure(fig, out / "ecdf.png").name
 
     size = np.max(np.abs(delta) / np.where(st.bounds > 0, st.bounds, 1.0), axis=1)
@@ -339,8 +350,8 @@ def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers
     for c in controllers:
         e = np.array([np.nan if r[f"eps_u_{c.name}"] is None else r[f"eps_u_{c.name}"] for r in good])
         ax.semilogy(size[idx], e + 1e-16, ".", alpha=0.6, label=c.name)
-    ax.set_xlabel("perturbation size max_i |δ_i| / b_i")
-    ax.set_ylabel("ε_u")
+    ax.set_xlabel("perturbation size max_i |δ_i| / b_i [–]")
+    ax.set_ylabel("ε_u [N, N·m mixed]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     figs["eps_u_size"] = save_figure(fig, out / "eps_u_vs_perturbation.png").name
@@ -360,13 +371,53 @@ def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers
                 sel = (ix == a) & (iy == b) & np.isfinite(e)
                 if sel.any():
                     H[b, a] = np.median(e[sel])
-        im = ax.pcolormesh(bx, by, np.log10(H), shading="flat", cmap="viridis")
-        fig.colorbar(im, ax=ax, label=f"log10 median ε_u ({name})")
-    ax.set_xlabel(f"δ{st.slice[0]}")
-    ax.set_ylabel(f"δ{st.slice[1]}")
+        with np.errstate(divide="ignore"):
+            im = ax.pcolormesh(bx, by, np.log10(H), shading="flat", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=f"log10 of the median ε_u ({name}) [ε_u in N, N·m mixed]")
+    ax.set_xlabel(f"δ{st.slice[0]} [{_STATE_UNITS[i]}]")
+    ax.set_ylabel(f"δ{st.slice[1]} [{_STATE_UNITS[j]}]")
     ax.set_title("ε_u binned over two perturbation components\n(median over the other components)", fontsize=9)
     figs["heatmap"] = save_figure(fig, out / "heatmap.png").name
     return figs
+
+
+#: Columns of the sweep's statistics table: (header, function of a controller's statistics). Data-driven:
+#: another engineer's columns (e.g. brackets, re-solves) are one entry each.
+SWEEP_COLUMNS: tuple[tuple[str, Any], ...] = (
+    ("ε_u sup [N, N·m]", lambda c: fmt(c["eps_u"]["sup"])),
+    ("ε_u RMS", lambda c: fmt(c["eps_u"]["rms"])),
+    ("ε_u p50", lambda c: fmt(c["eps_u"]["p50"])),
+    ("ε_u p90", lambda c: fmt(c["eps_u"]["p90"])),
+    ("ε_u p99", lambda c: fmt(c["eps_u"]["p99"])),
+    ("J/J* p50 [–]", lambda c: fmt(c["ratio"]["p50"])),
+    ("J/J* p90", lambda c: fmt(c["ratio"]["p90"])),
+    ("J/J* p99", lambda c: fmt(c["ratio"]["p99"])),
+    ("J/J* sup", lambda c: fmt(c["ratio"]["sup"])),
+    ("fraction J/J* ≤ 1.05 [–]", lambda c: fmt(c["fraction_ratio_within"], 3)),
+)
+
+
+def _sweep_verdict(s: dict) -> list[str]:
+    """The three verdict lines of a sweep report."""
+    ctl = s["statistics"]["controllers"]
+
+    def comp(name: str) -> Comparison:
+        c = ctl[name]
+        return Comparison(name, c["ratio"]["p50"], c["ratio"]["sup"], c["fraction_ratio_within"],
+                          c.get("ratio_threshold", 1.05))
+
+    n = s["counts"]["succeeded"]
+    where = f"{n} successful samples of Υ"
+    learned = next((name for name, c in ctl.items() if c["kind"] == "sola"), None)
+    if learned is None:
+        first, *rest = list(ctl) or ["—"]
+        lines = verdict_lines(comp(first), [comp(b) for b in rest], where,
+                              "no learned controller in this sweep (no SOLA weights).") if ctl else []
+        return lines
+    fl = s.get("flight") or {}
+    transient = (f"none in these samples: SOLA is flown with the final weights of the learning flight "
+                 f"(‖Γ̂‖ = {fmt(fl.get('final_weights_norm'), 3)}), not with Γ̂ ≈ 0.")
+    return verdict_lines(comp(learned), [comp(b) for b in ctl if b != learned], where, transient)
 
 
 def _markdown(s: dict, figs: dict[str, str]) -> str:
@@ -375,6 +426,8 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
     b = up["bounds"]
     lines = [
         f"# Optimality-gap sweep: `{s['scenario']}`",
+        "",
+        *_sweep_verdict(s),
         "",
         f"Regenerate with `symheli sweep --scenario {s['scenario']} --samples {s['samples']} --seed {s['seed']}`; "
         "`table.csv` holds one row per sample, `summary.json` every number below.",
@@ -393,24 +446,20 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
         "",
         "## Statistics over the successful samples",
         "",
-        "| controller | ε_u sup | ε_u RMS | ε_u p50 | ε_u p90 | ε_u p99 | J/J* p50 | J/J* p90 | J/J* p99 | J/J* sup | "
-        "fraction J/J* ≤ 1.05 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "ε_u is the 2-norm over thrust [N] and torques [N·m] of u_e* − π at t0; J/J* the cost of the controller "
+        "over the reference's horizon divided by the optimum.",
+        "",
+        table(["controller"] + [h for h, _ in SWEEP_COLUMNS],
+              [[name] + [f(c) for _, f in SWEEP_COLUMNS] for name, c in st["controllers"].items()]),
     ]
-    for name, c in st["controllers"].items():
-        e, r = c["eps_u"], c["ratio"]
-        lines.append(
-            f"| {name} | {_fmt(e['sup'])} | {_fmt(e['rms'])} | {_fmt(e['p50'])} | {_fmt(e['p90'])} | "
-            f"{_fmt(e['p99'])} | "
-            f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {_fmt(r['p99'])} | {_fmt(r['sup'])} | "
-            f"{_fmt(c['fraction_ratio_within'], 3)} |"
-        )
     ve, ue = st["reference_value_error"], st["reference_u0_error"]
     lines += [
         "",
-        f"The reference's own estimated error (horizon doubled + mesh bisected): in W* at most {_fmt(ve['sup'], 3)} "
-        f"(median {_fmt(ve['p50'], 3)}), in u_e* at most {_fmt(ue['sup'], 3)} (median {_fmt(ue['p50'], 3)}); "
-        f"W* itself ranges up to {_fmt(st['W_star']['sup'], 4)} (median {_fmt(st['W_star']['p50'], 4)}).",
+        "The reference's own estimated error (tolerance loop: the cost of the tail beyond the horizon — the LQR "
+        "tail model where it applies, else a tail solve — plus a Richardson estimate from the bisected mesh): "
+        f"in W* at most {fmt(ve['sup'], 3)} (median {fmt(ve['p50'], 3)}) [cost (11)], in u_e* at most "
+        f"{fmt(ue['sup'], 3)} (median {fmt(ue['p50'], 3)}) [N, N·m]; "
+        f"W* itself ranges up to {fmt(st['W_star']['sup'], 4)} (median {fmt(st['W_star']['p50'], 4)}).",
         "",
         f"![ECDFs]({figs['ecdf']})",
         "",
@@ -430,24 +479,35 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
-    try:
-        s = helicopter_sweep(
-            sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-            resume=args.resume, quiet=args.quiet,
-        )  # fmt: skip
-    except KeyboardInterrupt:
-        table = out / _TABLE
-        sys.stderr.write(
-            f"symheli sweep: interrupted; the finished rows are kept in {table} — continue with --resume\n"
-        )
-        return 130
+    existed = (out / _MANIFEST).exists()
+    args.interrupt_note = lambda: _interrupt_note(out, existed)  # the dispatcher prints it, once
+    s = helicopter_sweep(
+        sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+        resume=args.resume, quiet=args.quiet,
+    )  # fmt: skip
     c = s["counts"]
-    parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
+    parts = [f"{name} ε_u p50 {fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
     print(
         f"{sc.name}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
         f"{s['cluster']['workers']} workers in {s['wall_time_this_run']:.1f} s; {', '.join(parts)}; wrote {out}/"
     )
     return 0
+
+
+def _interrupt_note(out: Path, existed: bool) -> str:
+    """What an interrupted ``symheli sweep`` kept, in one line (before the first batch there is no row)."""
+    table = out / _TABLE
+    rows = 0
+    if table.exists():
+        with table.open() as fh:
+            rows = max(0, sum(1 for _ in fh) - 1)
+    if rows:
+        return f"interrupted; {rows} finished rows are kept in {table} — continue with --resume"
+    if (out / _MANIFEST).exists():
+        kept = "its earlier rows" if existed else "no rows yet"
+        return (f"interrupted before a batch finished; {out / _MANIFEST} holds the sweep's definition and {kept} "
+                "— continue with --resume")
+    return "interrupted before the sweep started; nothing was written"
 
 
 def register_cli(sub: argparse._SubParsersAction, name: str) -> None:

@@ -188,7 +188,8 @@ def test_interrupted_client_then_resume_gives_the_uninterrupted_table(tiny_run, 
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    assert "interrupted; the finished rows are kept" in err and "--resume" in err
+    assert "finished rows are kept" in err and "--resume" in err
+    assert sum("interrupted" in line for line in err.splitlines()) == 1, err  # one line, not two contradictory
     n_kept = len(table.read_text().splitlines()) - 1
     assert 2 <= n_kept < 6
     assert main(["sweep", "--scenario", str(sc), "--workers", "2", "--out", str(out), "--resume", "--quiet"]) == 0
@@ -211,3 +212,17 @@ def test_bench_sweep_quick_runs():
     for w in r["runs"]:
         assert f"\n| {w} | " in md
     assert "nan" not in md.lower() and "Speed-up" in md
+
+
+def test_interrupt_note_says_what_was_kept(tmp_path):
+    """Ctrl-C before the sweep started, before the first batch finished, and after some batches: one true line."""
+    from symheli.sweep_cli import _interrupt_note
+
+    out = tmp_path / "run"
+    assert _interrupt_note(out, False) == "interrupted before the sweep started; nothing was written"
+    out.mkdir()
+    (out / "sweep.json").write_text("{}")
+    note = _interrupt_note(out, False)
+    assert "before a batch finished" in note and "no rows yet" in note and "--resume" in note
+    (out / "table.csv").write_text("index,t0\n0,0.0\n1,0.0\n")
+    assert _interrupt_note(out, False).startswith("interrupted; 2 finished rows are kept in ")
