@@ -116,16 +116,17 @@ def yes_no(x: object) -> str:
 
 
 def md_table(header: Sequence[str], rows: Iterable[Sequence[object]], align: Sequence[str] | None = None) -> list[str]:
-    """Markdown table lines; a cell that is None or empty is written as "–".
+    """Markdown table lines (tabulate's GitHub format via :func:`symheli.markdown.table`: cells escaped,
+    a ``|`` in a cell never starts a column); a cell that is None or empty is written as "–".
 
     ``align`` is one of "l"/"r" per column (default: first column left, the others right).
     """
-    align = align or ["l", *["r"] * (len(header) - 1)]
-    sep = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
-    out = ["| " + " | ".join(header) + " |", sep]
+    from symheli.markdown import table
+
+    body = []
     for r in rows:
         cells = [DASH if c is None or c == "" else str(c) for c in r]
         if len(cells) != len(header):
             raise ValueError(f"table row has {len(cells)} cells; expected {len(header)} ({list(header)})")
-        out.append("| " + " | ".join(cells) + " |")
-    return out
+        body.append(cells)
+    return table(header, body, align).splitlines()

@@ -114,6 +114,24 @@ def _out(**benchmarks: dict) -> dict:
             "benchmarks": benchmarks, "total_wall_s": 430.0, "figures": ["bench_loop.png"]}
 
 
+def _compact(md: str) -> str:
+    """Table lines with the alignment padding of tabulate removed ("| a   |   b |" -> "| a | b |"), so that
+    rows can be matched as text; an empty cell stays visible as "| |"."""
+    out = []
+    for line in md.splitlines():
+        if line.startswith("|") and line.rstrip().endswith("|"):
+            cells = [c.strip() for c in re.split(r"(?<!\\)\|", line.strip())[1:-1]]
+            line = "| " + " | ".join(cells) + " |"
+            line = line.replace("|  |", "| |")
+        out.append(line)
+    return "\n".join(out)
+
+
+def _render(out):
+    return _compact(runner.render_markdown(out))
+
+
+
 def _section(md: str, name: str) -> str:
     m = re.search(rf"^## .*\(`{name}`\)$(.*?)(?=^## |\Z)", md, re.S | re.M)
     assert m, f"no section for {name}"
@@ -134,7 +152,8 @@ def test_missing_and_non_finite_figures_render_as_a_dash():
     assert mmm(None) == mmm({"median": float("nan"), "min": 1, "max": 2}) == mmm_time({}) == DASH
     assert mmm_runs([]) == mmm_runs([float("nan")]) == DASH
     assert ratio(1.0, 0.0) == ratio(None, 1.0) == DASH
-    assert md_table(["a", "b"], [("x", None), ("y", "")])[2:] == ["| x | – |", "| y | – |"]
+    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in md_table(["a", "b"], [("x", None), ("y", "")])[2:]]
+    assert cells == [["x", "–"], ["y", "–"]]
 
 
 def test_numbers_to_three_significant_digits_and_durations_in_a_readable_unit():
@@ -152,7 +171,7 @@ def test_numbers_to_three_significant_digits_and_durations_in_a_readable_unit():
 
 # ------------------------------------------------------------------ sections
 def test_codegen_section_is_a_timing_table_and_a_resources_table():
-    md = runner.render_markdown(_out(codegen=_codegen()))
+    md = _render(_out(codegen=_codegen()))
     sec = _section(md, "codegen")
     _no_dump_no_nan(sec)
     assert "| Function | SX instructions | generated C, C loop | SX VM (`map`) | Python call |" in sec
@@ -167,12 +186,12 @@ def test_codegen_section_is_a_timing_table_and_a_resources_table():
 def test_codegen_cli_text_names_the_machine():
     from benchmarks.bench_codegen import cli_text
 
-    text = cli_text(_codegen())
+    text = _compact(cli_text(_codegen()))
     assert text.startswith("machine: Test CPU, 2 logical cores") and "| `heli_f` | 96 | 685 |" in text
 
 
 def test_tolerance_section_tables():
-    sec = _section(runner.render_markdown(_out(tolerance=_tolerance())), "tolerance")
+    sec = _section(_render(_out(tolerance=_tolerance())), "tolerance")
     _no_dump_no_nan(sec)
     assert "| bare solve (no estimate) | 16.9 ms [13.5, 19.6] | 2.69× [2.28, 4.05] |" in sec
     assert "| problem | x0 | fixed: error | fixed: time | tail: error | tail: estimate | tail: met |" in sec
@@ -185,7 +204,7 @@ def test_tolerance_section_tables():
 
 
 def test_sweep_section_one_row_per_worker_count():
-    sec = _section(runner.render_markdown(_out(sweep=_sweep())), "sweep")
+    sec = _section(_render(_out(sweep=_sweep())), "sweep")
     _no_dump_no_nan(sec)
     assert "| workers | cluster start | build | sweep wall | samples | succeeded | samples / s |" in sec
     assert "| 1 | 601 ms | 2.43 s | 65.4 s | 48 | 48 | 0.734 | 67.8 s | 1.41 s | 697 MB |" in sec
@@ -196,7 +215,7 @@ def test_sweep_section_one_row_per_worker_count():
 
 def test_summary_has_the_peer_and_the_ratio_of_every_headline():
     out = _out(ocp_rockit=_ocp(), codegen=_codegen(), tolerance=_tolerance(), sweep=_sweep())
-    md = runner.render_markdown(out)
+    md = _render(out)
     summary = md.split("## Summary", 1)[1].split("\n## ", 1)[0]
     _no_dump_no_nan(summary)
     rows = {r.split(" | ")[0].lstrip("| "): r for r in summary.splitlines() if r.startswith("| ")}
@@ -222,7 +241,7 @@ def test_report_sample_against_the_reported_problem_when_measured():
     oc["ours"]["stats"] |= {"sample_reported_plain_s": _mm(0.3, 0.28, 0.35),
                             "sample_ratio_reported": _mm(2.6, 2.2, 3.1)}
     oc["ours"]["runs"][0] |= {"sample_intervals": 214, "sample_scenario_intervals": 100, "sample_solves": 6}
-    md = runner.render_markdown(_out(ocp_rockit=oc))
+    md = _render(_out(ocp_rockit=oc))
     _no_dump_no_nan(md)
     row = next(r for r in md.splitlines() if r.startswith("| report sample, against a plain warm solve"))
     assert "| 782 ms [731, 866] | plain warm solve of that problem: 300 ms [280, 350] |" in row
@@ -236,7 +255,7 @@ def test_summary_without_the_peer_renders_dashes():
     oc = _ocp()
     del oc["rockit_matched"], oc["comparison"]
     oc["ours"]["stats"]["warm_solve_s"] = _mm(float("nan"), float("nan"), float("nan"))
-    md = runner.render_markdown(_out(ocp_rockit=oc))
+    md = _render(_out(ocp_rockit=oc))
     summary = md.split("## Summary", 1)[1].split("\n## ", 1)[0]
     assert not re.search(r"\bnan\b", summary, re.I)
     warm = next(r for r in summary.splitlines() if r.startswith("| OCP warm re-solve"))
@@ -244,7 +263,7 @@ def test_summary_without_the_peer_renders_dashes():
 
 
 def test_header_names_the_machine_and_the_load():
-    md = runner.render_markdown(_out(sweep=_sweep()) | {"load_average_start": float("nan")})
+    md = _render(_out(sweep=_sweep()) | {"load_average_start": float("nan")})
     assert "| CPU | logical cores | OS | Python | CasADi | numpy | scipy | C compiler | rockit |" in md
     assert "| Test CPU | 2 | Linux-x | 3.11.7 | 3.8.2 |" in md
     assert "load average – at the start, 1.8 at the end, on 2 logical cores" in md
@@ -254,7 +273,7 @@ def test_header_names_the_machine_and_the_load():
 def test_a_changed_result_dict_still_renders_as_a_plain_table():
     sw = _sweep()
     sw["runs"] = [1, 2]  # not the dict the renderer expects
-    sec = _section(runner.render_markdown(_out(sweep=sw)), "sweep")
+    sec = _section(_render(_out(sweep=sw)), "sweep")
     assert "could not tabulate as designed" in sec and "| quantity | value |" in sec
 
 
@@ -288,6 +307,6 @@ def test_render_is_pure():
     """Rendering does not modify the result it renders (the JSON written next to it stays as measured)."""
     out = _out(ocp_rockit=_ocp(), codegen=_codegen(), tolerance=_tolerance(), sweep=_sweep())
     before = copy.deepcopy(out)
-    runner.render_markdown(out)
+    _render(out)
     assert json.dumps(out, default=str) == json.dumps(before, default=str)
     assert math.isnan(out["benchmarks"]["tolerance"]["slow_decay"][0]["time_map"][1]["rel_error"])
