@@ -152,7 +152,8 @@ def test_missing_and_non_finite_figures_render_as_a_dash():
     assert mmm(None) == mmm({"median": float("nan"), "min": 1, "max": 2}) == mmm_time({}) == DASH
     assert mmm_runs([]) == mmm_runs([float("nan")]) == DASH
     assert ratio(1.0, 0.0) == ratio(None, 1.0) == DASH
-    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in md_table(["a", "b"], [("x", None), ("y", "")])[2:]]
+    lines = md_table(["a", "b"], [("x", None), ("y", "")])[2:]
+    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in lines]
     assert cells == [["x", "–"], ["y", "–"]]
 
 
