@@ -237,14 +237,19 @@ STATISTICS_ROWS: tuple[tuple[str, str, str], ...] = (
     ("hjb_residual_abs_last_half", "|Ĥ| over the last half", "cost (11) per s"),
 )
 
-#: Fields of data.json that differ between machines with the same package versions, and by how much
-#: (measured: OPENBLAS_CORETYPE=Haswell / Sandybridge / the default kernel on one machine, helix;
-#: tests/test_report_reproducible.py). Everything else is byte-identical; report.md rounds to what reproduces.
+#: Fields of data.json that differ between machines with the same package versions, and by how much.
+#: Measured on this project's machine with OpenBLAS's kernels for other CPUs (OPENBLAS_CORETYPE = Haswell,
+#: Sandybridge, against the default): numpy's and CasADi's bundled OpenBLAS (MUMPS inside IPOPT) round
+#: differently per kernel; the thread count (OPENBLAS_NUM_THREADS = 1) changes nothing. Everything else is
+#: byte-identical; report.md rounds to what reproduces (tests/test_report_reproducible.py).
 MACHINE_DEPENDENT = {
-    "every float of the solutions (W*, u_e*, J, ratios, ε_u, statistics)": "1e-8 relative or 1e-12 absolute",
+    "every float of the solutions (W*, u_e*, J, ratios, ε_u, flight states, statistics)":
+        "1e-8 relative or 1e-12 absolute (measured ≤ 2.1e-9)",
     "error estimates (horizon_error, mesh_error, value_error_estimate, u0_error_estimate, "
-    "reference_ocp.error_estimates)": "2e-2 relative",
-    "samples[].message (prints the Newton residual)": "text",
+    "reference_ocp.error_estimates)": "1e-2 relative (measured ≤ 2.5e-3)",
+    "samples[].message": "text (it prints the Newton residual and the estimates)",
+    "the refinement path (ocp_intervals, refinements)": "identical in every run measured; it could differ where an "
+    "estimate lies within 1 % of the tolerance",
 }
 
 
