@@ -3,7 +3,7 @@
 Truth: the files of a second fresh process (nothing shared in memory), and — for the machine
 dependence — a run with another OpenBLAS kernel (``OPENBLAS_CORETYPE=Sandybridge``: no AVX2/FMA, as
 on another CPU), compared field by field with the tolerances the report states
-(:data:`symheli.report.MACHINE_DEPENDENT`).
+(:data:`symheli.cli.gap_report.MACHINE_DEPENDENT`).
 """
 
 from __future__ import annotations

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from symheli.cli import main
+from symheli.cli.sweep import sample_upsilon
 from symheli.scenario import load_scenario
-from symheli.sweep_cli import sample_upsilon
 
 SMALL = Path(__file__).resolve().parents[1] / "symheli" / "scenarios" / "small.toml"
 FILES = ("table.csv", "summary.json", "report.md", "sweep.json", "ecdf.png", "eps_u_vs_perturbation.png",
@@ -216,7 +216,7 @@ def test_bench_sweep_quick_runs():
 
 def test_interrupt_note_says_what_was_kept(tmp_path):
     """Ctrl-C before the sweep started, before the first batch finished, and after some batches: one true line."""
-    from symheli.sweep_cli import _interrupt_note
+    from symheli.cli.sweep import _interrupt_note
 
     out = tmp_path / "run"
     assert _interrupt_note(out, False) == "interrupted before the sweep started; nothing was written"

@@ -1,4 +1,4 @@
-"""The optimality-gap report: ``symheli report`` (the main job).
+"""The optimality-gap report of a scenario's flight, written by ``symheli report`` (the main job).
 
 :func:`write_report` runs :func:`reference_ocp.gap.compute_gap` and writes,
 atomically (the folder appears only when complete), to ``reports/<scenario>/``:
@@ -23,12 +23,14 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from . import __version__
-from .interrupt import handling_interrupts
-from .io import check_output_target, dumps_json, output_directory, write_json, write_text
-from .markdown import Comparison, fmt, table, verdict_lines
-from .plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
-from .scenario import Scenario, load_scenario
+from reference_ocp.gap import CHANNEL_UNITS, CHANNELS, compute_gap
+
+from .. import __version__
+from ..interrupt import handling_interrupts
+from ..io import check_output_target, dumps_json, output_directory, write_json, write_text
+from ..markdown import Comparison, fmt, table, verdict_lines
+from ..plotting import plot_path_3d, plot_tracking_errors, plot_weights, plt, save_figure
+from ..scenario import Scenario, load_scenario
 
 __all__ = ["DATA_SCHEMA", "validate_data", "write_report"]
 
@@ -102,8 +104,6 @@ _COST = "cost (11)"  # the unit of W*, Ŵ and J: the weights Q and B_e of (11) m
 
 
 def _figures(gap, out: Path) -> dict[str, str]:
-    from reference_ocp.gap import CHANNEL_UNITS, CHANNELS
-
     sim = gap.simulation
     rows = gap.data["samples"]
     good = [r for r in rows if r["success"]]
@@ -271,8 +271,6 @@ def _gap_verdict(data: dict) -> list[str]:
              if counted else "no sample after the learning transient")
     ch = lt.get("after_channels", {})
     if ch:
-        from reference_ocp.gap import CHANNEL_UNITS
-
         eps = ", ".join(f"{c} {fmt(v.get('p50'), 2)} {u}" for (c, v), u in zip(ch.items(), CHANNEL_UNITS, strict=True))
         where += f"; median ε_u per channel: {eps}"
     if trans:
@@ -294,8 +292,6 @@ def _gap_verdict(data: dict) -> list[str]:
 
 
 def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
-    from reference_ocp.gap import CHANNEL_UNITS
-
     sc = data["scenario"]
     st = data["statistics"]
     fl = data["flight"]
@@ -535,8 +531,6 @@ def write_report(
         For a bad scenario, or an output location that is unwritable or not
         symheli's to replace (checked before any work; see :mod:`symheli.io`).
     """
-    from reference_ocp.gap import compute_gap
-
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
     check_output_target(out)
