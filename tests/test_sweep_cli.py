@@ -151,7 +151,8 @@ def test_tiny_sweep_outputs(tiny_run):
     assert lqr["eps_u"]["sup"] == pytest.approx(df["eps_u_lqr"].max(), rel=1e-12)
     assert lqr["fraction_ratio_within"] == pytest.approx(float((df["ratio_lqr"] <= 1.05).mean()))
     md = (tiny_run / "report.md").read_text()
-    assert "| lqr |" in md and "(ecdf.png)" in md and "2 workers" in md
+    assert re.search(r"(?m)^\| lqr +\|", md) and "(ecdf.png)" in md and "2 workers" in md
+    assert md.splitlines()[2].startswith("**Learned controller (sola) vs the optimum**")  # the verdict comes first
 
 
 def test_rerun_into_a_finished_sweep_refused(tiny_run, capsys):
