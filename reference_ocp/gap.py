@@ -543,10 +543,9 @@ def compute_gap(
                 "J_sola_online": j_online,
                 "J_star": good[0]["W_star"] if good and good[0]["k"] == 0 else None,
                 "ratio": (j_online / good[0]["W_star"]) if good and good[0]["k"] == 0 else None,
-                "J_sola_frozen_final_weights_from_start": _f(
-                    ocp.rollout(
-                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola", weights=sim.weights[-1]
-                    ).value
+                "J_sola_frozen_final_weights_from_start": _f(  # the integration only (no u_e(t), e(t) maps)
+                    problem.controller_cost(Controller("sola", "sola", sim.weights[-1]),
+                                            np.concatenate([sim.x[0], sim.xc[0]]), 0.0)[1]
                 ),
             },
         },

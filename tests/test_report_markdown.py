@@ -77,3 +77,28 @@ def test_table_rejects_a_short_row():
 def test_rendered_cell_keeps_the_pipe_as_text():
     html = MarkdownIt("commonmark").enable("table").render(table(["q", "v"], [["|Ĥ| over the last half", "1"]]))
     assert "<td>|Ĥ| over the last half</td>" in html
+
+
+def test_verdict_words_follow_the_numbers():
+    from symheli.markdown import Comparison, verdict_lines
+
+    learned = Comparison("SOLA", 14.3, 304.0)
+    lines = verdict_lines(learned, [Comparison("feedforward only", 1.18, 1.24), Comparison("LQR", 14.3, 20.0)],
+                          "7 samples", "t = 0 s: Γ̂ = 0.")
+    text = "\n".join(lines)
+    assert len([ln for ln in lines if ln]) == 3
+    assert "14.3× the optimal cost" in lines[0] and "worst 304" in lines[0]
+    assert "worse than feedforward only (median J/J* = 1.18" in text and "as good as LQR" in text
+    assert lines[-1] == "**Learning transient:** t = 0 s: Γ̂ = 0."
+    near = verdict_lines(Comparison("SOLA", 1.001, 1.2, 0.9), [Comparison("ff", 1.2, 1.3, 0.1)], "Υ", "none.")
+    assert "near-optimal" in near[0] and "90 % of samples within 1.05" in near[0] and "better than ff" in near[2]
+
+
+@pytest.mark.parametrize(("x", "text"), [(2.03e-10, "≤ 3e-10"), (1e-10, "≤ 1e-10"), (9.6e-7, "≤ 1e-6"),
+                                         (4.02e-07, "≤ 5e-7"), (0.0, "0"), (float("nan"), "—")])
+def test_error_estimates_are_one_digit_upper_bounds(x, text):
+    from symheli.cli.gap_report import _err
+
+    assert _err(x) == text
+    if x > 0:
+        assert float(text[2:]) >= x
