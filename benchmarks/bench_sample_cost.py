@@ -73,7 +73,9 @@ for _ in range(2):
         if len(rows) < K:
             rows += r
     passes.append(cpu)
-print(json.dumps({"passes": passes, "rows": rows}))
+import resource
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+print(json.dumps({"passes": passes, "rows": rows, "max_rss_mb": rss}))
 """
 
 
@@ -129,6 +131,7 @@ def bench_sample_cost(base: str = DEFAULT_BASE, samples: int = 16, repeats: int 
             s = {name: _samples(tree, samples) for name, tree in trees.items()}
             res["sample_cpu_s"] = {name: {"first_pass": _mmm(v["passes"][0]), "steady_state": _mmm(v["passes"][1])}
                                    for name, v in s.items()}
+            res["max_rss_mb"] = {name: v.get("max_rss_mb") for name, v in s.items()}
             res["rows_max_relative_difference"] = _max_rel(s["previous"]["rows"], s["current"]["rows"])
             res["ocp_intervals"] = sorted({r.get("ocp_intervals") for r in s["current"]["rows"]} - {None})
             if report:
@@ -155,6 +158,7 @@ def _text(r: dict) -> str:
     for name, v in r["sample_cpu_s"].items():
         lines.append(f"{name}: CPU per helix sweep sample, first pass {m(v['first_pass'])}, steady state "
                      f"{m(v['steady_state'])} ({r['samples']} samples)")
+    lines.append(f"peak resident set of the sample process [MB]: {r['max_rss_mb']}")
     lines.append(f"rows: largest relative difference between the trees {r['rows_max_relative_difference']:.1e}; "
                  f"interval counts {r['ocp_intervals']}")
     for name, v in r.get("report", {}).items():
