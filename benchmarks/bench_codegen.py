@@ -49,6 +49,8 @@ _HARNESS = r"""
 #include <stdio.h>
 #include <time.h>
 #include "symheli_heli_casadi.h"
+typedef symheli_heli_casadi_real casadi_real; /* the generated header's own typedefs */
+typedef symheli_heli_casadi_int casadi_int;
 
 #define MAX2(a, b) ((a) > (b) ? (a) : (b))
 static double now(void) {
@@ -217,7 +219,7 @@ def _resources(d: Path, name: str, functions: list[str], cc: str) -> dict[str, d
     target = {
         fn: m.group(1)
         for fn in functions
-        if (m := re.search(rf"int {name}_{fn}\(const casadi_real\*\* arg[^{{]*\){{\s*return (casadi_f\d+)\(", src))
+        if (m := re.search(rf"int {name}_{fn}\(const \w*casadi_real\*\* arg[^{{]*\){{\s*return (casadi_f\d+)\(", src))
     }
     su: dict[str, int] = {}
     sizes: dict[str, int] = {}

@@ -61,12 +61,13 @@ import casadi as ca
 import numpy as np
 
 from .compiled import CompilerUnavailableError, find_compiler
-from .controller_step import SampledDataLoop
+from .controller_step import WEIGHT_BOUND, SampledDataLoop
 from .errors import ParameterError
 from .io import OutputError, check_output_target, output_directory, write_json, write_text
 from .scenario import Scenario, load_scenario
 
 __all__ = [
+    "API_VERSION",
     "CFLAGS",
     "FLOAT_FLAGS",
     "STRICT_FLAGS",
@@ -76,6 +77,8 @@ __all__ = [
     "codegen_functions",
     "generate",
     "make_products",
+    "measurement_bounds",
+    "parameter_ranges",
     "register_cli",
     "to_single_precision",
     "validate_name",
@@ -484,6 +487,7 @@ def _write_sources(
         chdr = (Path(tmp) / f"{base}.h").read_text()
     if real == "float":
         csrc = to_single_precision(csrc)
+    csrc, chdr = _own_types(csrc, name, real), _own_types(chdr, name, real)
     chdr = _guard(chdr, f"{name}_casadi")
     written.append(write_text(out / f"{base}.c", csrc))
     written.append(write_text(out / f"{base}.h", chdr))
@@ -524,6 +528,12 @@ def _write_sources(
         "attitude_limit": math.pi / 2 - scenario.singularity_margin,
         "parameters": q_layout,
         "status_codes": {k: c for k, c, _ in _STATUS},
+        "api_version": API_VERSION,
+        "layout_hash": _layout_hash(lp, real),
+        "weight_bound": WEIGHT_BOUND,
+        "parameter_ranges": [{"name": n, "min": float(a), "max": float(b)} for n, a, b in
+                             zip(lp.parameters.names, *parameter_ranges(lp), strict=True)],
+        "measurement_bounds": dict(zip(("x_min", "x_max", "dx_max"), measurement_bounds(scenario.dt), strict=True)),
         "initial_state": {"x": z0[0:12], "xc": z0[12:14], "Gamma": z0[14:]},
         "functions": [_function_info(k, name, e, works[k], lp.L, q_layout) for k, e in entries.items()],
     }
@@ -532,10 +542,16 @@ def _write_sources(
 
 _STATUS = (
     ("OK", 0, "command computed, xc and weights committed"),
-    ("ERR_INPUT", 1, "non-finite measurement or invalid parameter: nothing computed, xc and weights unchanged"),
-    ("ERR_OUTPUT", 2, "non-finite command or next state: not committed, xc and weights unchanged"),
-    ("ERR_ATTITUDE", 3, "|roll| or |pitch| >= pi/2 - margin: nothing computed, xc and weights unchanged"),
-    ("ERR_INTERNAL", 4, "a generated function returned an error (not expected); xc and weights unchanged"),
+    ("ERR_INPUT", 1, "a non-finite measurement component: rejected tick (command held, state kept, clock runs)"),
+    ("ERR_OUTPUT", 2, "non-finite command or next state: not committed (rejected tick)"),
+    ("ERR_ATTITUDE", 3, "|roll| or |pitch| >= pi/2 - margin: rejected tick"),
+    ("ERR_INTERNAL", 4, "a generated function returned an error (not expected): rejected tick"),
+    ("ERR_RANGE", 5, "a measurement component outside [x_min, x_max]: rejected tick"),
+    ("ERR_RATE", 6, "a measurement component changed more than dx_max per tick: rejected tick"),
+    ("ERR_PARAM", 7, "invalid parameters (NAME_params_check): refused, nothing changes, not even the clock"),
+    ("ERR_NULL", 8, "a NULL pointer argument: refused, nothing changes"),
+    ("ERR_STATE", 9, "the state was not initialised by NAME_init (layout tag): refused, nothing written"),
+    ("ERR_TICK", 10, "NAME_set_tick to an earlier tick: refused, nothing changes"),
 )
 
 _MATH = (
@@ -566,12 +582,31 @@ def to_single_precision(source: str) -> str:
     return "".join(out)
 
 
+def _own_types(text: str, name: str, real: str) -> str:
+    """CasADi's ``casadi_real``/``casadi_int`` macros replaced by the typedefs ``NAME_casadi_real``/``_int``.
+
+    CasADi's header defines ``casadi_real`` only ``#ifndef casadi_real``, so a float and a double
+    ``NAME_casadi.h`` in one translation unit would both use the first one's type. With its own typedef
+    names each header (and each generated file) is self-contained.
+    """
+    out, n_real = re.subn(
+        r"#ifndef casadi_real\n#define casadi_real \w+\n#endif\n", f"typedef {real} {name}_casadi_real;\n", text
+    )
+    out, n_int = re.subn(r"#ifndef casadi_int\n#define casadi_int ([^\n]+)\n#endif\n",
+                         lambda m: f"typedef {m.group(1)} {name}_casadi_int;\n", out)
+    if n_real != 1 or n_int != 1:
+        raise RuntimeError(f"unexpected casadi_real/casadi_int definitions in CasADi {ca.__version__}'s output")
+    out = re.sub(r"\bcasadi_real\b", f"{name}_casadi_real", out)
+    return re.sub(r"\bcasadi_int\b", f"{name}_casadi_int", out)
+
+
 def _guard(header: str, stem: str) -> str:
     g = f"{stem.upper()}_H_"
     return f"#ifndef {g}\n#define {g}\n{header}#endif /* {g} */\n"
 
 
-_WORK_RE = r"int {sym}_work\(casadi_int \*sz_arg, casadi_int\* sz_res, casadi_int \*sz_iw, casadi_int \*sz_w\) \{{\s*" \
+_WORK_RE = r"int {sym}_work\(\w*casadi_int \*sz_arg, \w*casadi_int\* sz_res, \w*casadi_int \*sz_iw, " \
+    r"\w*casadi_int \*sz_w\) \{{\s*" \
     r"if \(sz_arg\) \*sz_arg = (\d+);\s*if \(sz_res\) \*sz_res = (\d+);\s*if \(sz_iw\) \*sz_iw = (\d+);\s*" \
     r"if \(sz_w\) \*sz_w = (\d+);"  # fmt: skip
 
@@ -647,6 +682,133 @@ def _c_array(values: np.ndarray, real: str) -> str:
     return "{\n  " + ",\n  ".join(lines) + "\n}"
 
 
+#: Version of the embedded API (NAME.h): state and parameter layout, functions, status codes. Part of the
+#: layout hash, so a header of another version does not compile with NAME.c.
+API_VERSION = 2
+
+#: Position range of the default plausibility bounds and of the reference parameters [m].
+_POSITION_RANGE = 1.0e4
+
+#: Default plausibility bounds of the measurement, per group of x_m: (components, unit, range, jump, rate):
+#: x_m[i] in [-range, range], and |x_m[i] - x_acc[i]| <= (jump + rate * dt) * ticks since x_acc was accepted.
+#: jump allows for sensor noise and quantisation in one tick; rate is the fastest plausible change
+#: (100 m/s, 20 rad/s, 100 m/s^2 = 10 g, 500 rad/s^2). Yaw is not wrapped by the plant model (heading
+#: "tangent" turns without end), hence its range; its change is taken modulo 2 pi.
+MEASUREMENT_BOUNDS: tuple[tuple[tuple[int, ...], str, float, float, float], ...] = (
+    ((0, 1, 2), "m", _POSITION_RANGE, 0.1, 100.0),
+    ((3, 4), "rad", math.pi, 0.05, 20.0),
+    ((5,), "rad", 1.0e4, 0.05, 20.0),
+    ((6, 7, 8), "m/s", 100.0, 0.5, 100.0),
+    ((9, 10, 11), "rad/s", 20.0, 0.5, 500.0),
+)
+
+
+def measurement_bounds(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Default ``(x_min, x_max, dx_max)`` of ``NAME_params`` for tick length ``dt`` (:data:`MEASUREMENT_BOUNDS`)."""
+    lo, hi, dx = np.zeros(12), np.zeros(12), np.zeros(12)
+    for idx, _unit, rng, jump, rate in MEASUREMENT_BOUNDS:
+        for i in idx:
+            lo[i], hi[i], dx[i] = -rng, rng, jump + rate * dt
+    return lo, hi, dx
+
+
+def parameter_ranges(lp: SampledDataLoop) -> tuple[np.ndarray, np.ndarray]:
+    """Valid range ``[lo, hi]`` of every runtime parameter (``NAME_params_check``; compile-time).
+
+    Gains in [1e-6, 0.5/dt] 1/s (positive: the error dynamics are stable; below the tick rate);
+    positions, centres, sizes, the figure-eight's vertical amplitude and headings within ±1e4 (m, rad;
+    radius and size ≥ 0); period in [10 dt, 1e6] s; climb rate within ±100 m/s; probing amplitudes
+    within ±m·g (thrust, N) and ±5 N·m (torques). A parameter the formulation fixes
+    (``RuntimeParameters.fixed``: the augmented critic's gains and reference) has the range [default,
+    default]. Every default lies inside (checked at generation).
+    """
+    rp = lp.parameters
+    dt = lp.scenario.dt
+    mg = lp.closed_loop.model.params.mass * lp.closed_loop.model.params.gravity  # type: ignore[union-attr]
+    lo, hi = np.zeros(rp.size), np.zeros(rp.size)
+    for i, (n, g) in enumerate(zip(rp.names, rp.groups, strict=True)):
+        if g == "gain":
+            lo[i], hi[i] = 1e-6, 0.5 / dt
+        elif n == "period":
+            lo[i], hi[i] = 10 * dt, 1e6
+        elif n == "climb_rate":
+            lo[i], hi[i] = -100.0, 100.0
+        elif n in ("radius", "size"):
+            lo[i], hi[i] = 0.0, _POSITION_RANGE
+        elif n == "probe_thrust":
+            lo[i], hi[i] = -mg, mg
+        elif g == "probing":
+            lo[i], hi[i] = -5.0, 5.0
+        else:  # positions, centres, vertical amplitude, heading
+            lo[i], hi[i] = -_POSITION_RANGE, _POSITION_RANGE
+    fixed = np.array([n in rp.fixed for n in rp.names], dtype=bool)
+    lo, hi = np.where(fixed, rp.defaults, lo), np.where(fixed, rp.defaults, hi)
+    bad = [n for n, a, b, d in zip(rp.names, lo, hi, rp.defaults, strict=True) if not a <= d <= b]
+    if bad:
+        raise ParameterError(f"the scenario's runtime parameters {bad} lie outside their valid ranges")
+    return lo, hi
+
+
+#: The controller's dynamic state in NAME_state: (field, size macro, initial-value constant, input of
+#: controller_tick that is its value, output that is its next value, learned). Every check and commit
+#: of NAME_step loops over these blocks, so a new state block (e.g. an estimator's) follows the
+#: same rules: add it here and in api.h.in.
+_STATE_BLOCKS: tuple[tuple[str, str, str, str, str, bool], ...] = (
+    ("xc", "NXC", "XC0", "xc", "xc_next", False),
+    ("gamma", "NW", "GAMMA0", "Gamma", "Gamma_next", True),
+)
+
+
+def _state_code(lp: SampledDataLoop, name: str, real: str) -> dict[str, str]:
+    """The parts of NAME.c generated from :data:`_STATE_BLOCKS`."""
+    up = name.upper()
+    tick = lp.controller_tick
+    expect_in = ["x_m", "t_ref", "t_probe", "xc", "Gamma", "q"]
+    expect_out = ["U", "xc_next", "Gamma_next", "H_hat", "sigma"]
+    if tick.name_in() != expect_in or tick.name_out() != expect_out:  # the template's fixed arg/res slots
+        raise RuntimeError(f"controller_tick is {tick.name_in()} -> {tick.name_out()}; api.c.in expects "
+                           f"{expect_in} -> {expect_out}")
+    z0 = lp.initial_state()
+    init = {"XC0": z0[12:14], "GAMMA0": z0[14:]}
+    learn = "!params->freeze_learning"
+    keys = ("constants", "reset", "next_decl", "args", "res", "finite", "project", "commit")
+    out: dict[str, str] = {k: "" for k in keys}
+    for field_, size, const, inp, nxt, learned in _STATE_BLOCKS:
+        n = f"{up}_{size}"
+        loop = f"for (i = 0; i < {n}; ++i) "
+        out["constants"] += f"static const {name}_real {name}_{const}[{n}] = {_c_array(init[const], real)};\n"
+        out["reset"] += f"  {loop}s->{field_}[i] = {name}_{const}[i];\n"
+        out["next_decl"] += f"  {name}_real {field_}_next[{n}];\n"
+        out["args"] += f"  arg[{tick.index_in(inp)}] = state->{field_};\n"
+        out["res"] += f"  res[{tick.index_out(nxt)}] = {field_}_next;\n"
+        if learned:  # the squared norm: finite iff every entry is (and its square does not overflow)
+            out["finite"] += f" ||\n      ({learn} && !({name}_sumsq({field_}_next, {n}, &g2) <= {up}_BIG))"
+            out["project"] += (
+                f"  if ({learn} && g2 > {up}_WEIGHT_BOUND * {up}_WEIGHT_BOUND) {{  /* projection onto the ball */\n"
+                f"    const {name}_real scale = {up}_WEIGHT_BOUND / {'sqrtf' if real == 'float' else 'sqrt'}(g2);\n"
+                f"    {loop}{field_}_next[i] *= scale;\n  }}\n"
+            )
+        else:
+            out["finite"] += f" ||\n      !{name}_finite({field_}_next, {n})"
+        commit = f"{loop}state->{field_}[i] = {field_}_next[i];\n"
+        out["commit"] += f"  if ({learn}) {{\n    {commit}  }}\n" if learned else f"  {commit}"
+    return {f"state_{k}": v for k, v in out.items()}
+
+
+def _layout_hash(lp: SampledDataLoop, real: str) -> int:
+    """CRC-32 of what the layout of NAME_state/NAME_params and the API depend on."""
+    import zlib
+
+    rp = lp.parameters
+    desc = ";".join(
+        [f"api{API_VERSION}", real, "NX12", "NU4", "NXC2", f"NW{lp.L}", f"NP{rp.size}", *rp.names,
+         *(f"{f}:{n}" for f, n, *_ in _STATE_BLOCKS), "u_last", "x_acc", "since_acc", "tick", "ref_tick",
+         "ref_wraps", "probe_tick", "diag(h_hat,sigma,gamma_norm,last_status,rejected_index,n_rejected,since)",
+         "params(layout,q,saturate,u_min,u_max,x_min,x_max,dx_max,freeze_learning)"]
+    )  # fmt: skip
+    return zlib.crc32(desc.encode())
+
+
 def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, int]) -> dict[str, str]:
     from . import __version__
 
@@ -655,13 +817,16 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
     up = name.upper()
     z0 = lp.initial_state()
     m = lp.closed_loop.model.params.mass * lp.closed_loop.model.params.gravity
+    q_lo, q_hi = parameter_ranges(lp)
     pidx = "\n".join(
-        f"#define {up}_P_{n.upper():<14} {i:>2}  /* {g:<9} [{u}] default {d:.6g} */"
-        for i, (n, u, g, d) in enumerate(zip(rp.names, rp.units, rp.groups, rp.defaults, strict=True))
-    )
+        f"#define {up}_P_{n.upper():<14} {i:>2}  /* {g:<9} [{u}] default {d:.6g}, valid [{a:.6g}, {b:.6g}] */"
+        for i, (n, u, g, d, a, b) in enumerate(zip(rp.names, rp.units, rp.groups, rp.defaults, q_lo, q_hi,
+                                                   strict=True))
+    )  # fmt: skip
     ref = rp.reference
     status = "\n".join(f"#define {up}_{k:<12} {c}  /* {d} */" for k, c, d in _STATUS)
-    status += "\n/* On every status the clock advances one tick; on an error u is state->u_last. */"
+    x_min, x_max, dx_max = measurement_bounds(sc.dt)
+    layout = _layout_hash(lp, real)
     return {
         "version": __version__,
         "casadi": ca.__version__,
@@ -672,12 +837,20 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
         "real": real,
         "L": str(lp.L),
         "NP": str(rp.size),
-        "dt": _c_num(sc.dt, "double"),
+        "api_version": str(API_VERSION),
+        "layout_hash": f"0x{layout:08X}u",
+        "dt_real": _c_num(sc.dt, real),
         "dt_us": str(round(sc.dt * 1e6)),
         "rate_hz": f"{1.0 / sc.dt:.6g}",
         "duration": _c_num(sc.duration, "double"),
-        "margin": _c_num(sc.singularity_margin, "double"),
+        "margin_real": _c_num(sc.singularity_margin, real),
+        "weight_bound_real": _c_num(WEIGHT_BOUND, real),
         "att_limit": _c_num(math.pi / 2 - sc.singularity_margin, real),
+        "pi_real": _c_num(math.pi, real),
+        "two_pi_real": _c_num(2 * math.pi, real),
+        "big": "FLT_MAX" if real == "float" else "DBL_MAX",
+        "floor": "floorf" if real == "float" else "floor",
+        "sqrt": "sqrtf" if real == "float" else "sqrt",
         "probe_end": str(lp.probing_end_ticks),
         "periodic": "1" if ref.period is not None else "0",
         "period_idx": f"{up}_P_{ref.period.upper()}" if ref.period else "0",
@@ -685,22 +858,23 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
         "climb_idx": f"{up}_P_{ref.climb.upper()}" if ref.climb else "0",
         "cz_idx": f"{up}_P_CENTER_Z" if ref.climb else "0",
         "param_index": pidx,
-        "fixed_check": "".join(
-            f"  if (p->q[{rp.index(n)}] != {name}_Q0[{rp.index(n)}]) return 0;  /* {n}: compile-time */\n"
-            for n in rp.fixed
-        ),
         "status_codes": status,
+        "status_strings": "".join(f'    case {up}_{k}: return "{k}";\n' for k, _, _ in _STATUS),
         "sz_arg": str(max(work["sz_arg"], 1)),
         "sz_res": str(max(work["sz_res"], 1)),
         "sz_iw": str(max(work["sz_iw"], 1)),
         "sz_w": str(max(work["sz_w"], 1)),
         "x0": _c_array(z0[0:12], real),
-        "xc0": _c_array(z0[12:14], real),
-        "gamma0": _c_array(z0[14:], real),
         "q0": _c_array(rp.defaults, real),
+        "q_lo": _c_array(q_lo, real),
+        "q_hi": _c_array(q_hi, real),
         "u_min": _c_array([0.0, -5.0, -5.0, -5.0], real),
         "u_max": _c_array([3.0 * m, 5.0, 5.0, 5.0], real),
+        "x_min": _c_array(x_min, real),
+        "x_max": _c_array(x_max, real),
+        "dx_max": _c_array(dx_max, real),
         "ctype": real,
+        **_state_code(lp, name, real),
     }
 
 

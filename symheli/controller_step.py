@@ -54,28 +54,52 @@ from .scenario import Scenario, load_scenario
 from .simulation import pitch_singularity_stop
 from .tracking import GAIN_NAMES, GAIN_UNITS
 
+#: Radius R of the ball {‖Γ̂‖ ≤ R} the sampled-data controller keeps the critic weights in (parameter
+#: projection, docs/deviations.md "Critic weights projected onto a ball"). The shipped scenarios' nominal
+#: flights stay below 26 (helix_augmented, L = 105; the paper basis below 0.15), so the projection is inactive
+#: in nominal flight and changes no number there (tested); it bounds what any accepted input can do.
+WEIGHT_BOUND = 1000.0
+
 #: The probing signal's clock stops at t = PROBING_END_DECAYS · τ (τ the probing
 #: decay time): a0 e^{-110} is below the smallest float and ~1e-48 a0 in double.
 PROBING_END_DECAYS = 110.0
 
 __all__ = [
     "PROBING_END_DECAYS",
+    "WEIGHT_BOUND",
     "RuntimeParameters",
     "SampledDataLoop",
     "SampledResult",
     "controller_step_function",
     "controller_tick_function",
     "plant_step_function",
+    "project_weights",
     "runtime_parameters",
     "simulate_sampled",
 ]
 
 
+def project_weights(G: ca.SX, bound: float | None) -> ca.SX:
+    """Euclidean projection of Γ̂ onto the ball {‖Γ̂‖ ≤ bound}: Γ̂ · min(1, bound/‖Γ̂‖).
+
+    The discrete-time parameter projection of adaptive control (Goodwin & Sin, *Adaptive Filtering,
+    Prediction and Control*, 1984, §3.3; Ioannou & Sun, *Robust Adaptive Control*, 1996, §4.11.3): the
+    update is computed as before and, if it leaves the ball, mapped to the nearest point of the ball.
+    Inside the ball the factor is exactly 1, so Γ̂ · 1 = Γ̂ bit for bit. ``bound=None``: no projection.
+    """
+    if bound is None:
+        return G
+    b = v.positive("weight_bound", bound)
+    n2 = ca.dot(G, G)
+    return G * ca.if_else(n2 > b * b, b / ca.sqrt(n2), 1.0)
+
+
 def _tick(
     closed_loop: ClosedLoop, h: float, rate: Callable[[ca.SX, ca.SX, float], tuple[ca.SX, ca.SX]],
-    xc: ca.SX, G: ca.SX, clock: ca.SX,
+    xc: ca.SX, G: ca.SX, clock: ca.SX, bound: float | None = WEIGHT_BOUND,
 ) -> tuple[ca.SX, ca.SX]:
-    """(xc_next, Γ̂_next) of one tick: RK4 of (ẋc, Γ̂̇) with ``rate(xc, Γ̂, s)`` at the stage offsets s.
+    """(xc_next, Γ̂_next) of one tick: RK4 of (ẋc, Γ̂̇) with ``rate(xc, Γ̂, s)`` at the stage offsets s,
+    Γ̂_next projected onto the ball of radius ``bound`` (:func:`project_weights`).
 
     A sampled critic (``critic.weight_update = "sampled"``, as :meth:`ClosedLoop._sampled_step`) holds
     Γ̂ over the tick and advances it on the ticks k = round(clock/h) ≡ 0 (mod N), N = ``update_period``,
@@ -97,10 +121,12 @@ def _tick(
         a3, b3 = rate(xc + h / 2 * a2, G + h / 2 * b2, h / 2)
         a4, b4 = rate(xc + h * a3, G + h * b3, h)
         G_next = G + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
-    return xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), G_next
+    return xc + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), project_weights(G_next, bound)
 
 
-def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = "controller_step") -> ca.Function:
+def controller_step_function(
+    closed_loop: ClosedLoop, dt: float, *, name: str = "controller_step", weight_bound: float | None = WEIGHT_BOUND
+) -> ca.Function:
     """One tick of the sampled-data controller as an SX Function.
 
     ``controller_step(x_m[12], t, xc[2], Gamma[L]) -> (U[4], xc_next[2], Gamma_next[L])``
@@ -110,7 +136,8 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
     ``dt`` of the controller's internal dynamics with ``x_m`` held. With a sampled
     critic (``critic.weight_update = "sampled"``) Γ̂ is held over the tick and
     advanced as in the simulation: on the ticks k ≡ 0 (mod ``update_period``), by
-    the Euler step update_period·dt·Γ̂̇ at the start of the tick.
+    the Euler step update_period·dt·Γ̂̇ at the start of the tick. Γ̂_next is projected onto the ball
+    ‖Γ̂‖ ≤ ``weight_bound`` (:func:`project_weights`; inactive in the shipped scenarios' nominal flights).
 
     Parameters
     ----------
@@ -120,6 +147,8 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
         Tick length [s], > 0.
     name : str
         Function name (the C symbol).
+    weight_bound : float or None
+        Radius of the weights' ball (default :data:`WEIGHT_BOUND`); None: no projection.
     """
     h = v.positive("dt", dt)
     L = closed_loop.L
@@ -137,7 +166,7 @@ def controller_step_function(closed_loop: ClosedLoop, dt: float, *, name: str = 
         return ex["xc_dot"], ex["Gamma_dot"]
 
     U = signals(xc, G, t)["U"]
-    xc_next, G_next = _tick(closed_loop, h, lambda xc_, G_, s: rate(xc_, G_, t + s), xc, G, t)
+    xc_next, G_next = _tick(closed_loop, h, lambda xc_, G_, s: rate(xc_, G_, t + s), xc, G, t, weight_bound)
     return ca.Function(
         name,
         [x_m, t, xc, G],
@@ -255,18 +284,29 @@ def runtime_parameters(closed_loop: ClosedLoop) -> RuntimeParameters:
 
 
 def controller_tick_function(
-    closed_loop: ClosedLoop, dt: float, params: RuntimeParameters | None = None, *, name: str = "controller_tick"
+    closed_loop: ClosedLoop,
+    dt: float,
+    params: RuntimeParameters | None = None,
+    *,
+    name: str = "controller_tick",
+    weight_bound: float | None = None,
 ) -> ca.Function:
     """One tick of the sampled-data controller with runtime parameters (the generated C's core).
 
-    ``controller_tick(x_m[12], t_ref, t_probe, xc[2], Gamma[L], q[nq]) -> (U[4], xc_next[2], Gamma_next[L])``
+    ``controller_tick(x_m[12], t_ref, t_probe, xc[2], Gamma[L], q[nq])
+    -> (U[4], xc_next[2], Gamma_next[L], H_hat, sigma)``
 
     As :func:`controller_step_function` with two clocks and the parameters as
     inputs: the reference is evaluated at ``t_ref`` (which the C wrapper keeps
     wrapped to one reference period) and the probing signal at ``t_probe``
     (which stops at :data:`PROBING_END_DECAYS` decay times); with
     ``t_ref = t_probe = t`` and ``q`` = the defaults it is ``controller_step``.
-    Both clocks advance by dt/2 and dt in the RK4 stages.
+    Both clocks advance by dt/2 and dt in the RK4 stages. ``H_hat`` (23) and ``sigma`` (25) are the
+    critic's Hamiltonian estimate and switch at the start of the tick (the C API's diagnostics).
+    ``Gamma_next`` is not projected by default (``weight_bound=None``): the generated ``NAME_step``
+    projects it onto the ball of radius :data:`WEIGHT_BOUND` in C, with the arithmetic of
+    :func:`project_weights` (its squared norm doubles there as the finiteness check), so the flown
+    controller is :func:`controller_step_function`'s.
     """
     h = v.positive("dt", dt)
     rp = params if params is not None else runtime_parameters(closed_loop)
@@ -291,14 +331,14 @@ def controller_tick_function(
         ex = signals(xc_, G_, s)
         return ex["xc_dot"], ex["Gamma_dot"]
 
-    U = signals(xc, G, 0.0)["U"]
-    xc_next, G_next = _tick(closed_loop, h, rate, xc, G, t_ref)
+    start = signals(xc, G, 0.0)
+    xc_next, G_next = _tick(closed_loop, h, rate, xc, G, t_ref, weight_bound)
     return ca.Function(
         name,
         [x_m, t_ref, t_probe, xc, G, q],
-        ca.cse([U, xc_next, G_next]),
+        ca.cse([start["U"], xc_next, G_next, start["H_hat"], start["sigma"]]),
         ["x_m", "t_ref", "t_probe", "xc", "Gamma", "q"],
-        ["U", "xc_next", "Gamma_next"],
+        ["U", "xc_next", "Gamma_next", "H_hat", "sigma"],
     )
 
 

@@ -376,7 +376,7 @@ def test_cli_no_build(tmp_path, capsys):
     assert _cli(["codegen", "--out", str(tmp_path / "c"), "--scenario", SCENARIO, "--no-build", "--float"]) == 0
     line = capsys.readouterr().out
     assert line.count("\n") == 1 and "float" in line
-    assert "#define casadi_real float" in (tmp_path / "c" / "symheli_heli_casadi.h").read_text()
+    assert "typedef float symheli_heli_casadi_real;" in (tmp_path / "c" / "symheli_heli_casadi.h").read_text()
     assert "typedef float symheli_heli_real;" in (tmp_path / "c" / "symheli_heli.h").read_text()
     assert "make -C" in line and "example_main >" not in line  # nothing built, no path to a binary
 
@@ -390,7 +390,7 @@ def test_controller_tick_is_controller_step_at_the_defaults(loop):
     x, xc, G = z0[:12] + rng.uniform(-0.05, 0.05, 12), z0[12:14], rng.uniform(-0.5, 0.5, loop.L)
     for t in (0.0, 0.41, 13.7):
         a = loop.functions["controller_step"](x, t, xc, G)
-        b = loop.controller_tick(x, t, t, xc, G, loop.parameters.defaults)
+        b = loop.controller_tick(x, t, t, xc, G, loop.parameters.defaults)[:3]  # then H_hat, sigma
         for u, w in zip(a, b, strict=True):
             np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-14, atol=1e-14)
     sc = loop.scenario
@@ -400,7 +400,7 @@ def test_controller_tick_is_controller_step_at_the_defaults(loop):
     q[loop.parameters.index("k_v")] = 1.7
     q[[loop.parameters.index(f"pole{i}") for i in (1, 2, 3)]] = (1.1, 1.4, 2.2)
     a = other.functions["controller_step"](x, 0.41, xc, G)
-    b = loop.controller_tick(x, 0.41, 0.41, xc, G, q)
+    b = loop.controller_tick(x, 0.41, 0.41, xc, G, q)[:3]
     for u, w in zip(a, b, strict=True):
         np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-12, atol=1e-12)
 
@@ -422,7 +422,7 @@ def test_runtime_parameters_are_regeneration_for_every_shipped_scenario(scenario
         x = z0[:12] + rng.uniform(-0.05, 0.05, 12)
         xc, G = z0[12:14] + np.array([1.0, 0.5]), rng.uniform(-0.5, 0.5, lp.L)
         a = other.functions["controller_step"](x, t, xc, G)
-        b = lp.controller_tick(x, t, t, xc, G, q)
+        b = lp.controller_tick(x, t, t, xc, G, q)[:3]
         for u, w in zip(a, b, strict=True):
             np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-11, atol=1e-11, err_msg=f"t={t}")
         if k == 1:  # and the parameters matter

@@ -190,41 +190,71 @@ def test_runtime_parameters_equal_regeneration(tmp_path, hel, helix_loop):
 
 
 # ------------------------------------------------------------------ ctypes API
+def _structs(gen):
+    """ctypes mirrors of NAME_diag, NAME_state and NAME_params (layout of api.h.in)."""
+    real = ctypes.c_double if gen.real == "double" else ctypes.c_float
+    L, NP = gen.manifest["n_weights"], len(gen.manifest["parameters"])
+    u32 = ctypes.c_uint32
+
+    class Diag(ctypes.Structure):
+        _fields_ = [("h_hat", real), ("sigma", real), ("gamma_norm", real), ("last_status", ctypes.c_int),
+                    ("rejected_index", ctypes.c_int), ("n_rejected", u32), ("since_accepted", u32)]  # fmt: skip
+
+    class State(ctypes.Structure):
+        _fields_ = [("layout", u32), ("xc", real * 2), ("gamma", real * L), ("u_last", real * 4),
+                    ("x_acc", real * 12), ("since_acc", u32), ("tick", u32), ("ref_tick", u32),
+                    ("ref_wraps", u32), ("probe_tick", u32), ("diag", Diag)]  # fmt: skip
+
+    class Params(ctypes.Structure):
+        _fields_ = [("layout", u32), ("q", real * NP), ("saturate", ctypes.c_int), ("u_min", real * 4),
+                    ("u_max", real * 4), ("x_min", real * 12), ("x_max", real * 12), ("dx_max", real * 12),
+                    ("freeze_learning", ctypes.c_int)]  # fmt: skip
+
+    return real, Diag, State, Params
+
+
 class _Api:
-    """NAME_init / NAME_params_default / NAME_step / NAME_set_tick of a built controller, through ctypes."""
+    """The NAME_* API of a built controller, through ctypes."""
 
     def __init__(self, gen):
         self.lib = ctypes.CDLL(str(gen.shared_library))
-        real = ctypes.c_double if gen.real == "double" else ctypes.c_float
+        self.real, self.Diag, State, Params = _structs(gen)
         self.dtype = np.float64 if gen.real == "double" else np.float32
-        L, NP = gen.manifest["n_weights"], len(gen.manifest["parameters"])
-
-        class State(ctypes.Structure):
-            _fields_ = [("xc", real * 2), ("gamma", real * L), ("u_last", real * 4), ("tick", ctypes.c_uint32),
-                        ("ref_tick", ctypes.c_uint32), ("ref_wraps", ctypes.c_uint32),
-                        ("probe_tick", ctypes.c_uint32)]  # fmt: skip
-
-        class Params(ctypes.Structure):
-            _fields_ = [("q", real * NP), ("saturate", ctypes.c_int), ("u_min", real * 4), ("u_max", real * 4)]
-
-        self.real, self.state, self.params = real, State(), Params()
+        self.state, self.params = State(), Params()
         self.name = gen.name
-        getattr(self.lib, f"{gen.name}_init")(ctypes.byref(self.state))
-        getattr(self.lib, f"{gen.name}_params_default")(ctypes.byref(self.params))
-        self._step = getattr(self.lib, f"{gen.name}_step")
-        self._step.restype = ctypes.c_int
+        assert self.fn("init")(ctypes.byref(self.state)) == 0
+        assert self.fn("params_default")(ctypes.byref(self.params)) == 0
+        self._step = self.fn("step")
         self.status = {k: v for k, v in gen.manifest["status_codes"].items()}
 
-    def set_tick(self, tick: int) -> None:
-        f = getattr(self.lib, f"{self.name}_set_tick")
-        f.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_void_p]
-        f(ctypes.byref(self.state), tick, ctypes.byref(self.params))
+    def fn(self, suffix: str, restype=ctypes.c_int, argtypes=None):
+        f = getattr(self.lib, f"{self.name}_{suffix}")
+        f.restype = restype
+        if argtypes is not None:
+            f.argtypes = argtypes
+        return f
+
+    def set_tick(self, tick: int) -> int:
+        f = self.fn("set_tick", argtypes=[ctypes.c_void_p, ctypes.c_uint32, ctypes.c_void_p])
+        return f(ctypes.byref(self.state), tick, ctypes.byref(self.params))
 
     def step(self, x_m) -> tuple[int, np.ndarray]:
         xm = (self.real * 12)(*[float(v) for v in x_m])
         u = (self.real * 4)()
         st = self._step(ctypes.byref(self.state), xm, ctypes.byref(self.params), u)
         return st, np.array(u[:], dtype=float)
+
+    def params_check(self) -> int:
+        return self.fn("params_check")(ctypes.byref(self.params))
+
+    def diagnostics(self):
+        d = self.Diag()
+        assert self.fn("diagnostics")(ctypes.byref(self.state), ctypes.byref(d)) == 0
+        return d
+
+    def state_bytes(self) -> bytes:
+        """The state without its diagnostics (what a refused call must not change)."""
+        return bytes(self.state)[: type(self.state).diag.offset]
 
     def weights(self) -> np.ndarray:
         return np.array(self.state.gamma[:], dtype=float)
@@ -252,9 +282,10 @@ def test_non_finite_measurement_is_refused_and_weights_kept(hov, hover_loop, bad
 def test_non_finite_parameter_is_refused(hov, hover_loop):
     api = _Api(hov)
     api.params.q[3] = math.nan
-    G = api.weights()
-    assert api.step(hover_loop.initial_state()[:12])[0] == api.status["ERR_INPUT"]
-    np.testing.assert_array_equal(api.weights(), G)
+    before = api.state_bytes()
+    assert api.step(hover_loop.initial_state()[:12])[0] == api.status["ERR_PARAM"]
+    assert api.state_bytes() == before  # nothing changed, not even the clock
+    assert api.diagnostics().rejected_index == 3 == api.params_check()
 
 
 def test_non_finite_output_is_not_committed(hov, hover_loop):
@@ -296,7 +327,8 @@ def test_saturation(hov, hover_loop):
     assert u2[2:] == pytest.approx(u[2:])
     np.testing.assert_array_equal(api.weights(), api2.weights())  # saturation acts on the output only
     api2.params.u_min[0] = api2.params.u_max[0] + 1  # inconsistent bounds: refused
-    assert api2.step(x)[0] == api.status["ERR_INPUT"]
+    assert api2.step(x)[0] == api.status["ERR_PARAM"]
+    assert api2.params_check() == len(hov.manifest["parameters"]) + 4  # PC_U_MAX + 0: u_max[0] < u_min[0]
 
 
 # ------------------------------------------------------------------ float
@@ -321,7 +353,7 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     q = np.array(api.params.q[:], dtype=float)
     k = 36_000_123
     t = k * helix_loop.scenario.dt
-    api.set_tick(k)
+    assert api.set_tick(k) == api.status["OK"]
     assert (api.state.tick, api.state.ref_tick, api.state.ref_wraps) == (k, k % 20000, k // 20000)
     assert api.state.probe_tick == helix_loop.probing_end_ticks
     sc = helix_loop.scenario.replace(reference=ReferenceSpec("circle", {"radius": 5.0, "period": 20.0}))
@@ -344,7 +376,7 @@ def test_float_clock_does_not_drift_at_10_hours(helf, helix_loop):
     assert np.abs(naive - exact)[1:].max() > 1000 * err[1:].max(), (err, np.abs(naive - exact))
     assert api.state.tick == k + 1 and api.state.probe_tick == helix_loop.probing_end_ticks
     # the 32-bit tick counter wraps at 2^32 (49.7 days at 1 kHz): the probing clock stays stopped
-    api.set_tick(2**32 - 1)
+    assert api.set_tick(2**32 - 1) == api.status["OK"]
     api.step(x)
     assert api.state.tick == 0 and api.state.probe_tick == helix_loop.probing_end_ticks
 
@@ -564,7 +596,7 @@ def test_to_single_precision_rewrites_code_not_comments():
 
 def test_augmented_critic_keeps_its_model_parameters_fixed(tmp_path):
     """Augmented formulation: the critic's model is built from the gains and reference, so the
-    generated step refuses a changed gain/reference (ERR_INPUT, weights kept) but takes a new
+    generated step refuses a changed gain/reference (ERR_PARAM, weights kept) but takes a new
     probing amplitude; the reference clock is not wrapped (Ψ uses the true time)."""
     loop = SampledDataLoop(load_scenario("hover_augmented_quadratic"))
     rp = loop.parameters
@@ -575,7 +607,8 @@ def test_augmented_critic_keeps_its_model_parameters_fixed(tmp_path):
     api = _Api(gen)
     G = api.weights()
     api.params.q[rp.index("k_v")] *= 1.1
-    assert api.step(x)[0] == api.status["ERR_INPUT"]
+    assert api.step(x)[0] == api.status["ERR_PARAM"]
+    assert api.params_check() == rp.index("k_v")
     np.testing.assert_array_equal(api.weights(), G)
     api = _Api(gen)
     api.params.q[rp.index("probe_w1")] *= 1.1
