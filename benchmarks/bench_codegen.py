@@ -203,7 +203,67 @@ def bench_codegen(
         "repeats": repeats,
         "functions": out,
         "resources": resources,
+        "mcu": bench_mcu(seconds=2.0 if repeats > 3 else 1.2),
     }
+
+
+def bench_mcu(scenario: str = "helix", *, seconds: float = 2.0) -> dict[str, object]:
+    """Instructions per ``NAME_step`` and stack on the emulated Cortex-M4F (float, :mod:`benchmarks.mcu`).
+
+    The float controller flies ``seconds`` of the double Python run's recorded plant states bare-metal
+    under ``qemu-system-arm -M mps2-an386 -icount shift=0``; SysTick, calibrated on a loop of known
+    length, counts the instructions of every step (ticks 1..1000: the first tick runs the full parameter
+    check once) and of the generated ``NAME_controller_tick`` alone on the same ticks (the difference is
+    what the API's checks, clocks, projection and commit cost). The stack is the high-water mark of a
+    painted region below ``main`` over two steps. Exact under ``-icount``, so the shared machine does not
+    disturb them. Returns ``{"skipped": reason}`` without the tools.
+    """
+    from symheli.controller_step import simulate_sampled
+
+    from .mcu import build_image, missing_tools, run
+    from .mcu_flight import Fault, parse_flight, write_program
+
+    reason = missing_tools()
+    if reason is not None:
+        return {"skipped": reason}
+    loop = SampledDataLoop(load_scenario(scenario))
+    rec = simulate_sampled(loop.scenario, seconds, disturbances=False, loop=loop)
+    with tempfile.TemporaryDirectory(prefix="bench_mcu_") as tmp:
+        d = Path(tmp)
+        gen = generate(d / "src", loop.scenario, loop=loop, name="helf", real="float", build=False)
+        faults = [Fault("none", n_after=0)]
+        elf = build_image(gen, write_program(gen, d / "fw", rec.x, faults, k0=1), d / "fw")
+        out = parse_flight(run(elf), faults)
+        size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True)
+        text_bytes = int(size.stdout.splitlines()[1].split()[0])
+    return {
+        "scenario": loop.scenario.name,
+        "target": "Cortex-M4F (qemu-system-arm -M mps2-an386 -icount shift=0), arm-none-eabi-gcc -O2, float",
+        "step_instructions": round(out.step_instructions),
+        "controller_tick_instructions": round(out.core_instructions),
+        "api_instructions": round(out.step_instructions - out.core_instructions),
+        "stack_bytes": out.stack_bytes,
+        "image_text_bytes": text_bytes,
+        "all_ok": bool(np.all(out.status == 0)),
+    }
+
+
+def _mcu_lines(m: dict[str, object]) -> list[str]:
+    if "skipped" in m:
+        return ["", f"Cortex-M4F (emulated): skipped, {m['skipped']}."]
+    rows = [
+        ("`NAME_step` (API)", num(m["step_instructions"], "d")),
+        ("`NAME_controller_tick` (the generated core) alone", num(m["controller_tick_instructions"], "d")),
+        ("the API: checks, clocks, weight projection, commit", num(m["api_instructions"], "d")),
+    ]
+    return [
+        "",
+        f"Cortex-M4F, emulated ({m['target']}), scenario `{m['scenario']}`: instructions per tick, mean of "
+        f"1000 recorded-flight ticks (exact counts); stack high-water mark {m['stack_bytes']} bytes; image "
+        f"text {m['image_text_bytes']} bytes (startup, newlib memcpy/memset, float libm, `--gc-sections`).",
+        "",
+        *md_table(["per tick", "instructions"], rows),
+    ]
 
 
 def _resources(d: Path, name: str, functions: list[str], cc: str) -> dict[str, dict[str, int | None]]:
@@ -293,6 +353,8 @@ def markdown_lines(res: dict[str, object]) -> list[str]:
         lines += ["", "Resources a firmware engineer budgets: stack (gcc `-fstack-usage`, `-O2`, this host; the "
                   "exported function plus the static one it forwards to) and code (`nm -S` text size, `-O2` object); "
                   "`NAME_step (API)` includes the `controller_tick` it calls.", "", _resource_table(res)]
+    if res.get("mcu"):
+        lines += _mcu_lines(res["mcu"])  # type: ignore[arg-type]
     return lines
 
 

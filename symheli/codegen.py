@@ -61,7 +61,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import CompilerUnavailableError, find_compiler
-from .controller_step import WEIGHT_BOUND, SampledDataLoop
+from .controller_step import SampledDataLoop
 from .errors import ParameterError
 from .io import OutputError, check_output_target, output_directory, write_json, write_text
 from .scenario import Scenario, load_scenario
@@ -530,7 +530,7 @@ def _write_sources(
         "status_codes": {k: c for k, c, _ in _STATUS},
         "api_version": API_VERSION,
         "layout_hash": _layout_hash(lp, real),
-        "weight_bound": WEIGHT_BOUND,
+        "weight_bound": lp.weight_bound,
         "parameter_ranges": [{"name": n, "min": float(a), "max": float(b)} for n, a, b in
                              zip(lp.parameters.names, *parameter_ranges(lp), strict=True)],
         "measurement_bounds": dict(zip(("x_min", "x_max", "dx_max"), measurement_bounds(scenario.dt), strict=True)),
@@ -844,7 +844,9 @@ def _substitutions(lp: SampledDataLoop, name: str, real: str, work: dict[str, in
         "rate_hz": f"{1.0 / sc.dt:.6g}",
         "duration": _c_num(sc.duration, "double"),
         "margin_real": _c_num(sc.singularity_margin, real),
-        "weight_bound_real": _c_num(WEIGHT_BOUND, real),
+        # the loop's controller_step projects onto this ball; None: no projection (the test never holds)
+        "weight_bound_real": _c_num(lp.weight_bound, real) if lp.weight_bound is not None else (
+            "FLT_MAX" if real == "float" else "DBL_MAX"),
         "att_limit": _c_num(math.pi / 2 - sc.singularity_margin, real),
         "pi_real": _c_num(math.pi, real),
         "two_pi_real": _c_num(2 * math.pi, real),

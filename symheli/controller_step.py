@@ -373,6 +373,9 @@ class SampledDataLoop:
         The run description; its ``dt`` is the tick length.
     closed_loop : ClosedLoop, optional
         Pre-built symbolic closed loop of the same scenario.
+    weight_bound : float or None
+        Radius of the critic weights' ball in ``controller_step`` (default :data:`WEIGHT_BOUND`, what the
+        generated ``NAME_step`` flies); None: no projection.
 
     Attributes
     ----------
@@ -385,6 +388,7 @@ class SampledDataLoop:
 
     scenario: Scenario
     closed_loop: ClosedLoop | None = None
+    weight_bound: float | None = WEIGHT_BOUND
     functions: dict[str, ca.Function] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -393,7 +397,7 @@ class SampledDataLoop:
         cl = self.closed_loop if self.closed_loop is not None else ClosedLoop(self.scenario)
         object.__setattr__(self, "closed_loop", cl)
         dt = self.scenario.dt
-        ctrl = controller_step_function(cl, dt)
+        ctrl = controller_step_function(cl, dt, weight_bound=self.weight_bound)
         plant = plant_step_function(cl.model, dt)
         L = cl.L
         z = ca.MX.sym("z", 14 + L)

@@ -102,3 +102,6 @@ def test_codegen_quick():
     for name in r["resources"]:
         assert f"| `{name}` | " in text
     assert "NAME_step (API)" in r["resources"] and "nan" not in text.lower()
+    m = r["mcu"]  # the emulated Cortex-M4F: skipped without arm-none-eabi-gcc/qemu, else counted
+    assert "skipped" in m or (m["all_ok"] and 0 < m["controller_tick_instructions"] < m["step_instructions"])
+    assert "Cortex-M4F" in text

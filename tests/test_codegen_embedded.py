@@ -613,3 +613,250 @@ def test_augmented_critic_keeps_its_model_parameters_fixed(tmp_path):
     api = _Api(gen)
     api.params.q[rp.index("probe_w1")] *= 1.1
     assert api.step(x)[0] == api.status["OK"]
+
+
+# ------------------------------------------------------------------ flight-ready API (issue 27)
+def _x_on_reference(loop):
+    return loop.initial_state()[:12]
+
+
+def test_projection_keeps_weights_in_the_ball_like_python(hov, hover_loop):
+    """Weights outside the ball (norm 3 R): the C step projects the update onto |Gamma| = R, as the Python
+    controller_step (the flown controller's reference) does; inside the ball nothing changes."""
+    from symheli.controller_step import WEIGHT_BOUND
+
+    api = _Api(hov)
+    rng = np.random.default_rng(27)
+    G = rng.normal(size=hover_loop.L)
+    G *= 3 * WEIGHT_BOUND / np.linalg.norm(G)
+    for i, g in enumerate(G):
+        api.state.gamma[i] = g
+    x = _x_on_reference(hover_loop)
+    xc = np.array(api.state.xc[:])
+    st, u = api.step(x)
+    assert st == api.status["OK"]
+    U, _, G_py = (np.array(a).ravel() for a in hover_loop.functions["controller_step"](x, 0.0, xc, G))
+    np.testing.assert_allclose(api.weights(), G_py, rtol=1e-12, atol=1e-12 * WEIGHT_BOUND)
+    assert np.linalg.norm(api.weights()) == pytest.approx(WEIGHT_BOUND, rel=1e-12)
+    np.testing.assert_allclose(u, U, rtol=1e-12)
+    # without the projection the update would have stayed outside
+    free = SampledDataLoop(hover_loop.scenario, hover_loop.closed_loop, weight_bound=None)
+    G_free = np.array(free.functions["controller_step"](x, 0.0, xc, G)[2]).ravel()
+    assert np.linalg.norm(G_free) > 2 * WEIGHT_BOUND
+
+
+def test_project_weights_is_the_euclidean_projection():
+    import casadi as ca
+
+    from symheli.controller_step import project_weights
+
+    g = ca.SX.sym("g", 3)
+    f = ca.Function("p", [g], [project_weights(g, 2.0)])
+    inside = np.array([0.3, -1.1, 0.7])
+    assert np.array_equal(np.array(f(inside)).ravel(), inside)  # bit for bit: the factor is exactly 1
+    out = np.array([3.0, -4.0, 12.0])  # norm 13
+    np.testing.assert_allclose(np.array(f(out)).ravel(), out * 2.0 / 13.0, rtol=1e-15)
+
+
+@pytest.mark.parametrize("scenario", ["hover", "helix"])
+def test_projection_is_inactive_in_nominal_flight(scenario):
+    """The shipped flight with its disturbances and noise: bit-identical with and without the projection,
+    and the weights stay far inside the ball (so the committed reports' numbers are unchanged)."""
+    from symheli.controller_step import WEIGHT_BOUND
+
+    sc = load_scenario(scenario)
+    a = SampledDataLoop(sc)
+    b = SampledDataLoop(sc, a.closed_loop, weight_bound=None)
+    ra, rb = (simulate_sampled(sc, loop=lp, backend="vm") for lp in (a, b))
+    np.testing.assert_array_equal(ra.weights, rb.weights)
+    np.testing.assert_array_equal(ra.x, rb.x)
+    assert np.linalg.norm(ra.weights, axis=1).max() < WEIGHT_BOUND / 100  # measured 0.23 (hover), 0.07 (helix)
+
+
+def test_measurement_range_and_rate_checks(hov, hover_loop):
+    from symheli.codegen import measurement_bounds
+
+    lo, hi, dx = measurement_bounds(hover_loop.scenario.dt)
+    api = _Api(hov)
+    x0 = _x_on_reference(hover_loop)
+    ctl_end = type(api.state).since_acc.offset  # xc, gamma, u_last, x_acc
+    for i in range(12):
+        assert api.step(x0)[0] == api.status["OK"]  # the anchor: one tick ago
+        for value, status in ((x0[i] + 3 * dx[i], "ERR_RATE"), (hi[i] * 10, "ERR_RANGE"), (lo[i] * 1e6, "ERR_RANGE")):
+            x = x0.copy()
+            x[i] = value
+            ctl = bytes(api.state)[:ctl_end]
+            st, _ = api.step(x)
+            assert st == api.status[status], (i, value, st)
+            assert bytes(api.state)[:ctl_end] == ctl
+            assert api.diagnostics().rejected_index == i
+    # the allowed change grows with the ticks since the last accepted measurement: 3 dx_max is plausible
+    # after two rejected ticks
+    assert api.step(x0)[0] == api.status["OK"]
+    x = x0.copy()
+    x[0] = math.nan
+    api.step(x)
+    x[0] = x0[0] + 3 * dx[0]
+    assert api.step(x)[0] == api.status["ERR_RATE"]  # 3 dx_max after 2 ticks
+    assert api.diagnostics().since_accepted == 3
+    assert api.step(x)[0] == api.status["OK"]  # 3 dx_max after 3 ticks
+
+
+def test_yaw_change_is_taken_modulo_two_pi(hov, hover_loop):
+    """An estimator that wraps yaw to (-pi, pi]: the jump from pi - 0.001 to -pi + 0.001 is 0.002 rad."""
+    api = _Api(hov)
+    x = _x_on_reference(hover_loop)
+    x[5] = math.pi - 0.001
+    assert api.step(x)[0] == api.status["OK"]
+    x[5] = -math.pi + 0.001
+    assert api.step(x)[0] == api.status["OK"]
+    x[5] = 0.5
+    assert api.step(x)[0] == api.status["ERR_RATE"]
+
+
+@pytest.mark.parametrize(
+    "field,index,value",
+    [("q", "pole1", -1.0), ("q", "k_z", -8.0), ("q", "k_v", 0.0), ("q", "position_z", 1e30), ("q", "k_r", math.inf),
+     ("x_min", 3, math.nan), ("x_max", 0, -2e4), ("x_max", 7, math.inf), ("dx_max", 11, -1.0), ("dx_max", 2, math.nan),
+     ("layout", None, 0)],
+)  # fmt: skip
+def test_bad_parameters_are_named_and_refused(hov, hover_loop, field, index, value):
+    api = _Api(hov)
+    x0 = _x_on_reference(hover_loop)
+    assert api.step(x0)[0] == api.status["OK"]  # a first good tick: the next ones take the fast path
+    NP = len(hov.manifest["parameters"])
+    base = {"q": 0, "x_min": NP + 8, "x_max": NP + 20, "dx_max": NP + 32, "layout": NP + 44}[field]
+    if field == "q":
+        idx = hover_loop.parameters.index(index)
+        api.params.q[idx] = value
+    elif field == "layout":
+        idx, api.params.layout = 0, value
+    else:
+        idx = index
+        getattr(api.params, field)[idx] = value
+    assert api.params_check() == base + idx
+    before = api.state_bytes()
+    st, u = api.step(x0)
+    assert st == api.status["ERR_PARAM"] and api.state_bytes() == before
+    assert api.diagnostics().rejected_index == base + idx
+    np.testing.assert_array_equal(u, np.array(api.state.u_last[:]))
+
+
+def test_null_pointers_and_uninitialised_state(hov, hover_loop):
+    api = _Api(hov)
+    x0 = _x_on_reference(hover_loop)
+    assert api.step(x0)[0] == api.status["OK"]
+    xm = (api.real * 12)(*x0)
+    u = (api.real * 4)()
+    s, p = ctypes.byref(api.state), ctypes.byref(api.params)
+    api._step.argtypes = [ctypes.c_void_p] * 4
+    before = api.state_bytes()
+    for args in ((None, xm, p, u), (s, None, p, u), (s, xm, None, u), (s, xm, p, None)):
+        assert api._step(*args) == api.status["ERR_NULL"]
+        assert api.state_bytes() == before
+    for fn in ("init", "reset", "reset_critic", "params_default", "diagnostics"):
+        assert api.fn(fn)(None) == api.status["ERR_NULL"], fn
+    assert api.fn("params_check")(None) == len(hov.manifest["parameters"]) + 45  # PC_NULL
+    api.state.layout = 0  # e.g. a state never initialised
+    before = bytes(api.state)
+    assert api._step(s, xm, p, u) == api.status["ERR_STATE"] and bytes(api.state) == before
+    assert api.fn("reset")(s) == api.status["ERR_STATE"]
+
+
+def test_set_tick_refuses_going_back(hov, hover_loop):
+    api = _Api(hov)
+    assert api.set_tick(1000) == api.status["OK"]
+    before = api.state_bytes()
+    assert api.set_tick(999) == api.status["ERR_TICK"] and api.state_bytes() == before
+    api.params.q[0] = -1.0
+    assert api.set_tick(2000) == api.status["ERR_PARAM"] and api.state_bytes() == before
+    api.params.q[0] = hover_loop.parameters.defaults[0]
+    assert api.set_tick(1000) == api.status["OK"]  # the same tick is fine
+
+
+def test_reset_reset_critic_freeze_and_diagnostics(hov, hover_loop):
+    api = _Api(hov)
+    x = _x_on_reference(hover_loop)
+    for _ in range(50):
+        assert api.step(x)[0] == api.status["OK"]
+    G50, xc50, tick = api.weights(), np.array(api.state.xc[:]), api.state.tick
+    # diagnostics: H_hat and Sigma of the last accepted tick = the Python controller_tick's at its inputs
+    api2 = _Api(hov)
+    for _ in range(49):
+        api2.step(x)
+    G49, xc49 = api2.weights(), np.array(api2.state.xc[:])
+    q = hover_loop.parameters.defaults
+    t = 49 * hover_loop.scenario.dt
+    out = hover_loop.controller_tick(x, t, t, xc49, G49, q)
+    d = api.diagnostics()
+    assert d.h_hat == pytest.approx(float(out[3]), rel=1e-12, abs=1e-15)
+    assert d.sigma == float(out[4]) and d.last_status == 0 and d.rejected_index == -1
+    assert d.gamma_norm == pytest.approx(np.linalg.norm(G50), rel=1e-14)
+    # freeze learning: the weights are held, the rest runs
+    api.params.freeze_learning = 1
+    st, _ = api.step(x)
+    assert st == 0 and np.array_equal(api.weights(), G50) and not np.array_equal(np.array(api.state.xc[:]), xc50)
+    api.params.freeze_learning = 0
+    # reset_critic: the weights only; reset: the controller, not the clock
+    z0 = hover_loop.initial_state()
+    assert api.fn("reset_critic")(ctypes.byref(api.state)) == 0
+    np.testing.assert_array_equal(api.weights(), z0[14:])
+    assert not np.array_equal(np.array(api.state.xc[:]), z0[12:14]) and api.state.tick == tick + 1
+    assert api.fn("reset")(ctypes.byref(api.state)) == 0
+    np.testing.assert_array_equal(np.array(api.state.xc[:]), z0[12:14])
+    assert api.state.since_acc == 0 and api.state.tick == tick + 1
+
+
+def test_status_strings_and_layout_hash(hov):
+    api = _Api(hov)
+    f = api.fn("status_string", restype=ctypes.c_char_p, argtypes=[ctypes.c_int])
+    for k, c in hov.manifest["status_codes"].items():
+        assert f(c).decode() == k
+    assert f(99).decode() == "unknown"
+    h = api.fn("layout_hash", restype=ctypes.c_uint32)()
+    assert h == hov.manifest["layout_hash"] == api.state.layout == api.params.layout
+    assert f"#define HOV_LAYOUT_HASH 0x{h:08X}u" in hov.header.read_text()
+
+
+def test_a_header_of_another_layout_does_not_compile(tmp_path, hov):
+    d = _copy_sources(hov, tmp_path / "src")
+    h = d / "hov.h"
+    text = h.read_text()
+    code = f"0x{hov.manifest['layout_hash']:08X}u"
+    h.write_text(text.replace(f"#define HOV_LAYOUT_HASH {code}", "#define HOV_LAYOUT_HASH 0x12345678u"))
+    proc = subprocess.run(["gcc", "-std=c99", "-c", "hov.c", "-o", "hov.o"], cwd=d, capture_output=True, text=True)
+    assert proc.returncode != 0 and "layout hash differs" in proc.stderr
+
+
+def test_float_and_double_internal_headers_in_one_translation_unit(tmp_path, hov, helf):
+    src = tmp_path / "both.c"
+    src.write_text(
+        '#include "hov_casadi.h"\n#include "helf_casadi.h"\n#include "hov.h"\n#include "helf.h"\n'
+        "typedef char d_is_double[sizeof(hov_casadi_real) == sizeof(double) ? 1 : -1];\n"
+        "typedef char f_is_float[sizeof(helf_casadi_real) == sizeof(float) ? 1 : -1];\n"
+        "float use(float x) { return x * HELF_DT * HELF_ATTITUDE_MARGIN + HELF_WEIGHT_BOUND; }\n"
+    )
+    proc = subprocess.run(
+        ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion", f"-I{hov.out_dir}",
+         f"-I{helf.out_dir}", "-c", str(src), "-o", str(tmp_path / "both.o")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr  # the float header's macros are float literals
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_docs_firmware_example_compiles(tmp_path, hover_loop, real):
+    """docs/codegen.md's 1 kHz interrupt example, as written, with -Wall -Wextra -Werror (no implicit
+    declaration: every function it calls is the API's or declared in it)."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "codegen.md").read_text()
+    section = doc[doc.index("## The embedded API (`NAME.h`)") :]
+    code = re.search(r"```c\n(.*?)```", section, re.S).group(1)
+    assert "control_isr" in code and "heli_step" in code
+    g = generate(tmp_path / "heli", hover_loop.scenario, name="heli", real=real, build=False, loop=hover_loop)
+    (tmp_path / "fw.c").write_text(code)
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Werror", *STRICT_FLAGS, *(FLOAT_FLAGS if real == "float" else ())]
+    proc = subprocess.run(["gcc", *flags, f"-I{g.out_dir}", "-c", str(tmp_path / "fw.c"), "-o", str(tmp_path / "fw.o")],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
