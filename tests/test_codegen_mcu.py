@@ -106,6 +106,7 @@ def test_single_tick_outlier_is_the_documented_hold(flight, loop):
     none, nan_ref = out.faults[0], out.faults[1]
     assert none.status == 0 and nan_ref.status == 1 and nan_ref.not_ok_after == 0
     # the hold matters: one held update moves the weights measurably (else equality proves nothing)
+    print(f"held tick vs clean flight, weights 1000 ticks later: {_rel(nan_ref.weights, none.weights):.3g} relative")
     assert _rel(nan_ref.weights, none.weights) > 1e-5
     checked = 0
     for r in out.faults:
