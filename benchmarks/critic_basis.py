@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
     results = [measure(s, args.skip_degree_4) for s in args.scenario]
     costs = projection_costs(args.scenario[0])
     md = _markdown(results) + "\n" + _cost_markdown(costs, args.scenario[0])
-    with output_directory(Path(args.out)) as tmp:  # replaces only a folder symheli wrote
+    with output_directory(Path(args.out), command="critic_basis") as tmp:  # replaces only a folder symheli wrote
         write_text(tmp / "basis.json", dumps_json({"scenarios": results, "projection_cost": costs}, indent=2) + "\n")
         write_text(tmp / "basis.md", md)
     print(md)

@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="reports/augmented_critic")
     args = ap.parse_args(argv)
     results = [measure(s) for s in args.scenario]
-    with output_directory(Path(args.out)) as tmp:  # replaces only a folder symheli wrote
+    with output_directory(Path(args.out), command="critic_learning") as tmp:  # replaces only a folder symheli wrote
         write_text(tmp / "measurements.json", dumps_json(results, indent=2) + "\n")
         write_text(tmp / "measurements.md", _markdown(results))
     print(_markdown(results))

@@ -351,7 +351,7 @@ def write_validation_report(out_dir: str | Path = "reports/validation") -> Path:
     """Run the validation and write report.md + data.json (+ timings.json) atomically."""
     out = Path(out_dir)
     data, timings = run_validation()
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, command="validation") as tmp:
         write_json(tmp / "data.json", data)
         write_json(tmp / "timings.json", timings)
         write_text(tmp / "report.md", _markdown(data, timings))

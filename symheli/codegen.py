@@ -107,6 +107,10 @@ _C_KEYWORDS = frozenset(
 )
 
 
+#: Names whose files would collide with the fixed files of the folder (``example_main.c``, ``example_main.o``).
+_RESERVED_NAMES = frozenset({"example_main"})
+
+
 def validate_name(name: object, what: str = "name") -> str:
     """``name`` if it is a usable C identifier prefix (ASCII letters, digits, _; at most 40 characters)."""
     if (
@@ -115,10 +119,12 @@ def validate_name(name: object, what: str = "name") -> str:
         or name in _C_KEYWORDS
         or keyword.iskeyword(name)
         or name.startswith("casadi")
+        or name in _RESERVED_NAMES
     ):
         raise ParameterError(
             f"{what} must be a C identifier (a letter, then letters, digits or _, at most 40 characters, "
-            f"not a keyword or casadi*); got {name!r}"
+            f"not a keyword, casadi* or {', '.join(sorted(_RESERVED_NAMES))}, whose files the folder already has); "
+            f"got {name!r}"
         )
     return name
 
@@ -436,13 +442,13 @@ def generate(
         raise ParameterError(f"real must be 'double' or 'float'; got {real!r}")
     validate_name(name)
     compiler = _resolve_compiler(cc) if build else None
-    check_output_target(out_dir)  # refuse a foreign folder before any work
+    check_output_target(out_dir, command="codegen")  # refuse a foreign folder before any work
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     lp = loop if loop is not None else SampledDataLoop(scenario)
     entries = codegen_functions(lp)
     final = Path(out_dir)
-    with output_directory(final, products=make_products(name), checksums=True) as out:
+    with output_directory(final, command="codegen", products=make_products(name)) as out:
         manifest, written = _write_sources(out, lp, scenario, entries, name=name, real=real)
         if build:
             assert compiler is not None

@@ -84,11 +84,14 @@ def plot_weights(ax, t: np.ndarray, weights: np.ndarray) -> list:
 
 def save_figure(fig, path: str | Path) -> Path:
     """Save a figure to PNG atomically and close it."""
+    from .io import owned_temp
+
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with owned_temp(path) as tmp:  # a unique temporary name, announced in the folder's manifest
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from .closed_loop import OUTPUT_NAMES, ClosedLoop, closed_loop_for
 from .integrators import Backend, map_over_trajectory
-from .io import dumps_json, write_text
+from .io import dumps_json, owned_temp, write_text
 from .scenario import Scenario, load_scenario
 
 __all__ = ["SimulationResult", "simulate"]
@@ -118,9 +118,8 @@ class SimulationResult:
             data = {**meta, **{k: v for k, v in self.arrays().items()}}
             write_text(path, dumps_json(data) + "\n")  # strict JSON: a non-finite value is null
         elif path.suffix == ".npz":
-            tmp = path.with_name(f".{path.name}.tmp.npz")
-            np.savez_compressed(tmp, meta=dumps_json(meta), **self.arrays())
-            tmp.replace(path)
+            with owned_temp(path) as tmp, open(tmp, "wb") as fh:  # unique temporary name, announced
+                np.savez_compressed(fh, meta=dumps_json(meta), **self.arrays())
         else:
             raise ValueError(f"path must end in .npz or .json; got {str(path)!r}")
         return path

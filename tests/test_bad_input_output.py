@@ -4,6 +4,7 @@ with the user's umask; file-system errors are one line; JSON is strict; no NaN i
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 import re
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bad_input_helpers import GOOD, one_line, snapshot
+from bad_input_helpers import GOOD, digests, one_line, snapshot, write_manifest
 
 import symheli.io as io
 from symheli.cli import main
@@ -122,7 +123,8 @@ def test_empty_folder_and_own_folder_are_replaced(tmp_path):
         (tmp / "a.txt").write_text("a")
     assert sorted(p.name for p in empty.iterdir()) == [MARKER, "a.txt"]
     marker = json.loads((empty / MARKER).read_text())
-    assert marker["format"] == io.MARKER_FORMAT and marker["files"] == ["a.txt"]
+    assert marker["format"] == io.MARKER_FORMAT and list(marker["files"]) == ["a.txt"]
+    assert marker["files"]["a.txt"] == {"sha256": hashlib.sha256(b"a").hexdigest(), "size": 1}
     with output_directory(empty) as tmp:
         (tmp / "b.txt").write_text("b")
     assert sorted(p.name for p in empty.iterdir()) == [MARKER, "b.txt"]  # replaced whole
@@ -157,23 +159,33 @@ def test_leftovers_of_killed_runs_are_cleaned_and_a_lost_swap_is_restored(tmp_pa
     out = tmp_path / "r"
     before = _previous(out)
     dead = _dead_pid()
-    # a run killed while assembling (partial) and one killed between the two renames of the fallback (old)
+    # a run killed while assembling (partial: one finished file recorded, one temporary file announced)
     partial = tmp_path / f".r.partial-{dead}-abc123"
     partial.mkdir()
-    io._write_marker(partial, [], state="partial")
     (partial / "x.png").write_bytes(b"png")
-    os.rename(out, tmp_path / f".r.old-{dead}-def456")  # the report itself is missing now
+    (partial / ".y.png.123-ab.symheli-tmp").write_bytes(b"half a png")
+    write_manifest(partial, record=("x.png",), state="partial", owner=dead,
+                   pending={".y.png.123-ab.symheli-tmp": dead})  # fmt: skip
+    os.rename(out, tmp_path / f".r.old-{dead}-def456")  # one killed between the two renames: the report is missing
     # a hidden folder of the user's that merely looks similar: never touched
     lookalike = tmp_path / f".r.partial-{dead}-user"
     lookalike.mkdir()
     (lookalike / "keep.txt").write_text("keep")
+    # a manifest that does not list a file: nothing in that folder is removed (not rmtree'd)
+    forged = tmp_path / f".r.partial-{dead}-forged"
+    forged.mkdir()
+    (forged / "listed.txt").write_text("listed")
+    (forged / "thesis.tex").write_text("not listed")
+    write_manifest(forged, record=("listed.txt",), state="partial", owner=dead)
     alive = tmp_path / f".r.partial-{os.getppid()}-live"  # a run still in progress: never touched
     alive.mkdir()
-    io._write_marker(alive, [], state="partial")
+    write_manifest(alive, state="partial", owner=os.getppid())
+    decoys = digests(tmp_path / forged.name) | digests(lookalike)
     check_output_target(out)  # the next run's first step
     assert snapshot(out) == before  # restored
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r", lookalike.name, alive.name])
-    assert (lookalike / "keep.txt").read_text() == "keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r", lookalike.name, alive.name, forged.name])
+    assert digests(tmp_path / forged.name) | digests(lookalike) == decoys
+    assert sorted(p.name for p in forged.iterdir()) == [MARKER, "listed.txt", "thesis.tex"]
 
 
 def test_outputs_follow_the_umask(tmp_path, short):
@@ -256,25 +268,39 @@ def test_file_too_large_for_the_limit_subprocess(tmp_path, short):
 # --------------------------------------------------------------------------------------- append mode API
 def test_claim_and_append_into_an_owned_folder(tmp_path):
     out = tmp_path / "sweep"
-    claim_directory(out)
+    claim_directory(out, command="sweep")
     append_line(out, "rows.jsonl", json.dumps({"k": 0}))
+    append_line(out, "rows.jsonl", json.dumps({"k": 1}))
     write_owned(out, "summary.md", "# sweep\n")
-    with open(out / "rows.jsonl", "ab") as fh:  # a run killed in the middle of a line
-        fh.write(b'{"k": 1, "va')
+    io.release_directory(out)
+    whole = (out / "rows.jsonl").read_bytes()
+    with open(out / "rows.jsonl", "r+b") as fh:  # a run killed in the middle of its last append
+        fh.truncate(len(whole) - 4)
+    claim_directory(out, command="sweep")  # --resume: the folder is ours; the cut append is truncated back
     assert read_lines(out, "rows.jsonl") == ['{"k": 0}']
-    claim_directory(out)  # --resume: the folder is ours
     append_line(out, "rows.jsonl", json.dumps({"k": 1}))
     assert [json.loads(x)["k"] for x in read_lines(out, "rows.jsonl")] == [0, 1]
     marker = json.loads((out / MARKER).read_text())
-    assert sorted(marker["files"]) == ["rows.jsonl", "summary.md"]
-    check_output_target(out)  # still replaceable: every file is registered
+    assert sorted(marker["files"]) == [io.LOCK, "rows.jsonl", "summary.md"]
+    assert marker["files"]["rows.jsonl"]["sha256"] == hashlib.sha256((out / "rows.jsonl").read_bytes()).hexdigest()
+    io.release_directory(out)
+    check_output_target(out, command="sweep")  # still replaceable: every file is accounted for
+    with pytest.raises(OutputError, match=r"written by `symheli sweep`, not by `symheli simulate`"):
+        check_output_target(out, command="simulate")
     (out / "other.csv").write_text("x")
     with pytest.raises(OutputError, match=r"other\.csv"):
-        claim_directory(out)
+        claim_directory(out, command="sweep")
+    (out / "other.csv").unlink()
+    claim_directory(out, command="sweep")
     with pytest.raises(ValueError, match="newline"):
         append_line(out, "rows.jsonl", "a\nb")
     with pytest.raises(OutputError, match="relative path"):
         append_line(out, "../escape.txt", "x")
+    io.release_directory(out)
+    with open(out / "rows.jsonl", "ab") as fh:  # the user appends to symheli's file: it is theirs now
+        fh.write(b'{"k": 2}\n')
+    with pytest.raises(OutputError, match="rows.jsonl', changed since symheli wrote it"):
+        claim_directory(out, command="sweep")
 
 
 def test_claim_refuses_foreign_folder_and_file(tmp_path):
@@ -390,6 +416,8 @@ def test_quick_start_writes_only_untracked_ignored_files():
     assert Path("reports/helix") in folders
     for folder in folders:
         assert str(folder / MARKER) in tracked, folder
-        check_output_target(ROOT / folder)  # symheli may replace it
+        kind = json.loads((ROOT / folder / MARKER).read_text())["command"]
+        assert kind == ("validation" if folder.name == "validation" else "report"), (folder, kind)
+        check_output_target(ROOT / folder, command=kind)  # symheli may replace it: every byte is as recorded
         text = (ROOT / folder / "report.md").read_text()
         assert re.search(r"\b(nan|inf)\b", text, re.IGNORECASE) is None, folder

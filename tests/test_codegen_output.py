@@ -5,6 +5,7 @@ Makefile (``make lib``, ``make``) do not make the folder foreign (docs/reliabili
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shutil
@@ -19,7 +20,7 @@ from symheli.cli import main
 from symheli.codegen import generate, make_products
 from symheli.compiled import CompilerUnavailableError
 from symheli.controller_step import SampledDataLoop
-from symheli.io import MARKER, OutputError, claim_directory, output_directory, write_owned
+from symheli.io import MARKER, OutputError, output_directory
 from symheli.scenario import load_scenario
 
 SCENARIO = "hover"
@@ -222,30 +223,43 @@ def test_cli_interrupt_or_disk_full_midway(tmp_path, previous, capsys, monkeypat
 
 # ------------------------------------------------------------------------------- the io declarations
 def test_products_and_checksums_in_the_io_api(tmp_path):
-    """output_directory(products=…, checksums=True) independent of codegen; claim_directory keeps them."""
+    """output_directory(products=…) independent of codegen: exact names only, and only binary build outputs."""
     out = tmp_path / "o"
-    with output_directory(out, products=["*.o", "app"], checksums=True) as tmp:
+    with output_directory(out, command="build", products=["a.o", "app"]) as tmp:
         (tmp / "a.c").write_text("int a;\n")
     marker = _ownership(out)
-    assert marker["products"] == ["*.o", "app"] and set(marker["sha256"]) == {"a.c"}
-    (out / "a.o").write_bytes(b"\x7fELF")
-    (out / "app").write_bytes(b"\x7fELF")
-    with output_directory(out, products=["*.o"], checksums=True) as tmp:
+    assert marker["products"] == ["a.o", "app"] and set(marker["files"]) == {"a.c"}
+    assert marker["files"]["a.c"]["sha256"] == hashlib.sha256(b"int a;\n").hexdigest()
+    (out / "a.o").write_bytes(b"\x7fELF\x02\x01")
+    (out / "app").write_bytes(b"\x7fELF\x02\x01")
+    with output_directory(out, command="build", products=["a.o"]) as tmp:
         (tmp / "b.c").write_text("int b;\n")
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "b.c"]
     (out / "b.obj").write_text("not a declared product")
-    with pytest.raises(OutputError, match=r"'b\.obj'"), output_directory(out):
+    with pytest.raises(OutputError, match=r"'b\.obj'"), output_directory(out, command="build"):
         pass
     (out / "b.obj").unlink()
+    (out / "a.o").write_text("a user's text under a product's name")  # not an object file: the user's
+    with pytest.raises(OutputError, match=r"'a\.o', which symheli did not write"):
+        with output_directory(out, command="build"):
+            pass
+    (out / "a.o").unlink()
     (out / "b.c").write_text("int b = 1;\n")
-    with pytest.raises(OutputError, match=r"'b\.c', changed"), output_directory(out):
+    with pytest.raises(OutputError, match=r"'b\.c', changed"), output_directory(out, command="build"):
         pass
     (out / "b.c").write_text("int b;\n")  # restored byte for byte: symheli's again
-    claim_directory(out)
-    write_owned(out, "b.c", "int b = 2;\n")  # symheli rewrites it: its old digest is dropped, products kept
-    assert _ownership(out)["products"] == ["*.o"] and "b.c" not in _ownership(out)["sha256"]
-    with output_directory(out) as tmp:
+    with output_directory(out, command="build") as tmp:
         (tmp / "c.txt").write_text("c\n")
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "c.txt"]
-    with pytest.raises(ValueError, match="products"), output_directory(out, products=["../x"]):
-        pass
+    for bad in (["../x"], ["*.o"], ["lib[ab].a"], ["*"]):
+        with pytest.raises(ValueError, match="products"), output_directory(out, command="build", products=bad):
+            pass
+
+
+def test_name_example_main_is_refused(tmp_path, capsys):
+    """`--name example_main` would write the API source over the example (example_main.c): refused."""
+    out = tmp_path / "o"
+    assert main(["codegen", "--out", str(out), "--scenario", SCENARIO, "--no-build", "--name", "example_main"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "name" in err[0]
+    assert "example_main" in err[0] and not out.exists()
