@@ -44,7 +44,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from .io import sha256_file
+from .io import read_regular_file, sha256_file
 
 __all__ = [
     "CacheError",
@@ -57,6 +57,7 @@ __all__ = [
 ]
 
 _SIDECAR_FORMAT = "symheli-cache/1"
+_MAX_SIDECAR = 64 * 1024
 
 
 class CompilerUnavailableError(RuntimeError):
@@ -132,7 +133,8 @@ def _sidecar_ok(lib: Path, sidecar: Path, key: str) -> dict | None:
     """The sidecar of ``lib`` if it matches ``key`` and ``lib`` is a regular file of the user's, else None."""
     try:
         st = os.lstat(lib)
-        meta = json.loads(sidecar.read_text())
+        # a regular file only (a FIFO planted as the sidecar is refused without blocking), small
+        meta = json.loads(read_regular_file(sidecar, limit=_MAX_SIDECAR, what="sidecar", follow_symlinks=False))
     except (OSError, ValueError, UnicodeDecodeError):
         return None
     if not stat.S_ISREG(st.st_mode) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
@@ -154,7 +156,7 @@ def _load_verified(lib: Path, meta: dict, name: str) -> ca.Function | None:
     an in-place overwrite of ``lib`` later cannot corrupt the loaded code.
     """
     try:
-        data = lib.read_bytes()
+        data = read_regular_file(lib, limit=meta["size"], what="library", follow_symlinks=False)
     except OSError:
         return None
     if len(data) != meta["size"] or hashlib.sha256(data).hexdigest() != meta["sha256"]:
@@ -201,7 +203,8 @@ def _build(source: str, name: str, compiler: str, flags: tuple[str, ...], lib: P
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 raise CompilerUnavailableError(
-                    f"compiling {name} failed ({' '.join(cmd)}): {proc.stderr.strip()[:2000]}"
+                    f"compiling {name} into the compile cache {str(lib.parent)!r} failed "
+                    f"({Path(compiler).name} exit {proc.returncode}): {_reason(proc.stderr)}"
                 )
             os.chmod(tmp_lib, 0o755 & ~_umask_bits())
             digest = sha256_file(tmp_lib)
@@ -221,13 +224,24 @@ def _umask_bits() -> int:
 _WARNED: set[str] = set()
 
 
-def _refuse(exc: CacheError) -> CacheError:
-    """Warn once per directory and reason, then return the error for the caller to raise."""
+def _refuse(exc: CompilerUnavailableError, key: str | None = None) -> CompilerUnavailableError:
+    """Warn once per ``key`` (default: the message), then return the error for the caller to raise."""
     msg = str(exc)
-    if msg not in _WARNED:
-        _WARNED.add(msg)
+    key = msg if key is None else key
+    if key not in _WARNED:
+        _WARNED.add(key)
         warnings.warn(f"{msg}; using the uncompiled (slower) backend", CacheWarning, stacklevel=3)
     return exc
+
+
+def _reason(stderr: str) -> str:
+    """The most telling line of a compiler's error output (e.g. ``No space left on device``)."""
+    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip()]
+    for needle in ("No space left", "Read-only file system", "Permission denied", "Disk quota", "error"):
+        for ln in lines:
+            if needle in ln:
+                return ln[:300]
+    return lines[-1][:300] if lines else "no message"
 
 
 def compile_function(
@@ -269,7 +283,10 @@ def compile_function(
         read-only and holds no verified artefact; a :class:`CacheWarning`
         is issued once.
     """
-    compiler = find_compiler(cc)
+    try:
+        compiler = find_compiler(cc)
+    except CompilerUnavailableError as exc:
+        raise _refuse(exc, key="no-compiler") from None
     directory = Path(directory) if directory is not None else cache_dir()
     try:
         writable = check_cache_dir(directory)
@@ -308,6 +325,9 @@ def compile_function(
             _build(source, fun.name(), compiler, flags, lib, sidecar, key)
         except OSError as exc:  # no space, read-only file system, …
             raise _refuse(
-                CacheError(f"cannot write the compile cache {str(directory)!r}: {exc.strerror or exc}")
+                CacheError(f"cannot write the compile cache {str(directory)!r}: {exc.strerror or exc}"),
+                key=f"write:{directory}",
             ) from None
+        except CompilerUnavailableError as exc:  # e.g. the linker found the file system full: warn once, say why
+            raise _refuse(exc, key=f"compile:{directory}") from None
     raise AssertionError("unreachable")

@@ -40,6 +40,7 @@ from . import _validation as v
 from .basis import paper_basis, polynomial_basis, quadratic_basis, quadratic_weights
 from .errors import ParameterError, ShapeError
 from .integrators import FixedStepSimulator, rk4_step
+from .limits import MAX_STEPS
 from .system import ControlAffine
 from .taylor_projection import monomials, taylor_model, taylor_projection
 
@@ -520,6 +521,11 @@ class Sola:
         dt = v.positive("dt", dt)
         if dt > duration:
             raise ParameterError(f"dt must not exceed duration; got dt={dt!r} > duration={duration!r}")
+        if duration / dt > MAX_STEPS:  # also catches duration/dt = inf (duration = 1e308)
+            raise ParameterError(
+                f"duration/dt must be <= {MAX_STEPS} steps (the documented limit); got duration={duration!r}, "
+                f"dt={dt!r} ({duration / dt:.3g} steps)"
+            )
         n_steps = round(duration / dt)
         if abs(n_steps * dt - duration) > 1e-9 * duration:
             raise ParameterError(

@@ -18,7 +18,9 @@ __all__ = [
     "MAX_EXPRESSION_LENGTH",
     "MAX_INTERVALS",
     "MAX_SAMPLES",
+    "MAX_SCENARIO_BYTES",
     "MAX_STEPS",
+    "MAX_SWEEP_SAMPLES",
     "MemoryLimitError",
     "available_memory",
     "check_memory",
@@ -30,6 +32,13 @@ MAX_STEPS = 5_000_000
 
 MAX_SAMPLES = 1000
 """Largest number K of report sample times (each costs one to three reference solves)."""
+
+MAX_SWEEP_SAMPLES = 100_000
+"""Largest number K of samples of one ``symheli sweep`` (``[sweep] samples`` and ``--samples``): the rows are
+held in memory (about 5 kB each as Python objects, 0.5 GB at the limit) and the sampled states too."""
+
+MAX_SCENARIO_BYTES = 1_000_000
+"""Largest scenario file (bytes), checked before it is read."""
 
 MAX_INTERVALS = 2000
 """Largest number of collocation mesh intervals of the reference OCP."""

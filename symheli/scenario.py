@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -441,6 +442,10 @@ class SweepSettings:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, int) or val < 1:
                 raise ParameterError(f"{name} must be a positive integer; got {val!r}")
+        if self.samples > limits.MAX_SWEEP_SAMPLES:
+            raise ParameterError(
+                f"samples must be <= {limits.MAX_SWEEP_SAMPLES} (the documented limit); got {self.samples!r}"
+            )
         if not isinstance(self.times, tuple):
             raise ParameterError(f"times must be a list of numbers; got {self.times!r}")
         object.__setattr__(self, "times", tuple(v.nonnegative(f"times[{i}]", t) for i, t in enumerate(self.times)))
@@ -653,13 +658,12 @@ class Scenario:
         ScenarioError
             If the file is missing, is not valid TOML, or has bad settings.
         """
+        from .io import read_regular_file
+
         path = Path(path)
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror or exc}") from None
-        if len(raw) > 1_000_000:
-            raise ScenarioError(f"scenario file {str(path)!r} is larger than 1 MB ({len(raw)} bytes)")
+        # a regular file only (a FIFO or a device such as a link to /dev/zero is refused without reading),
+        # its size checked before reading
+        raw = read_regular_file(path, limit=limits.MAX_SCENARIO_BYTES, what="scenario file", error=ScenarioError)
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError as exc:
@@ -704,14 +708,28 @@ def available_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
-    """Load a shipped scenario by name (default ``"helix"``) or a TOML file by path."""
+    """Load a shipped scenario by name (default ``"helix"``) or a TOML file by path.
+
+    A bare name (no folder separator, no ``.toml``) that is a shipped scenario's name while a file or
+    folder of that name exists in the current directory is ambiguous and refused (one line saying how
+    to pick either: ``./NAME`` for the file, or another working directory for the shipped scenario);
+    an existing path never silently wins over a shipped name, nor the other way round.
+    """
     if name_or_path is None:
         name_or_path = "helix"
+    text = str(name_or_path)
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return Scenario.from_toml(p)
     names = available_scenarios()
-    if str(name_or_path) not in names:
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file, and not one of {names}")
+    spelled_as_path = isinstance(name_or_path, Path) or "/" in text or os.sep in text or p.suffix == ".toml"
+    if not spelled_as_path and text in names and os.path.lexists(p):
+        raise ScenarioError(
+            f"--scenario {text!r} is ambiguous: it names the shipped scenario {text!r} and the path "
+            f"{text!r} in the current directory; write './{text}' for the file, or rename it (or run from "
+            "another folder) for the shipped scenario"
+        )
+    if spelled_as_path or (text not in names and os.path.lexists(p)):
+        return Scenario.from_toml(p)
+    if text not in names:
+        raise ScenarioError(f"unknown scenario {text!r}: not a file, and not one of {names}")
     res = resources.files("symheli").joinpath("scenarios", f"{name_or_path}.toml")
     return Scenario.from_dict(tomllib.loads(res.read_text()), source=f"scenario {name_or_path!r}")

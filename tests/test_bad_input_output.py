@@ -299,7 +299,7 @@ def test_claim_and_append_into_an_owned_folder(tmp_path):
     io.release_directory(out)
     with open(out / "rows.jsonl", "ab") as fh:  # the user appends to symheli's file: it is theirs now
         fh.write(b'{"k": 2}\n')
-    with pytest.raises(OutputError, match="rows.jsonl', changed since symheli wrote it"):
+    with pytest.raises(OutputError, match=r"rows\.jsonl', changed since symheli wrote it"):
         claim_directory(out, command="sweep")
 
 
