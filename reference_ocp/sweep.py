@@ -32,10 +32,12 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +63,7 @@ __all__ = [
     "HelicopterBuilder",
     "SweepResult",
     "SweepTable",
+    "check_kept_rows",
     "run_batches",
     "solve_batch",
     "sweep",
@@ -445,61 +448,155 @@ class SweepTable:
 
     Loadable in one call: ``pandas.read_csv(path)``
     (empty cells are NaN: a number that does not exist, e.g. W* of a failed solve).
-    Every append is flushed and fsync'ed; a truncated last line (a killed
-    client) is dropped on reading.
+    Every append is one write of whole lines, fsync'ed. Reading trusts nothing: the file must be a
+    regular file (not a link), UTF-8, every line complete (a last line without its newline, cut by a
+    killed run, is dropped), every row parsed completely with the right number of fields, and no
+    sample index twice; anything else is refused in one line naming the file and the line.
+
+    With ``owned=True`` the file lives in a folder claimed through :func:`symheli.io.claim_directory`:
+    it is read, appended and rewritten through that API (its bytes are checked against the digest
+    the folder's manifest records, so an edited, truncated or swapped table is refused).
     """
 
-    def __init__(self, path: str | Path, columns: Sequence[str]) -> None:
+    #: Largest table read back (bytes); 100 000 rows of a few hundred bytes fit many times.
+    MAX_BYTES = 1 << 30
+
+    def __init__(self, path: str | Path, columns: Sequence[str], *, owned: bool = False) -> None:
         self.path = Path(path)
         self.columns = list(columns)
+        self.owned = owned
+        self.lines: dict[int, int] = {}
+
+    def _read_bytes(self) -> bytes | None:
+        from symheli.io import read_owned, read_regular_file
+
+        if self.owned:
+            return read_owned(self.path.parent, self.path.name, limit=self.MAX_BYTES, what=str(self.path))
+        if not os.path.lexists(self.path):
+            return None
+        return read_regular_file(self.path, limit=self.MAX_BYTES, what="sweep table", error=ParameterError,
+                                 follow_symlinks=False)  # fmt: skip
+
+    def exists(self) -> bool:
+        """True if the table file exists (a link counts: it is refused when read)."""
+        return os.path.lexists(self.path)
 
     def read(self) -> dict[int, dict]:
-        """The complete, well-formed rows on disk, by sample index (later duplicates win)."""
-        if not self.path.exists():
+        """The complete rows on disk, by sample index (see the class docstring for what is refused)."""
+        raw = self._read_bytes()
+        self.lines = {}
+        if not raw:
             return {}
+        shown = str(self.path)
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ParameterError(
+                f"sweep table {shown!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+            ) from None
+        complete = text[: text.rfind("\n") + 1]  # a last line without its newline was cut by a kill
+        reader = csv.reader(io.StringIO(complete, newline=""))
+        header = next(reader, None)
+        if header is None:
+            return {}
+        if header != self.columns:
+            raise ParameterError(
+                f"table {shown!r} has other columns than this sweep (a different problem or controllers)"
+            )
         rows: dict[int, dict] = {}
-        with self.path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            if header is None:
-                return {}
-            if header != self.columns:
+        for rec in reader:
+            line = reader.line_num
+            if len(rec) != len(self.columns):
                 raise ParameterError(
-                    f"table {str(self.path)!r} has other columns than this sweep (a different problem or controllers)"
+                    f"sweep table {shown!r} line {line}: {len(rec)} fields, expected {len(self.columns)}"
                 )
-            for rec in reader:
-                if len(rec) != len(self.columns):
-                    continue  # a line cut short by an interruption
-                try:
-                    row = {c: _parse(c, v) for c, v in zip(self.columns, rec, strict=True)}
-                except ValueError:
-                    continue
-                rows[row["index"]] = row
+            try:
+                row = {c: _parse(c, v) for c, v in zip(self.columns, rec, strict=True)}
+            except ValueError as exc:
+                raise ParameterError(f"sweep table {shown!r} line {line}: {exc}") from None
+            k = row["index"]
+            if k is None or row["t0"] is None or row["success"] is None:
+                raise ParameterError(f"sweep table {shown!r} line {line}: index, t0 and success must not be empty")
+            if k in rows:
+                raise ParameterError(
+                    f"sweep table {shown!r} line {line} repeats sample index {k} (line {self.lines[k]})"
+                )
+            rows[k] = row
+            self.lines[k] = line
         return rows
 
+    def _text(self, rows: Iterable[dict], header: bool) -> bytes:
+        buf = io.StringIO(newline="")
+        w = csv.writer(buf, lineterminator="\n")
+        if header:
+            w.writerow(self.columns)
+        for r in rows:
+            w.writerow([_format(r.get(c)) for c in self.columns])
+        return buf.getvalue().encode("utf-8")
+
     def append(self, rows: Iterable[dict]) -> None:
-        """Append rows (creating the file with its header), flushed to disk."""
-        new = not self.path.exists() or self.path.stat().st_size == 0
-        with self.path.open("a", newline="") as fh:
-            w = csv.writer(fh)
-            if new:
-                w.writerow(self.columns)
-            for r in rows:
-                w.writerow([_format(r.get(c)) for c in self.columns])
-            fh.flush()
-            os.fsync(fh.fileno())
+        """Append rows (creating the file with its header) in one write, flushed to disk."""
+        from symheli.io import append_bytes
+
+        if self.owned:
+            new = not self.exists() or self.path.stat().st_size == 0
+            append_bytes(self.path.parent, self.path.name, self._text(rows, new))
+            return
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+        try:
+            import stat as _stat
+
+            st = os.fstat(fd)
+            if not _stat.S_ISREG(st.st_mode):
+                raise ParameterError(f"sweep table {str(self.path)!r} is not a regular file")
+            data = memoryview(self._text(rows, st.st_size == 0))
+            while data:
+                data = data[os.write(fd, data) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def rewrite_sorted(self, rows: dict[int, dict]) -> None:
         """Replace the file atomically by ``rows`` sorted by index (one row per index)."""
-        tmp = self.path.with_name(f".{self.path.name}.symheli-tmp")  # the temp suffix symheli.io cleans up
-        with tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(self.columns)
-            for k in sorted(rows):
-                w.writerow([_format(rows[k].get(c)) for c in self.columns])
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        from symheli.io import write_owned, write_text
+
+        data = self._text([rows[k] for k in sorted(rows)], True)
+        if self.owned:
+            write_owned(self.path.parent, self.path.name, data)
+        else:
+            write_text(self.path, data.decode("utf-8"))  # unique temporary name, then os.replace
+
+
+def _same_float(a: Any, b: Any) -> bool:
+    """Bit-for-bit equality of two numbers as float64 (0.0 and -0.0 differ)."""
+    return a is not None and b is not None and np.float64(a).tobytes() == np.float64(b).tobytes()
+
+
+def check_kept_rows(table: SweepTable, done: dict[int, dict], items: Sequence[tuple[int, float, Sequence[float]]],
+                    n: int) -> None:  # fmt: skip
+    """Refuse rows on disk that are not this sweep's samples: an index outside the sweep, or a t0 or state
+    that differs (bit for bit) from the one the sweep's definition and seed give for that index."""
+    by_index = {int(it[0]): it for it in items}
+    shown = str(table.path)
+    lo, hi = (min(by_index), max(by_index)) if by_index else (0, -1)
+    for k, row in sorted(done.items()):
+        line = table.lines.get(k, "?")
+        if k not in by_index:
+            raise ParameterError(
+                f"sweep table {shown!r} line {line}: sample index {k} is not one of this sweep's ([{lo}, {hi}])"
+            )
+        _, t0, state = by_index[k]
+        if not _same_float(row["t0"], t0):
+            raise ParameterError(
+                f"sweep table {shown!r} line {line}: t0 of sample {k} is {row['t0']!r}, but this sweep's "
+                f"definition and seed give {float(t0)!r} (a row of another sweep)"
+            )
+        for i in range(n):
+            if not _same_float(row.get(f"x_{i}"), state[i]):
+                raise ParameterError(
+                    f"sweep table {shown!r} line {line}: x_{i} of sample {k} is {row.get(f'x_{i}')!r}, but this "
+                    f"sweep's definition and seed give {float(state[i])!r} (a row of another sweep)"
+                )
 
 
 # ------------------------------------------------------------------ driver
@@ -530,6 +627,7 @@ def run_batches(
     table: SweepTable | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    no_worker_timeout: float | None = None,
 ) -> dict[int, dict]:
     """Evaluate ``items`` in fixed batches, in-process or on a Dask client; rows by sample index.
 
@@ -537,7 +635,11 @@ def run_batches(
     With ``table``, finished batches are appended to it; with ``resume``,
     batches whose rows are all in the table are not recomputed. ``progress(done,
     total)`` is called after each batch. On an interruption the finished
-    batches stay in the table.
+    batches stay in the table. A resumed table's rows must be these items'
+    (index, t0 and state bit for bit, see :func:`check_kept_rows`). On a
+    cluster without any worker for ``no_worker_timeout`` seconds (default
+    :func:`symheli.cluster.no_worker_timeout`, 60 s) the run stops with
+    :class:`symheli.cluster.ClusterError`.
     """
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ParameterError(f"batch_size must be a positive integer; got {batch_size!r}")
@@ -547,7 +649,8 @@ def run_batches(
     if table is not None:
         if resume:
             done = table.read()
-        elif table.path.exists():
+            check_kept_rows(table, done, items, len(items[0][2]) if items else 0)
+        elif table.exists():
             raise ParameterError(f"table {str(table.path)!r} exists; resume=True keeps its rows")
     batches = [items[i : i + batch_size] for i in range(0, len(items), batch_size)]
     todo = [b for b in batches if not all(int(it[0]) in done for it in b)]
@@ -575,13 +678,10 @@ def run_batches(
         for b in todo:
             finished(solve_batch(builder, b, *args))
     else:
-        from distributed import as_completed
-
         futures = [client.submit(solve_batch, builder, b, *args, key=_task_key(builder, b, args), pure=False)
                    for b in todo]  # fmt: skip
         try:
-            for fut in as_completed(futures):
-                finished(fut.result())
+            _collect(client, futures, finished, no_worker_timeout)
         finally:
             for fut in futures:
                 if not fut.done():
@@ -589,6 +689,54 @@ def run_batches(
     if table is not None:
         table.rewrite_sorted({**table.read(), **rows})
     return rows
+
+
+def _workers(client: Any) -> int:
+    try:
+        return len(client.scheduler_info().get("workers", {}))
+    except Exception:  # the scheduler is going away: no worker either
+        return 0
+
+
+def _collect(
+    client: Any, futures: list, finished: Callable[[list[dict]], None], no_worker_timeout: float | None
+) -> None:
+    """Hand each future's rows to ``finished`` as it completes; give up after ``no_worker_timeout`` s without workers.
+
+    Dask waits silently for ever when a cluster has no worker (e.g. its only worker died): here the
+    cluster is polled while nothing completes, and :class:`symheli.cluster.ClusterError` ends the wait.
+    """
+    from distributed import wait
+
+    from symheli.cluster import ClusterError
+    from symheli.cluster import no_worker_timeout as default_timeout
+
+    limit = default_timeout() if no_worker_timeout is None else no_worker_timeout
+    pending = list(futures)
+    idle_since: float | None = None
+    poll = min(1.0, limit / 4)
+    while pending:
+        try:
+            done, not_done = wait(pending, timeout=poll, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done, not_done = set(), set(pending)
+        for fut in [f for f in pending if f in done]:
+            finished(fut.result())
+        pending = [f for f in pending if f in not_done]
+        if done:
+            idle_since = None
+            continue
+        if _workers(client) > 0:
+            idle_since = None
+            continue
+        now = time.monotonic()
+        idle_since = now if idle_since is None else idle_since
+        if now - idle_since > limit:
+            address = getattr(getattr(client, "scheduler", None), "address", "?")
+            raise ClusterError(
+                f"the Dask cluster at {address!r} has had no worker for {limit:g} s with {len(pending)} "
+                "batches left; the finished rows are kept (start workers and continue with --resume)"
+            )
 
 
 # ------------------------------------------------------------------ statistics
