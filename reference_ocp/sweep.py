@@ -550,14 +550,23 @@ class SweepTable:
             new = not self.exists() or self.path.stat().st_size == 0
             append_bytes(self.path.parent, self.path.name, self._text(rows, new))
             return
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+        fd = os.open(self.path, os.O_RDWR | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
         try:
             import stat as _stat
 
             st = os.fstat(fd)
             if not _stat.S_ISREG(st.st_mode):
                 raise ParameterError(f"sweep table {str(self.path)!r} is not a regular file")
-            data = memoryview(self._text(rows, st.st_size == 0))
+            size = st.st_size
+            if size > 0:  # a last line cut by a killed run (no newline): drop it, read() ignored it too
+                tail = os.pread(fd, min(size, 1 << 16), max(0, size - (1 << 16)))
+                if not tail.endswith(b"\n"):
+                    keep = tail.rfind(b"\n")
+                    if keep < 0 and size > len(tail):
+                        raise ParameterError(f"sweep table {str(self.path)!r} ends in a line longer than 64 kB")
+                    size = size - len(tail) + keep + 1
+                    os.ftruncate(fd, size)
+            data = memoryview(self._text(rows, size == 0))
             while data:
                 data = data[os.write(fd, data) :]
             os.fsync(fd)
@@ -672,12 +681,13 @@ def run_batches(
 
     def finished(batch_rows: list[dict]) -> None:
         nonlocal count
-        batch_rows = [_round_trip(r) for r in batch_rows]
-        if table is not None:
-            table.append(batch_rows)
-        for r in batch_rows:
-            if r["index"] not in rows:
-                count += 1
+        # a batch partly kept from the table is recomputed whole; only its missing rows are new (each index
+        # once in the table: a resumed table never holds a duplicate)
+        new = [r for r in (_round_trip(r) for r in batch_rows) if r["index"] not in rows]
+        if table is not None and new:
+            table.append(new)
+        for r in new:
+            count += 1
             rows[r["index"]] = r
         if progress is not None:
             progress(count, total)
