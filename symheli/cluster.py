@@ -120,7 +120,7 @@ def _probe_tcp(host: str, port: int, deadline: float, address: str) -> None:
     try:
         sock.settimeout(deadline)
         data = sock.recv(8)
-    except (TimeoutError, socket.timeout):
+    except TimeoutError:
         raise ClusterError(
             f"--scheduler: {address!r} accepted the connection but sent nothing within {deadline:g} s; "
             "it is not a Dask scheduler (or not answering)"

@@ -221,7 +221,7 @@ def test_a_swap_lost_to_a_late_user_file_is_undone(tmp_path, monkeypatch):
         return real(a, b)
 
     monkeypatch.setattr(io, "_exchange", late_user_then_exchange)
-    with pytest.raises(OutputError, match="late.txt"), output_directory(d, command="x") as tmp:
+    with pytest.raises(OutputError, match=r"late\.txt"), output_directory(d, command="x") as tmp:
         write_text(tmp / "a.txt", "new\n")
     assert sorted(p.name for p in d.iterdir()) == [MARKER, "a.txt", "late.txt"]
     assert (d / "a.txt").read_text() == "a\n" and (d / "late.txt").read_text().startswith("the user's")
@@ -278,6 +278,6 @@ def test_append_through_a_symlink_is_refused(tmp_path):
     (d / "table.csv").unlink()
     (d / "table.csv").symlink_to(outside)
     before = digests(tmp_path)
-    with pytest.raises(OutputError, match="table.csv"):
+    with pytest.raises(OutputError, match=r"table\.csv"):
         claim_directory(d, command="sweep")
     assert digests(tmp_path) == before and (d / "table.csv").is_symlink()
