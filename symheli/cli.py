@@ -103,9 +103,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = _out_dir(args, Path("runs") / sc.name)
     check_memory(sc, ocp=False)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="simulate")
     res = simulate(sc, critic=False if args.no_critic else None)
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="simulate") as tmp:
         res.save(tmp / f"simulation.{args.format}")
         if not args.no_plots:
             save_simulation_figures(res, tmp)
@@ -142,7 +142,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     default_dir = "default" if args.scenario is None else sc.name
     out = _out_dir(args, Path("reports") / default_dir)
     check_memory(sc, samples=args.samples)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="report")
     t0 = time.perf_counter()
     if not args.quiet:
         sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
@@ -173,7 +173,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         )
     out = _out_dir(args, Path("runs") / f"{sc.name}_ocp")
     check_memory(sc, samples=1)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="ocp")
     if args.time > 0:
         steps = max(1, round(args.time / sc.dt))
         sim = simulate(sc.replace(duration=steps * sc.dt))
@@ -189,7 +189,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         xa0, t0 = ocp.closed_loop.initial_state()[:14], 0.0
     res = ocp.solve(xa0, t0, estimate_error=True)
     tt = np.linspace(t0, t0 + ocp.horizon, 1001)
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="ocp") as tmp:
         data = {
             "scenario": sc.to_dict(),
             "t0": t0,
@@ -357,7 +357,8 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
     def interrupted() -> int:
-        sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+        message = getattr(args, "interrupt_message", None) or "interrupted; previous output left unchanged"
+        sys.stderr.write(f"\nsymheli {args.command}: {message}\n")
         return 130
 
     with handling_interrupts(), warnings.catch_warnings():

@@ -116,21 +116,21 @@ def _probe_tcp(host: str, port: int, deadline: float, address: str) -> None:
     try:
         sock = socket.create_connection((host, port), timeout=deadline)
     except OSError as exc:
-        raise ClusterError(f"--scheduler: cannot connect to {address!r}: {exc.strerror or exc}") from None
+        raise ParameterError(f"--scheduler: cannot connect to {address!r}: {exc.strerror or exc}") from None
     try:
         sock.settimeout(deadline)
         data = sock.recv(8)
     except TimeoutError:
-        raise ClusterError(
+        raise ParameterError(
             f"--scheduler: {address!r} accepted the connection but sent nothing within {deadline:g} s; "
             "it is not a Dask scheduler (or not answering)"
         ) from None
     except OSError as exc:
-        raise ClusterError(f"--scheduler: cannot connect to {address!r}: {exc.strerror or exc}") from None
+        raise ParameterError(f"--scheduler: cannot connect to {address!r}: {exc.strerror or exc}") from None
     finally:
         sock.close()
     if not data:
-        raise ClusterError(f"--scheduler: {address!r} closed the connection; it is not a Dask scheduler")
+        raise ParameterError(f"--scheduler: {address!r} closed the connection; it is not a Dask scheduler")
 
 
 def connect(address: str, *, timeout: float | None = None) -> Any:
@@ -140,8 +140,8 @@ def connect(address: str, *, timeout: float | None = None) -> Any:
     ------
     ParameterError
         A malformed address (see :func:`check_scheduler_address`).
-    ClusterError
-        Nothing answers as a Dask scheduler within ``timeout`` seconds (default :func:`connect_timeout`).
+        Also when nothing answers as a Dask scheduler within ``timeout`` seconds (default
+        :func:`connect_timeout`): the address is wrong (exit status 2 in the CLI).
     """
     address = check_scheduler_address(address)
     deadline = connect_timeout() if timeout is None else float(timeout)
@@ -165,13 +165,13 @@ def connect(address: str, *, timeout: float | None = None) -> Any:
     worker.start()
     worker.join(deadline + 5.0)
     if worker.is_alive():
-        raise ClusterError(f"--scheduler: no Dask scheduler answered at {address!r} within {deadline:g} s")
+        raise ParameterError(f"--scheduler: no Dask scheduler answered at {address!r} within {deadline:g} s")
     if "error" in box:
         exc = box["error"]
         if isinstance(exc, KeyboardInterrupt):
             raise exc
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ClusterError(f"--scheduler: cannot connect to {address!r}: {reason}") from None
+        raise ParameterError(f"--scheduler: cannot connect to {address!r}: {reason}") from None
     return box["client"]
 
 

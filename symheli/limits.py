@@ -21,6 +21,7 @@ __all__ = [
     "MAX_SCENARIO_BYTES",
     "MAX_STEPS",
     "MAX_SWEEP_SAMPLES",
+    "SWEEP_ROW_BYTES",
     "MemoryLimitError",
     "available_memory",
     "check_memory",
@@ -33,9 +34,13 @@ MAX_STEPS = 5_000_000
 MAX_SAMPLES = 1000
 """Largest number K of report sample times (each costs one to three reference solves)."""
 
-MAX_SWEEP_SAMPLES = 100_000
-"""Largest number K of samples of one ``symheli sweep`` (``[sweep] samples`` and ``--samples``): the rows are
-held in memory (about 5 kB each as Python objects, 0.5 GB at the limit) and the sampled states too."""
+MAX_SWEEP_SAMPLES = 1_000_000
+"""Largest number K of samples of one ``symheli sweep`` (``[sweep] samples`` and ``--samples``). The client
+holds the rows in memory (:data:`SWEEP_ROW_BYTES` each), checked against the memory available before the run."""
+
+SWEEP_ROW_BYTES = 6_000
+"""Client memory per sweep row: a row dict of 56 values takes 2.8 kB (tracemalloc, 20 000 rows), held
+twice on a resume (the kept rows and the result)."""
 
 MAX_SCENARIO_BYTES = 1_000_000
 """Largest scenario file (bytes), checked before it is read."""

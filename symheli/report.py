@@ -446,11 +446,11 @@ def write_report(
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out = Path(out_dir) if out_dir is not None else Path("reports") / sc.name
-    check_output_target(out)
+    check_output_target(out, command="report")
     with handling_interrupts():  # Ctrl-C stops the report, also from Python (CasADi would swallow it)
         gap = compute_gap(sc, samples=samples, seed=seed, progress=progress)
         validate_data(json.loads(dumps_json(gap.data)))
-        with output_directory(out) as tmp:
+        with output_directory(out, command="report") as tmp:
             figs = _figures(gap, tmp)
             write_json(tmp / "data.json", gap.data)
             write_json(tmp / "timings.json", {**gap.timings, "machine": _machine()})

@@ -89,6 +89,13 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
             if progress:
                 sys.stderr.write(f"symheli sweep: flying {scenario.name} ({scenario.duration:g} s) to learn Γ̂ ...\n")
             sim = simulate(scenario)
+            if not sim.success:  # SOLA would be evaluated with untrained weights: a failure, not a result
+                from .errors import ScenarioError
+
+                raise ScenarioError(
+                    f"the learning flight of scenario {scenario.name!r} failed ({sim.status}: {sim.message}), so "
+                    "SOLA has no learned weights to evaluate; fix the flight or leave 'sola' out of [sweep] controllers"
+                )
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
             out.append(Controller("sola", "sola", np.asarray(sim.weights[-1], dtype=float)))
@@ -100,21 +107,12 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 
 def _connect(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes."""
-    import logging
-
-    from distributed import Client, LocalCluster
+    """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
+    from .cluster import connect, local_cluster
 
     if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
-        return client, None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
-    )
-    return Client(cluster), cluster
+        return connect(scheduler), None
+    return local_cluster(int(workers or 1))
 
 
 def _cluster_info(client) -> dict:
@@ -163,18 +161,30 @@ def helicopter_sweep(
     from reference_ocp.helicopter import options_from_report
     from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
 
-    from .io import _register, check_writable, claim_directory, write_owned
+    from .cluster import check_scheduler_address
+    from .io import check_output_target, claim_directory, release_directory, write_owned
+    from .limits import MAX_SWEEP_SAMPLES, SWEEP_ROW_BYTES, MemoryLimitError, available_memory
 
+    # ---- everything is checked before anything is written (a refused run creates no folder, no file)
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     st = sc.sweep
     K = st.samples if samples is None else samples
     seed = sc.seed if seed is None else seed
     if isinstance(K, bool) or not isinstance(K, int) or K < 1:
-        raise ParameterError(f"samples must be a positive integer; got {K!r}")
+        raise ParameterError(f"--samples must be a positive integer; got {K!r}")
+    if K > MAX_SWEEP_SAMPLES:
+        raise ParameterError(f"--samples must be <= {MAX_SWEEP_SAMPLES} (the documented limit); got {K}")
+    have = available_memory()
+    if have is not None and K * SWEEP_ROW_BYTES > have:
+        raise MemoryLimitError(
+            f"--samples {K}: the rows need about {K * SWEEP_ROW_BYTES / 2**30:.2g} GiB of memory in this process; "
+            f"only {have / 2**30:.2g} GiB are available"
+        )
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    if scheduler is not None and client is None:
+        scheduler = check_scheduler_address(scheduler)
     out = Path(out)
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
     options = options_from_report(sc.report)
     definition = {
         "scenario": sc.to_dict(),
@@ -186,41 +196,42 @@ def helicopter_sweep(
         "batch_size": st.batch_size,
         "warm_start": False,
     }
-    manifest = out / _MANIFEST
+    definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
     if resume:
-        if not manifest.exists():
-            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
-        old = json.loads(manifest.read_text())
-        if old.get("definition") != json.loads(json.dumps(definition)):
-            raise ParameterError(
-                f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
-            )
-    elif manifest.exists():
-        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
-    claim_directory(out, what="--out folder")  # refuses a folder with files symheli did not write
+        if not (out.is_dir() and not out.is_symlink()):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep (no such folder)")
+        _check_definition(_read_definition(out / _MANIFEST, out), definition, out)
+    else:
+        for name in (_MANIFEST, _TABLE):
+            if os.path.lexists(out / name):
+                raise ParameterError(
+                    f"--out {str(out)!r} holds a sweep ({name}); pass --resume to continue it, or choose another --out"
+                )
+    check_output_target(out, what="--out folder", command="sweep")  # a foreign or changed folder: refused
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)
-    controllers, flight = _controllers(sc, st, show)
-    if not resume:
-        write_owned(out, _MANIFEST, json.dumps({
-            "definition": definition,
-            "controllers": [c.as_dict() for c in controllers],
-        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
-    else:
-        old_ctl = json.loads(manifest.read_text()).get("controllers")
-        if old_ctl != [c.as_dict() for c in controllers]:
-            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
-    table = SweepTable(out / _TABLE, table_columns(14, 4, controllers))
-    _register(out, _TABLE)
-    builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
-    items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
-
+    controllers, flight = _controllers(sc, st, show)  # a failed learning flight is refused here
     own = None
     if client is None:
         client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
     bar = None
-    t_start = time.perf_counter()
     try:
+        claim_directory(out, what="--out folder", command="sweep")  # holds the folder's lock until the end
+        if resume:  # again under the lock, now through the manifest's digests
+            old = _read_definition(out / _MANIFEST, out, owned=True)
+            _check_definition(old, definition, out)
+            if old.get("controllers") != [c.as_dict() for c in controllers]:
+                raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
+        else:
+            write_owned(out, _MANIFEST, json.dumps({
+                "definition": definition,
+                "definition_sha256": _definition_digest(definition),
+                "controllers": [c.as_dict() for c in controllers],
+            }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
+        table = SweepTable(out / _TABLE, table_columns(14, 4, controllers), owned=True)
+        builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
+        items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
+        t_start = time.perf_counter()
         cluster = _cluster_info(client)
         if show:
             from tqdm import tqdm
@@ -236,14 +247,13 @@ def helicopter_sweep(
             builder, items, controllers, client=client, batch_size=st.batch_size,
             estimate_error=st.error_estimates, table=table, resume=resume, progress=progress,
         )  # fmt: skip
+    except BaseException:
+        release_directory(out)
+        raise
     finally:
         if bar is not None:
             bar.close()
-        if own is not None:
-            client.close()
-            own.close()
-        elif client is not None and scheduler is not None:
-            client.close()
+        _close(client, own, scheduler)
     wall = time.perf_counter() - t_start
     ordered = [rows[k] for k in range(K)]
     stats = sweep_statistics(ordered, controllers)
@@ -273,12 +283,86 @@ def helicopter_sweep(
         "wall_time_this_run": wall,
         "resumed": resume,
     }
-    figs = _figures(ordered, delta, st, controllers, out)
-    for name in figs.values():
-        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
-    write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    write_owned(out, "report.md", _markdown(summary, figs))
+    try:
+        figs = _figures(ordered, delta, st, controllers, out)  # recorded in the manifest as they are saved
+        write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+        write_owned(out, "report.md", _markdown(summary, figs))
+    finally:
+        release_directory(out)
     return summary
+
+
+def _definition_digest(definition: dict) -> str:
+    """SHA-256 of the canonical JSON of a sweep's definition (scenario, Υ, samples, seed, options)."""
+    import hashlib
+
+    text = json.dumps(definition, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _read_definition(path: Path, out: Path, *, owned: bool = False) -> dict:
+    """The content of ``sweep.json``: a regular file, valid JSON, an object with a definition and its digest."""
+    from .io import read_owned, read_regular_file
+
+    shown = str(path)
+    if owned:
+        raw = read_owned(out, path.name, limit=16 << 20, what=shown)
+        if raw is None:
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+    else:
+        if not os.path.lexists(path):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+        raw = read_regular_file(path, limit=16 << 20, what="sweep definition", error=ParameterError,
+                                follow_symlinks=False)  # fmt: skip
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"--resume: {shown!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    except ValueError as exc:
+        raise ParameterError(f"--resume: {shown!r} is not valid JSON ({exc}); it was cut or edited") from None
+    if not isinstance(data, dict) or not isinstance(data.get("definition"), dict):
+        raise ParameterError(
+            f"--resume: {shown!r} is not a sweep definition (a JSON {type(data).__name__}, expected an object with "
+            "'definition')"
+        )
+    digest = data.get("definition_sha256")
+    if digest != _definition_digest(data["definition"]):
+        raise ParameterError(
+            f"--resume: {shown!r} does not match its own digest (definition_sha256): it was edited or written by an "
+            "older symheli; start a new sweep"
+        )
+    return data
+
+
+def _check_definition(old: dict, definition: dict, out: Path) -> None:
+    if old["definition"] != definition:
+        keys = sorted(k for k in set(old["definition"]) | set(definition)
+                      if old["definition"].get(k) != definition.get(k))  # fmt: skip
+        raise ParameterError(
+            f"--resume: the sweep in {str(out)!r} was run with other settings ({', '.join(keys)} differ: "
+            "scenario, samples or seed)"
+        )
+
+
+def _close(client: Any, own: Any, scheduler: str | None) -> None:
+    """Close a client (and a cluster) this sweep created, quietly (no tracebacks on Ctrl-C)."""
+    import contextlib
+    import logging
+
+    if client is None or (own is None and scheduler is None):
+        return
+    level = logging.getLogger("distributed").level
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    try:
+        with contextlib.suppress(Exception):
+            client.close(timeout=10)
+        if own is not None:
+            with contextlib.suppress(Exception):
+                own.close(timeout=10)
+    finally:
+        logging.getLogger("distributed").setLevel(level)
 
 
 def _upsilon(sc: Scenario, st: SweepSettings) -> dict:
@@ -430,17 +514,12 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
-    try:
-        s = helicopter_sweep(
-            sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-            resume=args.resume, quiet=args.quiet,
-        )  # fmt: skip
-    except KeyboardInterrupt:
-        table = out / _TABLE
-        sys.stderr.write(
-            f"symheli sweep: interrupted; the finished rows are kept in {table} — continue with --resume\n"
-        )
-        return 130
+    # Ctrl-C: the dispatcher prints this one line (exit 130); the cluster is closed quietly
+    args.interrupt_message = f"interrupted; the finished rows are kept in {out / _TABLE} — continue with --resume"
+    s = helicopter_sweep(
+        sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+        resume=args.resume, quiet=args.quiet,
+    )  # fmt: skip
     c = s["counts"]
     parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
     print(

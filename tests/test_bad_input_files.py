@@ -123,10 +123,11 @@ def test_sweep_samples_limit_matches_the_documented_limit(tmp_path):
     from symheli.limits import MAX_SWEEP_SAMPLES
     from symheli.scenario import SweepSettings
 
-    assert MAX_SWEEP_SAMPLES == 100_000
-    assert "100 000" in (ROOT / "docs" / "reliability.md").read_text()
+    assert MAX_SWEEP_SAMPLES == 1_000_000
+    doc = (ROOT / "docs" / "reliability.md").read_text()
+    assert "| `[sweep] samples` (also `sweep --samples`) | 1 000 000 |" in doc
     SweepSettings(samples=MAX_SWEEP_SAMPLES)
-    with pytest.raises(ParameterError, match="samples must be <= 100000"):
+    with pytest.raises(ParameterError, match="samples must be <= 1000000"):
         SweepSettings(samples=MAX_SWEEP_SAMPLES + 1)
 
 

@@ -108,7 +108,7 @@ def _moment(run: Run, moment: str, attempt: int = 0) -> None:
 
 
 def _previous(out: Path) -> dict:
-    with output_directory(out) as tmp:
+    with output_directory(out, command="report") as tmp:
         (tmp / "report.md").write_text("# the previous report\n")
         (tmp / "data.json").write_text('{"previous": true}\n')
     return snapshot(out)
@@ -170,15 +170,17 @@ def test_sigkill_keeps_the_previous_report_and_the_next_run_cleans_up(tmp_path, 
     leftovers = [p for p in tmp_path.iterdir() if p.name.startswith(".report.")]
     for p in leftovers:  # whatever the killed run left carries the marker, so it is recognised as symheli's
         assert p.name.startswith(".report.partial-") and (p / MARKER).is_file(), p
-    # the next run on the same folder (here a cheap one: simulate without plots) removes them and replaces it
+    # the next run on the same folder (here a cheap one: a report writer that writes one file) removes
+    # them (every entry is accounted for: files recorded as finished, temporary names announced) and replaces it
     env = dict(os.environ, PYTHONPATH=str(ROOT), SYMHELI_CACHE=str(shared_cache), MPLBACKEND="Agg")
-    proc = subprocess.run(
-        [sys.executable, "-m", "symheli.cli", "simulate", "--scenario", "tiny.toml", "--out", str(out), "--no-plots"],
-        capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path,
-    )  # fmt: skip
+    code = ("from symheli.io import output_directory, write_text\n"
+            f"with output_directory({str(out)!r}, command='report') as tmp:\n"
+            "    write_text(tmp / 'report.md', 'next\\n')\n")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240, env=env,
+                          cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a0", "report", "tiny.toml"]
-    assert sorted(p.name for p in out.iterdir()) == [MARKER, "simulation.npz"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "report.md"]
 
 
 def test_python_api_solve_is_interruptible(tmp_path):

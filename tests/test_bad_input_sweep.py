@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -173,7 +174,7 @@ def test_silent_tcp_listener_is_refused_within_the_deadline():
     port = srv.getsockname()[1]
     try:
         t0 = time.monotonic()
-        with pytest.raises(ClusterError, match="sent nothing within 1 s"):
+        with pytest.raises(ParameterError, match="sent nothing within 1 s"):
             connect(f"tcp://127.0.0.1:{port}", timeout=1.0)
         assert time.monotonic() - t0 < 30  # a deadline, not a hang (generous: loaded machine)
     finally:
@@ -185,7 +186,7 @@ def test_closed_port_is_refused():
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    with pytest.raises(ClusterError, match="cannot connect"):
+    with pytest.raises(ParameterError, match="cannot connect"):
         connect(f"tcp://127.0.0.1:{port}", timeout=2.0)
 
 
@@ -263,3 +264,235 @@ def test_the_only_worker_dying_ends_the_wait(tmp_path):
         worker.wait(timeout=60)
         proc.terminate()
         proc.wait(timeout=60)
+
+
+# ------------------------------------------------------------------------------------- symheli sweep
+SMALL = ROOT / "symheli" / "scenarios" / "small.toml"
+_CMD = [sys.executable, "-c", "import sys; from symheli.cli import main; sys.exit(main())", "sweep"]
+
+
+def _tiny(tmp: Path, sweep_table: str = 'samples = 4\nbatch_size = 2\ncontrollers = ["lqr"]\n',
+          name: str = "tiny", extra: str = "") -> Path:  # fmt: skip
+    import re
+
+    text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
+    text = re.sub(r"(?m)^tol = .*$", "tol = 0.01", re.sub(r"(?m)^u_tol = .*$", "u_tol = 0.1", text))
+    path = tmp / f"{name}.toml"
+    path.write_text(extra + text + "\n[sweep]\n" + sweep_table)
+    return path
+
+
+def _cli(capsys, *args: str) -> tuple[int, str]:
+    from symheli.cli import main
+
+    code = main(["sweep", *args])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert "Traceback" not in err
+    return code, (lines[-1] if lines else "")
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """Two finished tiny sweeps (seed 0 and seed 1) of 4 samples, LQR only, one worker."""
+    tmp = tmp_path_factory.mktemp("sweeps")
+    sc = _tiny(tmp)
+    from symheli.cli import main
+
+    for seed in ("0", "1"):
+        out = tmp / f"seed{seed}"
+        assert main(["sweep", "--scenario", str(sc), "--workers", "1", "--seed", seed, "--out", str(out),
+                     "--quiet"]) == 0  # fmt: skip
+    return tmp
+
+
+def _copy(finished: Path, tmp_path: Path, seed: str = "0") -> Path:
+    out = tmp_path / "run"
+    shutil.copytree(finished / f"seed{seed}", out, symlinks=True)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        ("sweep_json_truncated", ("sweep.json", "not valid JSON")),
+        ("sweep_json_list", ("sweep.json", "not a sweep definition", "list")),
+        ("sweep_json_seed_edited", ("sweep.json", "digest")),
+        ("sweep_json_fifo", ("sweep.json", "FIFO")),
+        ("table_0xff", ("table.csv", "changed since symheli wrote it")),
+        ("table_row_cut", ("table.csv", "changed since symheli wrote it")),
+        ("table_of_seed_1", ("table.csv", "changed since symheli wrote it")),
+        ("table_symlink_outside", ("table.csv",)),
+        ("success_flipped", ("table.csv", "changed since symheli wrote it")),
+        ("sweep_json_deleted", ("holds no sweep", "sweep.json missing")),
+    ],
+)
+def test_resume_refuses_a_changed_sweep_in_one_line(finished, tmp_path, capsys, edit, words):
+    out = _copy(finished, tmp_path)
+    sj, table = out / "sweep.json", out / "table.csv"
+    outside = tmp_path / "outside.csv"
+    if edit == "sweep_json_truncated":
+        sj.write_bytes(sj.read_bytes()[:-40])
+    elif edit == "sweep_json_list":
+        sj.write_text("[1, 2, 3]\n")
+    elif edit == "sweep_json_seed_edited":
+        d = json.loads(sj.read_text())
+        d["definition"]["seed"] = 1  # the reproducer: the rows are seed 0's, the file now says seed 1
+        sj.write_text(json.dumps(d))
+    elif edit == "sweep_json_fifo":
+        sj.unlink()
+        os.mkfifo(sj)
+    elif edit == "table_0xff":
+        table.write_bytes(table.read_bytes().replace(b"True", b"Tr\xffe", 1))
+    elif edit == "table_row_cut":
+        table.write_bytes(table.read_bytes()[:-5])
+    elif edit == "table_of_seed_1":
+        shutil.copy(finished / "seed1" / "table.csv", table)
+    elif edit == "table_symlink_outside":
+        shutil.copy(table, outside)
+        table.unlink()
+        table.symlink_to(outside)
+    elif edit == "success_flipped":
+        table.write_bytes(table.read_bytes().replace(b",True,", b",False,", 1))
+    elif edit == "sweep_json_deleted":
+        sj.unlink()
+    before = digests(tmp_path)
+    seed = "1" if edit == "sweep_json_seed_edited" else "0"
+    code, line = _cli(capsys, "--scenario", str(finished / "tiny.toml"), "--workers", "1", "--out", str(out),
+                      "--resume", "--quiet", "--seed", seed)  # fmt: skip
+    assert code == 2, line
+    assert line.startswith("symheli sweep: error: ")
+    for w in words:
+        assert w in line, (w, line)
+    assert digests(tmp_path) == before  # nothing changed, also not the file outside --out
+
+
+def test_rerun_with_another_seed_after_deleting_sweep_json_is_refused(finished, tmp_path, capsys):
+    """It used to publish seed-0 rows as seed 1."""
+    out = _copy(finished, tmp_path)
+    (out / "sweep.json").unlink()
+    before = digests(tmp_path)
+    code, line = _cli(capsys, "--scenario", str(finished / "tiny.toml"), "--seed", "1", "--out", str(out), "--quiet")
+    assert code == 2 and "holds a sweep (table.csv)" in line and "--resume" in line
+    assert digests(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--scheduler", "bogus://x:1"], ("--scheduler", "bogus://")),
+        (["--scheduler="], ("--scheduler must be",)),
+        (["--samples", "30000000"], ("--samples", "1000000", "documented limit")),
+    ],
+)
+def test_bad_sweep_arguments_refused_before_anything_is_written(tmp_path, capsys, args, words):
+    out = tmp_path / "o"
+    code, line = _cli(capsys, "--scenario", str(_tiny(tmp_path)), "--out", str(out), "--quiet", *args)
+    assert code == 2
+    for w in words:
+        assert w in line, (w, line)
+    assert not out.exists()
+
+
+def test_refused_resume_creates_no_folders(tmp_path, capsys):
+    out = tmp_path / "a" / "b" / "c"
+    code, line = _cli(capsys, "--scenario", str(_tiny(tmp_path)), "--out", str(out), "--resume", "--quiet")
+    assert code == 2 and "holds no sweep" in line
+    assert not (tmp_path / "a").exists()
+
+
+def test_a_failed_learning_flight_is_refused_not_evaluated(tmp_path, capsys):
+    """SOLA used to be evaluated with untrained weights (norm 0) and the sweep exited 0."""
+    sc = _tiny(tmp_path, 'samples = 2\nbatch_size = 2\ncontrollers = ["sola", "lqr"]\n', name="wild",
+               extra="initial_offset = [0,0,0, 0,0,0, 0,0,0, 100,100,0]\n")  # fmt: skip
+    out = tmp_path / "o"
+    code, line = _cli(capsys, "--scenario", str(sc), "--out", str(out), "--quiet", "--workers", "1")
+    assert code == 2 and "learning flight" in line and "failed" in line and "sola" in line
+    assert not out.exists()
+
+
+def test_sweep_and_simulate_never_take_over_each_others_folders(finished, tmp_path, capsys):
+    from symheli.cli import main
+
+    sw = _copy(finished, tmp_path)
+    before = digests(tmp_path)
+    assert main(["simulate", "--scenario", str(finished / "tiny.toml"), "--out", str(sw), "--no-plots"]) == 2
+    assert "`symheli sweep`, not by `symheli simulate`" in capsys.readouterr().err
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--scenario", str(finished / "tiny.toml"), "--out", str(sim), "--no-plots"]) == 0
+    capsys.readouterr()
+    before = digests(tmp_path)
+    code, line = _cli(capsys, "--scenario", str(finished / "tiny.toml"), "--out", str(sim), "--quiet")
+    assert code == 2 and "`symheli simulate`, not by `symheli sweep`" in line
+    assert digests(tmp_path) == before
+
+
+def test_own_leftover_temporary_file_does_not_block_a_resume(finished, tmp_path, capsys):
+    """A run killed while saving a figure leaves its announced temporary file: the next resume removes it
+    (it used to refuse the folder because of `.ecdf.tmp.png`) and finishes with the same table."""
+    out = _copy(finished, tmp_path)
+    code = (
+        "import os, signal\n"
+        "from symheli.io import claim_directory, owned_temp\n"
+        f"claim_directory({str(out)!r}, command='sweep')\n"
+        f"with owned_temp({str(out / 'ecdf.png')!r}) as tmp:\n"
+        "    open(tmp, 'wb').write(b'half a png')\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    left = [p.name for p in out.iterdir() if p.name.endswith(".symheli-tmp")]
+    assert len(left) == 1 and left[0].startswith(".ecdf.png.")
+    code, line = _cli(capsys, "--scenario", str(finished / "tiny.toml"), "--workers", "1", "--out", str(out),
+                      "--resume", "--quiet")  # fmt: skip
+    assert code == 0, line
+    assert not [p for p in out.iterdir() if p.name.endswith(".symheli-tmp")]
+    assert (out / "table.csv").read_bytes() == (finished / "seed0" / "table.csv").read_bytes()
+
+
+def _spawn_sweep(args: list[str], cwd: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    return subprocess.Popen([*_CMD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=cwd, start_new_session=True)  # fmt: skip
+
+
+def _wait_rows(table: Path, proc: subprocess.Popen, rows: int, timeout: float = 300) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        assert proc.poll() is None, proc.communicate()
+        if table.exists() and table.read_bytes().count(b"\n") >= rows + 1:
+            return
+        time.sleep(0.05)
+    pytest.fail("the sweep never wrote its rows")
+
+
+def test_ctrl_c_in_a_sweep_prints_one_line_and_keeps_the_rows(tmp_path):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: exit 130, one line, no Dask traceback."""
+    sc = _tiny(tmp_path, 'samples = 12\nbatch_size = 2\ncontrollers = ["lqr"]\n')
+    out = tmp_path / "o"
+    proc = _spawn_sweep(["--scenario", str(sc), "--workers", "1", "--out", str(out), "--quiet"], tmp_path)
+    _wait_rows(out / "table.csv", proc, 2)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert proc.returncode == 130, err
+    assert len(lines) == 1, err
+    assert lines[0] == (f"symheli sweep: interrupted; the finished rows are kept in {out / 'table.csv'} — "
+                        "continue with --resume")  # fmt: skip
+    assert "Traceback" not in err
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o.")]
+
+
+def test_two_sweeps_on_one_out_the_second_is_refused(tmp_path, capsys):
+    sc = _tiny(tmp_path, 'samples = 12\nbatch_size = 2\ncontrollers = ["lqr"]\n')
+    out = tmp_path / "o"
+    proc = _spawn_sweep(["--scenario", str(sc), "--workers", "1", "--out", str(out), "--quiet"], tmp_path)
+    try:
+        _wait_rows(out / "table.csv", proc, 2)
+        code, line = _cli(capsys, "--scenario", str(sc), "--workers", "1", "--out", str(out), "--resume", "--quiet")
+        assert code == 2 and "being written by another symheli process" in line, line
+    finally:
+        _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    rows = (out / "table.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(12))

@@ -176,7 +176,7 @@ def test_report_written_atomically(tmp_path, monkeypatch, cheap_gap):
     assert list(tmp_path.iterdir()) == []  # no partial folder left behind
 
     existing = tmp_path / "old"
-    with output_directory(existing) as tmp:  # a previous symheli output
+    with output_directory(existing, command="report") as tmp:  # a previous symheli report
         (tmp / "report.md").write_text("previous report")
     with pytest.raises(OSError, match="injected"):
         write_report(_scenario(), existing)
