@@ -202,11 +202,14 @@ def helicopter_sweep(
             raise ParameterError(f"--resume: {str(out)!r} holds no sweep (no such folder)")
         _check_definition(_read_definition(out / _MANIFEST, out), definition, out)
     else:
-        for name in (_MANIFEST, _TABLE):
-            if os.path.lexists(out / name):
-                raise ParameterError(
-                    f"--out {str(out)!r} holds a sweep ({name}); pass --resume to continue it, or choose another --out"
-                )
+        if os.path.lexists(out / _MANIFEST):
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out"
+            )
+        if os.path.lexists(out / _TABLE):  # its sweep.json was deleted: whose rows these are is unknown
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep table ({_TABLE}) without its {_MANIFEST}; choose another --out"
+            )
     check_output_target(out, what="--out folder", command="sweep")  # a foreign or changed folder: refused
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)

@@ -42,8 +42,8 @@ def short(tmp_path):
 
 
 def _previous(out: Path) -> dict:
-    """A previous symheli output at ``out``; return its snapshot."""
-    with output_directory(out) as tmp:
+    """A previous ``symheli simulate`` output at ``out``; return its snapshot."""
+    with output_directory(out, command="simulate") as tmp:
         (tmp / "report.md").write_text("previous report\n")
         (tmp / "sub").mkdir()
         (tmp / "sub" / "data.bin").write_bytes(b"\x00\x01")

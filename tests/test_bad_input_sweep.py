@@ -373,7 +373,7 @@ def test_rerun_with_another_seed_after_deleting_sweep_json_is_refused(finished, 
     (out / "sweep.json").unlink()
     before = digests(tmp_path)
     code, line = _cli(capsys, "--scenario", str(finished / "tiny.toml"), "--seed", "1", "--out", str(out), "--quiet")
-    assert code == 2 and "holds a sweep (table.csv)" in line and "--resume" in line
+    assert code == 2 and "holds a sweep table (table.csv) without its sweep.json" in line
     assert digests(tmp_path) == before
 
 

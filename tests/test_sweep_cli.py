@@ -128,10 +128,10 @@ def tiny_run(tmp_path_factory):
 def test_tiny_sweep_outputs(tiny_run):
     import pandas as pd
 
-    from symheli.io import MARKER
+    from symheli.io import LOCK, MARKER
 
     names = {p.name for p in tiny_run.iterdir()}
-    assert set(FILES) <= names and not any(n.startswith(".") for n in names - {MARKER})
+    assert set(FILES) <= names and not any(n.startswith(".") for n in names - {MARKER, LOCK})
     assert set(FILES) <= set(json.loads((tiny_run / MARKER).read_text())["files"])  # all registered as symheli's
     df = pd.read_csv(tiny_run / "table.csv")
     assert list(df["index"]) == list(range(6)) and df["success"].all()
