@@ -238,7 +238,8 @@ def _refuse(exc: CompilerUnavailableError, key: str | None = None) -> CompilerUn
 def _reason(stderr: str) -> str:
     """The most telling line of a compiler's error output (e.g. ``No space left on device``)."""
     lines = [ln.strip() for ln in stderr.splitlines() if ln.strip()]
-    for needle in ("No space left", "Read-only file system", "Permission denied", "Disk quota", "error"):
+    for needle in ("No space left", "File too large", "Read-only file system", "Disk quota", "Permission denied",
+                   "error"):  # fmt: skip
         for ln in lines:
             if needle in ln:
                 return ln[:300]

@@ -137,12 +137,12 @@ def test_failed_body_leaves_previous_output_and_no_leftovers(tmp_path, monkeypat
         monkeypatch.setenv("SYMHELI_NO_RENAME_EXCHANGE", "1")
     out = tmp_path / "r"
     before = _previous(out)
-    with pytest.raises(RuntimeError, match="boom"), output_directory(out) as tmp:
+    with pytest.raises(RuntimeError, match="boom"), output_directory(out, command="simulate") as tmp:
         (tmp / "half.txt").write_text("half")
         raise RuntimeError("boom")
     assert snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
-    with output_directory(out) as tmp:
+    with output_directory(out, command="simulate") as tmp:
         (tmp / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "new.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
@@ -181,7 +181,7 @@ def test_leftovers_of_killed_runs_are_cleaned_and_a_lost_swap_is_restored(tmp_pa
     alive.mkdir()
     write_manifest(alive, state="partial", owner=os.getppid())
     decoys = digests(tmp_path / forged.name) | digests(lookalike)
-    check_output_target(out)  # the next run's first step
+    check_output_target(out, command="simulate")  # the next run's first step
     assert snapshot(out) == before  # restored
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r", lookalike.name, alive.name, forged.name])
     assert digests(tmp_path / forged.name) | digests(lookalike) == decoys
@@ -260,7 +260,11 @@ def test_file_too_large_for_the_limit_subprocess(tmp_path, short):
         capture_output=True, text=True, timeout=300, preexec_fn=limit, env=env,
     )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1 and "File too large" in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    errors = [ln for ln in lines if not ln.startswith("symheli simulate: warning: ")]
+    assert len(errors) == 1 and "File too large" in errors[0], proc.stderr
+    # a cold compile cache cannot compile under the limit either: at most one warning line saying so
+    assert len(lines) - len(errors) <= 1 and "Traceback" not in proc.stderr, proc.stderr
     assert snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "short.toml"]
 

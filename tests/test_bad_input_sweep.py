@@ -277,8 +277,11 @@ def _tiny(tmp: Path, sweep_table: str = 'samples = 4\nbatch_size = 2\ncontroller
 
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
     text = re.sub(r"(?m)^tol = .*$", "tol = 0.01", re.sub(r"(?m)^u_tol = .*$", "u_tol = 0.1", text))
+    if extra:  # replaces the scenario's own top-level key
+        key = extra.split("=")[0].strip()
+        text = re.sub(rf"(?m)^{key} = .*$", extra.strip(), text)
     path = tmp / f"{name}.toml"
-    path.write_text(extra + text + "\n[sweep]\n" + sweep_table)
+    path.write_text(text + "\n[sweep]\n" + sweep_table)
     return path
 
 
