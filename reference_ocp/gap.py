@@ -21,11 +21,14 @@ out of the statistics.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import casadi as ca
+import cloudpickle
 import numpy as np
 
 from symheli.scenario import Scenario, load_scenario
@@ -114,55 +117,134 @@ _TOLERANCE_KEYS = ("tolerance_met", "value_error_estimate", "u0_error_estimate",
 
 
 # --------------------------------------------------------------------------- one state
-CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola")
+CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola", "function", "callable")
+"""The kinds of :class:`Controller`; a new kind is one entry here (and in :data:`_PARAMETER_KINDS` if it
+takes a parameter) plus its policy in each problem's ``controller_cost``."""
+
+_PARAMETER_KINDS = {"linear": "array", "sola": "array", "function": "function", "callable": "callable"}
+"""Kinds that take a parameter, and what it is: a finite array, a casadi.Function or a Python callable."""
+
+
+def _callable_name(fun: Any) -> str:
+    module = getattr(fun, "__module__", None) or type(fun).__module__
+    name = getattr(fun, "__qualname__", None) or type(fun).__qualname__
+    return f"{module}:{name}"
 
 
 @dataclass(frozen=True, eq=False)
 class Controller:
-    """A feedback u_e = π(x, t) whose cost from a state is compared with the optimum W*.
+    """A feedback u = π(x, t) whose cost from a state is compared with the optimum W*.
 
     Parameters
     ----------
     name : str
         Column prefix in the rows (``J_<name>``, ``u_<name>``, ``eps_u_<name>``,
         ``ratio_<name>``); a Python identifier.
-    kind : {"zero", "lqr", "linear", "sola"}
-        ``"zero"``: u ≡ 0 (for the helicopter: feedforward only); ``"lqr"``:
-        the problem's own LQR of its linearisation (at t0 for a time-varying
-        problem); ``"linear"``: u = −K δx with the given ``parameter`` K;
-        ``"sola"``: the critic's û (22) with the given frozen weights Γ̂.
-    parameter : array_like, optional
-        K (m × n) for ``"linear"``, Γ̂ (L,) for ``"sola"``; None otherwise.
+    kind : str, casadi.Function or callable
+        One of :data:`CONTROLLER_KINDS`:
+
+        * ``"zero"``: u ≡ 0 (for the helicopter: feedforward only);
+        * ``"lqr"``: the problem's own LQR of its linearisation (at t0 for a
+          time-varying problem);
+        * ``"linear"``: u = −K δx with the given ``parameter`` K (m × n);
+        * ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (L,);
+        * ``"function"``: a ``casadi.Function`` ``parameter`` with inputs (x)
+          or (x, t) and one output u (m × 1); its rollouts run inside CasADi
+          (a ``mapaccum`` loop of RK4 steps), not per step in Python;
+        * ``"callable"``: a Python callable ``parameter(x, t) -> u`` (x an
+          ndarray (n,), t a float, u array-like (m,)); its rollouts call it
+          at each RK4 stage.
+
+        A ``casadi.Function`` or a callable may be passed as ``kind`` itself:
+        ``Controller("mine", policy)`` is ``Controller("mine", "callable", policy)``.
+        The function and callable kinds are for :class:`symheli.ControlAffine`
+        problems (:func:`reference_ocp.sweep.sweep`).
+    parameter : optional
+        As above; None for ``"zero"`` and ``"lqr"``.
+
+    Notes
+    -----
+    Controllers pickle (they are sent to Dask workers): arrays and CasADi
+    Functions as themselves (CasADi serialises a Function), callables with
+    the pickle Dask uses (cloudpickle for functions of ``__main__`` or of a
+    module registered by value, as :func:`symheli.cli.system_file.load_system_file` does).
+    A controller's cost J_π from x0 is ∫₀ᵀ Q(x) + πᵀRπ dt plus the
+    reference problem's terminal cost x(T)ᵀPx(T) (see
+    :class:`reference_ocp.sweep.ControlAffineProblem`).
     """
 
     name: str
-    kind: str
-    parameter: np.ndarray | None = None
+    kind: Any
+    parameter: Any = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier()):
             raise ValueError(f"controller name must be a Python identifier; got {self.name!r}")
+        if not isinstance(self.kind, str):
+            if self.parameter is not None:
+                raise ValueError(
+                    f"controller {self.name!r}: pass a policy either as kind or as parameter, not both"
+                )
+            kind = "function" if isinstance(self.kind, ca.Function) else "callable" if callable(self.kind) else None
+            if kind is None:
+                raise ValueError(
+                    f"controller kind must be one of {CONTROLLER_KINDS}, a casadi.Function or a callable; "
+                    f"got {self.kind!r}"
+                )
+            object.__setattr__(self, "parameter", self.kind)
+            object.__setattr__(self, "kind", kind)
         if self.kind not in CONTROLLER_KINDS:
             raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}; got {self.kind!r}")
-        needs = self.kind in ("linear", "sola")
-        if needs and self.parameter is None:
-            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter (gain or weights)")
-        if not needs and self.parameter is not None:
+        what = _PARAMETER_KINDS.get(self.kind)
+        if what is not None and self.parameter is None:
+            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter")
+        if what is None and self.parameter is not None:
             raise ValueError(f"controller {self.name!r} of kind {self.kind!r} takes no parameter")
-        if needs:
+        if what == "array":
             a = np.array(self.parameter, dtype=float)
             if not np.isfinite(a).all():
                 raise ValueError(f"controller {self.name!r}: parameter must be finite")
             a.setflags(write=False)
             object.__setattr__(self, "parameter", a)
+        elif what == "function":
+            f = self.parameter
+            if not isinstance(f, ca.Function) or f.n_in() not in (1, 2) or f.n_out() != 1:
+                raise ValueError(
+                    f"controller {self.name!r} of kind 'function' needs a casadi.Function (x) -> u or (x, t) -> u; "
+                    f"got {f!r}"
+                )
+            if f.n_in() == 2 and f.numel_in(1) != 1:
+                raise ValueError(f"controller {self.name!r}: the Function's second input t must be scalar")
+        elif what == "callable" and not callable(self.parameter):
+            raise ValueError(f"controller {self.name!r} of kind 'callable' needs a callable (x, t) -> u")
+
+    def __reduce__(self) -> tuple:
+        """Pickle a Python callable with cloudpickle (by value for ``__main__`` and registered modules)."""
+        if self.kind == "callable":
+            return (_callable_controller, (self.name, cloudpickle.dumps(self.parameter)))
+        return (Controller, (self.name, self.kind, self.parameter))
+
+    @property
+    def digest(self) -> str:
+        """A short digest of the controller's definition (same definition, same digest)."""
+        return hashlib.sha256(repr(self.as_dict()).encode()).hexdigest()[:16]
 
     def as_dict(self) -> dict:
-        """JSON-serialisable form."""
-        return {
-            "name": self.name,
-            "kind": self.kind,
-            "parameter": None if self.parameter is None else self.parameter.tolist(),
-        }
+        """JSON-serialisable form (a Function by name and the SHA-256 of its serialisation, a callable by name)."""
+        p = self.parameter
+        if p is None:
+            par: Any = None
+        elif self.kind == "function":
+            par = {"function": p.name(), "sha256": hashlib.sha256(p.serialize().encode()).hexdigest()}
+        elif self.kind == "callable":
+            par = {"callable": _callable_name(p)}
+        else:
+            par = p.tolist()
+        return {"name": self.name, "kind": self.kind, "parameter": par}
+
+
+def _callable_controller(name: str, payload: bytes) -> Controller:
+    return Controller(name, "callable", cloudpickle.loads(payload))
 
 
 class SampleProblem(Protocol):
@@ -300,6 +382,8 @@ class HelicopterProblem:
         """
         ocp = self.ocp
         xa0 = ocp.check_state(state)
+        if controller.kind not in ("zero", "sola", "lqr", "linear"):
+            raise ValueError(f"controller {controller.name!r}: kind {controller.kind!r} has no helicopter rollout")
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")

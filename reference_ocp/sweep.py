@@ -44,10 +44,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from symheli.critic import Sola
 from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.system import ControlAffine
 
+from .adaptive import ToleranceOptions
 from .gap import Controller, HelicopterProblem, evaluate_state
 from .infinite_horizon import InfiniteHorizonOCP
 from .options import CollocationOptions
@@ -66,6 +68,7 @@ __all__ = [
     "sweep",
     "sweep_statistics",
     "table_columns",
+    "tolerance_options",
 ]
 
 #: States per Dask task: large enough that scheduling overhead (~ms) is negligible
@@ -115,6 +118,7 @@ class ControlAffineProblem:
         self.rollout_steps = rollout_steps
         self.basis = basis
         self._sola_u: ca.Function | None = None
+        self._rhs_xu: ca.Function | None = None
         self._sims: dict[tuple[str, int], FixedStepSimulator] = {}
 
     def solve(
@@ -138,7 +142,10 @@ class ControlAffineProblem:
         return self.ih.solve(state, estimate_error=estimate_error, warm_start=guess is not None, **options)
 
     def policy(self, controller: Controller) -> ca.Function:
-        """π(x) of a controller as a CasADi Function ``x -> u``."""
+        """π(x) of a controller as a CasADi Function ``x -> u`` (at t = 0 for a Function of (x, t)).
+
+        Not available for a ``"callable"`` controller (a Python function has no CasADi form).
+        """
         x, n, m = self.system.x, self.system.n, self.system.m
         if controller.kind == "zero":
             u = ca.SX.zeros(m)
@@ -151,31 +158,61 @@ class ControlAffineProblem:
             if K.shape != (m, n):
                 raise ShapeError(f"controller {controller.name!r}: gain must be {m}x{n}; got {K.shape}")
             u = -ca.DM(K) @ x
+        elif controller.kind == "function":
+            u = self._function_control(controller, x, ca.SX(0.0))
+        elif controller.kind == "callable":
+            raise ParameterError(f"controller {controller.name!r} is a Python callable: it has no CasADi policy")
         else:
             u = self._sola_control()(x, controller.parameter)
         return ca.Function(f"policy_{controller.name}", [x], [u], ["x"], ["u"])
+
+    def _function_control(self, controller: Controller, x: ca.SX, t: ca.SX) -> ca.SX:
+        """u = F(x) or F(x, t) of a ``"function"`` controller, as an SX expression."""
+        f: ca.Function = controller.parameter
+        n, m = self.system.n, self.system.m
+        if f.numel_in(0) != n or f.numel_out(0) != m:
+            raise ShapeError(
+                f"controller {controller.name!r}: the Function must map x ({n}) to u ({m}); "
+                f"got {f.numel_in(0)} -> {f.numel_out(0)}"
+            )
+        args = [ca.reshape(x, f.size_in(0))] + ([t] if f.n_in() == 2 else [])
+        try:
+            out = f(*args)
+        except RuntimeError as exc:
+            raise ParameterError(
+                f"controller {controller.name!r}: the Function cannot be evaluated symbolically (SX): "
+                f"{str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}"
+            ) from None
+        return ca.reshape(out, m, 1)
 
     def _sola_control(self) -> ca.Function:
         if self._sola_u is None:
             if self.basis is None:
                 raise ParameterError("a 'sola' controller needs the problem's basis Φ (basis=None given)")
-            from symheli.critic import Sola
-
             sola = Sola(self.system, self.basis)
             self._sola_u = ca.Function("sola_u", [self.system.x, sola._Gamma], [sola._terms_sx.u_hat])
         return self._sola_u
 
+    def _terminal(self, xT: np.ndarray) -> float:
+        return float(xT @ self.ih.P @ xT) if self.ih.P is not None else 0.0
+
     def controller_cost(self, controller: Controller, state: np.ndarray, t0: float = 0.0) -> tuple[np.ndarray, float]:
-        """(π(x0), J_π(x0)); J is NaN if the rollout leaves the finite numbers."""
+        """(π(x0), J_π(x0)); J is NaN if the rollout leaves the finite numbers.
+
+        J_π = ∫₀ᵀ Q(x) + πᵀRπ dt + x(T)ᵀPx(T) by fixed-step RK4 (``rollout_steps`` steps): inside CasADi
+        (one ``mapaccum`` loop) for every kind but ``"callable"``, whose Python function is called at each stage.
+        """
         x0 = np.asarray(state, dtype=float).reshape(-1)
+        if controller.kind == "callable":
+            return self._callable_cost(controller, x0)
         pol = self.policy(controller)
-        key = (controller.name, hash(controller.parameter.tobytes()) if controller.parameter is not None else 0)
+        key = (controller.name, controller.digest)
         if key not in self._sims:
             sys_, n = self.system, self.system.n
             z = ca.SX.sym("z", n + 1)
             t = ca.SX.sym("t")
             w = ca.SX.sym("w", 0)
-            u = pol(z[:n])
+            u = self._function_control(controller, z[:n], t) if controller.kind == "function" else pol(z[:n])
             rhs = ca.Function(
                 "rollout_rhs",
                 [z, t, w],
@@ -187,9 +224,50 @@ class ControlAffineProblem:
         u0 = np.asarray(pol(x0), dtype=float).reshape(-1)
         if not res.success:
             return u0, float("nan")
-        xT = res.x[-1, :-1]
-        tail = float(xT @ self.ih.P @ xT) if self.ih.P is not None else 0.0
-        return u0, float(res.x[-1, -1]) + tail
+        return u0, float(res.x[-1, -1]) + self._terminal(res.x[-1, :-1])
+
+    def _callable_cost(self, controller: Controller, x0: np.ndarray) -> tuple[np.ndarray, float]:
+        """The rollout of a Python ``π(x, t)``: the same RK4 as the CasADi loop, stepped in Python."""
+        sys_, n, m = self.system, self.system.n, self.system.m
+        if self._rhs_xu is None:
+            x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+            p0 = ca.SX(0, 1)
+            self._rhs_xu = ca.Function(
+                "rollout_rhs_xu", [x, u], [ca.vertcat(sys_.dynamics(x, u, p0), sys_.running_cost(x, u, p0))]
+            )
+        pi = controller.parameter
+        buf, trigger = self._rhs_xu.buffer()  # zero-copy evaluation: microseconds per call, not a DM round trip
+        x_in, u_in, out = np.zeros(n), np.zeros(m), np.zeros(n + 1)
+        buf.set_arg(0, memoryview(x_in))
+        buf.set_arg(1, memoryview(u_in))
+        buf.set_res(0, memoryview(out))
+
+        def control(x: np.ndarray, t: float) -> np.ndarray:
+            u = np.asarray(pi(x.copy(), float(t)), dtype=float).reshape(-1)
+            if u.shape != (m,):
+                raise ShapeError(f"controller {controller.name!r}: π(x, t) must return {m} values; got {u.shape}")
+            return u
+
+        def rhs(z: np.ndarray, t: float) -> np.ndarray:
+            x_in[:] = z[:n]
+            u_in[:] = control(x_in, t)
+            trigger()
+            return out.copy()
+
+        u0 = control(x0, 0.0)
+        h = self.horizon / self.rollout_steps
+        z, t = np.concatenate([x0, [0.0]]), 0.0
+        with np.errstate(all="ignore"):
+            for _ in range(self.rollout_steps):
+                k1 = rhs(z, t)
+                k2 = rhs(z + h / 2 * k1, t + h / 2)
+                k3 = rhs(z + h / 2 * k2, t + h / 2)
+                k4 = rhs(z + h * k3, t + h)
+                z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                t += h
+                if not np.isfinite(z).all():
+                    return u0, float("nan")
+        return u0, float(z[-1]) + self._terminal(z[:n])
 
 
 # ------------------------------------------------------------------ builders (picklable)
@@ -256,6 +334,11 @@ class ControlAffineBuilder:
         for c in controllers:
             if c.kind == "linear" and c.parameter.shape != (self.m, self.n):
                 raise ShapeError(f"controller {c.name!r}: gain must be {self.m}x{self.n}; got {c.parameter.shape}")
+            if c.kind == "function" and (c.parameter.numel_in(0) != self.n or c.parameter.numel_out(0) != self.m):
+                raise ShapeError(
+                    f"controller {c.name!r}: the Function must map x ({self.n}) to u ({self.m}); "
+                    f"got {c.parameter.numel_in(0)} -> {c.parameter.numel_out(0)}"
+                )
             if c.kind == "sola":
                 if not self.has_basis:
                     raise ParameterError(f"controller {c.name!r} (sola) needs basis=Φ(x); got basis=None")
@@ -285,8 +368,11 @@ class HelicopterBuilder:
         return HelicopterProblem(ground_truth_ocp(self.scenario, self.options))  # W*_true with a [plant] table
 
     def check_controllers(self, controllers: Sequence[Controller]) -> None:
-        """Refuse a gain that is not 4×14 (SOLA weight counts are checked by the rollout)."""
+        """Refuse a gain that is not 4×14 and the kinds the helicopter has no rollout for (SOLA weight counts
+        are checked by the rollout)."""
         for c in controllers:
+            if c.kind not in ("zero", "lqr", "linear", "sola"):
+                raise ParameterError(f"controller {c.name!r}: kind {c.kind!r} is not available for the helicopter")
             if c.kind == "linear" and c.parameter.shape != (4, 14):
                 raise ShapeError(f"controller {c.name!r}: gain must be 4x14; got {c.parameter.shape}")
 
@@ -650,6 +736,16 @@ def sweep_statistics(rows: Iterable[dict], controllers: Sequence[Controller]) ->
 
 
 # ------------------------------------------------------------------ public API
+def tolerance_options(tol: float | None, u_tol: float | None, estimate_error: bool) -> dict:
+    """The ``solve_options`` of a requested tolerance (validated; empty when none is given)."""
+    if tol is None and u_tol is None:
+        return {}
+    if not estimate_error:
+        raise ParameterError("tol and u_tol need estimate_error=True (the tolerance is checked on the error estimates)")
+    ToleranceOptions().with_tolerances(tol, u_tol)  # refuses a bad value, naming it
+    return {k: float(v) for k, v in (("tol", tol), ("u_tol", u_tol)) if v is not None}
+
+
 @dataclass
 class SweepResult:
     """Outcome of :func:`sweep`: one entry per state, in the order of ``states``.
@@ -734,6 +830,8 @@ def sweep(
     controllers: Sequence[Controller] = (),
     basis: ca.SX | None = None,
     estimate_error: bool = True,
+    tol: float | None = None,
+    u_tol: float | None = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     warm_start: bool = False,
     table: str | Path | None = None,
@@ -754,11 +852,20 @@ def sweep(
         Transcription of the reference problem.
     controllers : sequence of Controller
         E.g. ``Controller("sola", "sola", weights)`` (needs ``basis``),
-        ``Controller("lqr", "lqr")``, ``Controller("zero", "zero")``.
+        ``Controller("lqr", "lqr")``, ``Controller("zero", "zero")``, a CasADi
+        Function ``Controller("mine", F)`` or a Python callable ``Controller("mine", pi)``
+        with ``pi(x, t) -> u`` (see :class:`~reference_ocp.gap.Controller`).
     basis : casadi.SX, optional
         Φ(x) of the SOLA critic whose weights are evaluated.
     estimate_error : bool
-        Horizon and mesh error estimates at every state (default True).
+        Horizon and mesh error estimates at every state (default True), and the
+        refinement of horizon and mesh until they meet the tolerance.
+    tol, u_tol : float, optional
+        Tolerance of each reference solve, as in
+        :func:`~reference_ocp.solve_infinite_horizon`: relative in W* and
+        absolute in u*(x0) (defaults 1e-8 and 1e-6). A state whose estimate
+        misses it is a failed row with status ``tolerance_not_met``. Needs
+        ``estimate_error``.
     batch_size : int
         States per task (the batch layout, hence the result, does not depend on the cluster).
     warm_start : bool
@@ -798,11 +905,12 @@ def sweep(
     names = [c.name for c in controllers]
     if len(set(names)) != len(names):
         raise ParameterError(f"controller names must be distinct; got {names}")
+    solve_options = tolerance_options(tol, u_tol, estimate_error)
     builder = ControlAffineBuilder.from_system(system, options, basis=basis)
     items = [(k, 0.0, X[k].tolist()) for k in range(X.shape[0])]
     tab = SweepTable(table, table_columns(system.n, system.m, controllers)) if table is not None else None
     rows = run_batches(
         builder, items, controllers, client=client, batch_size=batch_size, estimate_error=estimate_error,
-        warm_start=warm_start, table=tab, resume=resume, progress=progress,
+        warm_start=warm_start, solve_options=solve_options, table=tab, resume=resume, progress=progress,
     )  # fmt: skip
     return SweepResult([rows[k] for k in range(X.shape[0])], controllers, system.m)

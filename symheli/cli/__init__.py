@@ -44,8 +44,11 @@ from ..io import OutputError
 from ..limits import MemoryLimitError
 from . import codegen, ocp, report, scenarios, simulate, sweep
 from .args import Parser, UsageError
+from .gap_report import write_report
+from .sweep_report import write_sweep_report
+from .system_file import load_system_file
 
-__all__ = ["COMMANDS", "main"]
+__all__ = ["COMMANDS", "load_system_file", "main", "write_report", "write_sweep_report"]
 
 COMMANDS: dict[str, ModuleType] = {
     "scenarios": scenarios,

@@ -1,4 +1,4 @@
-"""``symheli ocp``: solve the helicopter reference OCP (11) from a scenario state."""
+"""``symheli ocp``: the helicopter reference OCP (11) from a scenario state, or the OCP of a user's system file."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reference_ocp import solve_infinite_horizon
 from reference_ocp.helicopter import HelicopterOCP
 
 from ..io import check_output_target, dumps_json, output_directory, write_json
@@ -14,13 +15,73 @@ from ..limits import check_memory
 from ..plotting import plt, save_figure
 from ..scenario import load_scenario
 from ..simulation import simulate
-from .args import UsageError, add_scenario, nonneg_float, out_dir
+from .args import UsageError, nonneg_float, out_dir
+from .system_file import load_system_file
 
 __all__ = ["register", "run"]
 
 
+def run_system(args: argparse.Namespace) -> int:
+    """The infinite-horizon problem of ``--system FILE.py`` from its ``x0`` (default: its first state)."""
+    if args.time != 0.0:
+        raise UsageError(f"--time applies to a --scenario; a --system problem starts at t = 0; got {args.time:g}")
+    spec = load_system_file(args.system)
+    x0 = spec.x0 if spec.x0 is not None else spec.sample()[0]
+    out = out_dir(args, Path("runs") / f"{spec.name}_ocp")
+    check_output_target(out, what="--out")
+    res = solve_infinite_horizon(
+        spec.system, x0, options=spec.options, estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol
+    )
+    with output_directory(out, what="--out") as tmp:
+        data = {
+            "system_file": spec.path.name,
+            "system_file_sha256": spec.sha256,
+            "x0": x0,
+            "success": bool(res.success),
+            "status": str(res.status),
+            "message": str(res.message),
+            "value": float(res.value) if res.success else None,
+            "u0": np.asarray(res.u0) if res.success else None,
+            "horizon": float(res["horizon"]),
+            "value_error": res.get("value_error"),
+            "u0_error": res.get("u0_error"),
+            "tolerance_met": res.get("tolerance_met"),
+            "tolerance": res.get("tolerance"),
+        }
+        write_json(tmp / "ocp.json", data)
+        if res.success:
+            tt = np.linspace(0.0, float(res["horizon"]), 1001)
+            xs = np.atleast_2d(res.state(tt)).T
+            us = np.atleast_2d(res.control(tt)).T
+            np.savez_compressed(tmp / "trajectory.npz", t=tt, x=xs, u=us)
+            fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+            axes[0].plot(tt, xs)
+            axes[0].set_ylabel("x*(t)")
+            axes[1].plot(tt, us)
+            axes[1].set_ylabel("u*(t)")
+            axes[1].set_xlabel("t [s]")
+            for ax in axes:
+                ax.grid(True, alpha=0.3)
+            save_figure(fig, tmp / "ocp.png")
+    if res.success:
+        print(
+            f"{spec.name} OCP from x0 = {np.array2string(np.asarray(x0), precision=6)}: {res.status}, "
+            f"V* = {res.value:.10g}, u*(x0) = {np.array2string(np.asarray(res.u0), precision=6)}; estimated error "
+            f"{_number(res.get('value_error'))} in V*, {_number(res.get('u0_error'))} in u*; wrote {out}/"
+        )
+    else:
+        print(f"{spec.name} OCP: failed, {res.status} ({res.message}); wrote {out}/")
+    return 0 if res.success else 1
+
+
+def _number(x: object) -> str:
+    return f"{x:.2g}" if isinstance(x, float) and np.isfinite(x) else "not available"
+
+
 def run(args: argparse.Namespace) -> int:
     """Solve (11) from the state of ``--scenario`` at ``--time``; write ocp.json, trajectory.npz, ocp.png."""
+    if args.system is not None:
+        return run_system(args)
     sc = load_scenario(args.scenario)
     if args.time > sc.duration:
         raise UsageError(
@@ -98,8 +159,13 @@ def run(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
     """Add the ``ocp`` sub-command."""
-    s = sub.add_parser(name, help="solve the helicopter reference OCP (11) from a scenario state")
-    add_scenario(s)
+    s = sub.add_parser(name, help="solve the reference OCP from a scenario state, or of a --system file")
+    what = s.add_mutually_exclusive_group()
+    what.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    what.add_argument(
+        "--system", default=None, metavar="FILE.py",
+        help="a Python file defining system and x0 (or states/bounds): its infinite-horizon OCP from x0",
+    )  # fmt: skip
     s.add_argument("--time", type=nonneg_float, default=0.0, help="solve from the state at this time [s]")
     s.add_argument("--out", default=None, help="output directory (default: runs/<scenario>_ocp)")
     s.set_defaults(func=run)

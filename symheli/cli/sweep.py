@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -40,7 +41,15 @@ from tqdm import tqdm
 
 from reference_ocp.gap import Controller
 from reference_ocp.helicopter import options_from_report
-from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
+from reference_ocp.sweep import (
+    HelicopterBuilder,
+    SweepTable,
+    run_batches,
+    sweep,
+    sweep_statistics,
+    table_columns,
+    tolerance_options,
+)
 
 from ..closed_loop import ClosedLoop
 from ..errors import ParameterError
@@ -48,9 +57,11 @@ from ..io import _register, check_writable, claim_directory, write_owned
 from ..plotting import plt, save_figure
 from ..scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
 from ..simulation import simulate
-from .args import add_scenario, nonneg_int, positive_int
+from .args import nonneg_int, positive_int
+from .sweep_report import FIGURES, render_sweep_report
+from .system_file import SystemFile, load_system_file
 
-__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register", "run", "sample_upsilon"]
+__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register", "run", "sample_upsilon", "system_sweep"]
 
 SUMMARY_SCHEMA_VERSION = "1.0"
 _MANIFEST = "sweep.json"
@@ -418,15 +429,149 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 
 
 # ------------------------------------------------------------------ command line
-def run(args: argparse.Namespace) -> int:
-    """Run (or resume) the sweep of ``--scenario`` into ``--out`` and print one summary line."""
-    sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
+def system_sweep(
+    spec: SystemFile | str | Path,
+    out: str | Path,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client: Any = None,
+    resume: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """Run (or resume) the sweep of a user's system file into ``out``; return the summary.
+
+    The folder holds what a helicopter sweep writes (``sweep.json``, ``table.csv`` grown as batches
+    finish, ``summary.json``, ``report.md``, figures: :mod:`symheli.cli.sweep_report`).
+
+    Parameters
+    ----------
+    spec : SystemFile or path
+        The system file (:func:`~symheli.cli.system_file.load_system_file`).
+    out : path
+        Output folder.
+    samples, seed : int, optional
+        Override the file's ``samples`` (with ``states``: the first K) and ``seed``.
+    workers, scheduler, client, resume, quiet
+        As in :func:`helicopter_sweep`.
+    """
+    spec = spec if isinstance(spec, SystemFile) else load_system_file(spec)
+    if samples is not None and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
+        raise ParameterError(f"samples must be a positive integer; got {samples!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    seed = spec.seed if seed is None else seed
+    X = spec.sample(samples, seed)
+    out = Path(out)
+    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
+    if spec.states is not None:
+        the_set = f"the array `states` of `{spec.path.name}`"
+    else:
+        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in spec.bounds)
+        the_set = f"{spec.sampler} sample (seed {seed}) of the box {box}"
+    tol = tolerance_options(spec.tol, spec.u_tol, spec.error_estimates)
+    definition = {
+        "system_file": spec.path.name,
+        "system_file_sha256": spec.sha256,
+        "samples": len(X),
+        "seed": seed,
+        "states_sha256": hashlib.sha256(np.ascontiguousarray(X).tobytes()).hexdigest(),
+        "options": None if spec.options is None else _options_dict(spec.options),
+        "tolerance": tol,
+        "error_estimates": spec.error_estimates,
+        "batch_size": spec.batch_size,
+    }
+    manifest = out / _MANIFEST
+    controllers = [c.as_dict() for c in spec.controllers]
+    if resume:
+        if not manifest.exists():
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+        old = json.loads(manifest.read_text())
+        if old.get("definition") != json.loads(json.dumps(definition)) or old.get("controllers") != controllers:
+            raise ParameterError(
+                f"--resume: the sweep in {str(out)!r} was run with another file, settings or controllers"
+            )
+    elif manifest.exists():
+        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
+    claim_directory(out, what="--out folder")
+    if not resume:
+        write_owned(out, _MANIFEST, json.dumps({"definition": definition, "controllers": controllers}, indent=2,
+                                               sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
+    _register(out, _TABLE)
+    own = None
+    if client is None:
+        client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
+    bar = None
+    t_start = time.perf_counter()
     try:
-        s = helicopter_sweep(
-            sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-            resume=args.resume, quiet=args.quiet,
+        cluster = _cluster_info(client)
+        if not quiet:
+            bar = tqdm(total=len(X), unit="state", desc=f"sweep {spec.name}", file=sys.stderr, dynamic_ncols=True)
+
+        def progress(done: int, total: int) -> None:
+            if bar is not None:
+                bar.n = done
+                bar.refresh()
+
+        result = sweep(
+            spec.system, X, client=client, options=spec.options, controllers=spec.controllers, basis=spec.basis,
+            estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol, batch_size=spec.batch_size,
+            table=out / _TABLE, resume=resume, progress=progress,
         )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+        if own is not None:
+            client.close()
+            own.close()
+        elif client is not None and scheduler is not None:
+            client.close()
+    wall = time.perf_counter() - t_start
+    tolerance = None
+    if spec.error_estimates:
+        tolerance = f"|ΔW*| ≤ {tol.get('tol', 1e-8):g}·|W*| and ‖Δu*‖ ≤ {tol.get('u_tol', 1e-6):g}"
+    meta = {
+        "system": spec.name,
+        "system_file": spec.path.name,
+        "set": the_set,
+        "seed": seed,
+        "tolerance": tolerance,
+        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "run": {**cluster, "wall_time": wall, "resumed": resume},
+    }
+    files = render_sweep_report(result, out, meta)
+    for name in FIGURES:
+        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
+    for name, text in files.items():
+        write_owned(out, name, text)
+    return json.loads(files["summary.json"])
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the sweep of ``--scenario`` or ``--system`` into ``--out`` and print one summary line."""
+    if args.system is not None:
+        spec = load_system_file(args.system)
+        label = spec.name
+        out = Path(args.out) if args.out else Path("runs") / f"{spec.name}_sweep"
+    else:
+        sc = load_scenario(args.scenario)
+        label = sc.name
+        out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
+    try:
+        if args.system is not None:
+            s = system_sweep(
+                spec, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                resume=args.resume, quiet=args.quiet,
+            )  # fmt: skip
+            workers, wall = s["run"]["workers"], s["run"]["wall_time"]
+        else:
+            s = helicopter_sweep(
+                sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                resume=args.resume, quiet=args.quiet,
+            )  # fmt: skip
+            workers, wall = s["cluster"]["workers"], s["wall_time_this_run"]
     except KeyboardInterrupt:
         table = out / _TABLE
         sys.stderr.write(
@@ -436,8 +581,8 @@ def run(args: argparse.Namespace) -> int:
     c = s["counts"]
     parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
     print(
-        f"{sc.name}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
-        f"{s['cluster']['workers']} workers in {s['wall_time_this_run']:.1f} s; {', '.join(parts)}; wrote {out}/"
+        f"{label}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
+        f"{workers} workers in {wall:.1f} s; {', '.join(parts)}; wrote {out}/"
     )
     return 0
 
@@ -445,7 +590,12 @@ def run(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
     """Add the ``sweep`` sub-command to ``symheli``'s parser."""
     s = sub.add_parser(name, help="the optimality gap over the set Υ of initial states (on Dask)")
-    add_scenario(s)
+    what = s.add_mutually_exclusive_group()
+    what.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    what.add_argument(
+        "--system", default=None, metavar="FILE.py",
+        help="a Python file defining system, controllers and states or bounds (docs/sweep.md)",
+    )  # fmt: skip
     s.add_argument("--samples", type=positive_int, default=None, help="number K of samples (default: [sweep] samples)")
     s.add_argument("--seed", type=nonneg_int, default=None, help="seed of the sampler (default: the scenario's seed)")
     g = s.add_mutually_exclusive_group()
