@@ -28,11 +28,11 @@ def run_system(args: argparse.Namespace) -> int:
     spec = load_system_file(args.system)
     x0 = spec.x0 if spec.x0 is not None else spec.sample()[0]
     out = out_dir(args, Path("runs") / f"{spec.name}_ocp")
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="ocp")
     res = solve_infinite_horizon(
         spec.system, x0, options=spec.options, estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol
     )
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="ocp") as tmp:
         data = {
             "system_file": spec.path.name,
             "system_file_sha256": spec.sha256,

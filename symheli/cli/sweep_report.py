@@ -224,9 +224,9 @@ def write_sweep_report(result: SweepResult, out: str | Path, *, meta: Mapping[st
     if not isinstance(result, SweepResult):
         raise TypeError(f"result must be a reference_ocp.SweepResult; got {type(result).__name__}")
     out = Path(out)
-    check_output_target(out)
+    check_output_target(out, command="sweep-report")
     n = _states(result).shape[1]
-    with output_directory(out) as tmp:
+    with output_directory(out, command="sweep-report") as tmp:
         files = render_sweep_report(result, tmp, meta)
         table = SweepTable(tmp / "table.csv", table_columns(n, result.m, result.controllers))
         table.rewrite_sorted({r["index"]: r for r in result.rows})
