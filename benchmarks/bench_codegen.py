@@ -235,17 +235,63 @@ def bench_mcu(scenario: str = "helix", *, seconds: float = 2.0) -> dict[str, obj
         elf = build_image(gen, write_program(gen, d / "fw", rec.x, faults, k0=1), d / "fw")
         out = parse_flight(run(elf), faults)
         size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True)
-        text_bytes = int(size.stdout.splitlines()[1].split()[0])
+        nm = subprocess.run(["arm-none-eabi-nm", "-S", str(elf)], capture_output=True, text=True, check=True).stdout
+        data = sum(int(ln.split()[1], 16) for ln in nm.splitlines() if ln.split()[-1] in ("XS", "FAULTS"))
+        text_bytes = int(size.stdout.splitlines()[1].split()[0]) - data  # without the recording
+        host = _callgrind_step(gen, d / "fw", n_ticks=min(1001, len(rec.x)))
     return {
         "scenario": loop.scenario.name,
-        "target": "Cortex-M4F (qemu-system-arm -M mps2-an386 -icount shift=0), arm-none-eabi-gcc -O2, float",
+        "target": "qemu-system-arm -M mps2-an386 -icount shift=0, arm-none-eabi-gcc -O2, float",
         "step_instructions": round(out.step_instructions),
         "controller_tick_instructions": round(out.core_instructions),
         "api_instructions": round(out.step_instructions - out.core_instructions),
         "stack_bytes": out.stack_bytes,
         "image_text_bytes": text_bytes,
         "all_ok": bool(np.all(out.status == 0)),
+        "host_callgrind_instructions": host,
+        "host": "x86-64, gcc -O2, callgrind, the same ticks",
     }
+
+
+_HOST_STEP = r"""
+#include <stdint.h>
+#include <stdio.h>
+#include "helf.h"
+#include "flight.h"
+int main(void) {
+  static helf_state s;
+  static helf_params p;
+  helf_real u[HELF_NU];
+  int k, bad = 0;
+  helf_init(&s);
+  helf_params_default(&p);
+  for (k = 0; k < N_RUN; ++k) bad += helf_step(&s, XS[k], &p, u) != HELF_OK;
+  printf("%d\n", bad);
+  return bad != 0;
+}
+"""
+
+
+def _callgrind_step(gen, fw: Path, *, n_ticks: int) -> float | None:
+    """x86-64 instructions per ``NAME_step`` (valgrind's callgrind, inclusive, mean over ``n_ticks``); None without
+    valgrind. The second figure next to the emulated Cortex-M4F's."""
+    import shutil
+
+    if shutil.which("valgrind") is None:
+        return None
+    cc = find_compiler()
+    (fw / "host.c").write_text(f"#define N_RUN {n_ticks}\n" + _HOST_STEP)
+    subprocess.run(
+        [cc, "-std=c99", "-O2", f"-I{gen.out_dir}", f"-I{fw}", str(fw / "host.c"), str(gen.api_source),
+         str(gen.source), "-lm", "-o", str(fw / "host")], check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    out = fw / "callgrind.out"
+    subprocess.run(
+        ["valgrind", "--tool=callgrind", "--collect-atstart=no", "--toggle-collect=helf_step",
+         f"--callgrind-out-file={out}", str(fw / "host")], check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    totals = next(ln for ln in out.read_text().splitlines() if ln.startswith(("totals:", "summary:")))
+    return int(totals.split()[1]) / n_ticks
 
 
 def _mcu_lines(m: dict[str, object]) -> list[str]:
@@ -256,11 +302,14 @@ def _mcu_lines(m: dict[str, object]) -> list[str]:
         ("`NAME_controller_tick` (the generated core) alone", num(m["controller_tick_instructions"], "d")),
         ("the API: checks, clocks, weight projection, commit", num(m["api_instructions"], "d")),
     ]
+    if m.get("host_callgrind_instructions"):
+        rows.append((f"`NAME_step` on the host ({m['host']})", num(round(m["host_callgrind_instructions"]), "d")))
     return [
         "",
         f"Cortex-M4F, emulated ({m['target']}), scenario `{m['scenario']}`: instructions per tick, mean of "
         f"1000 recorded-flight ticks (exact counts); stack high-water mark {m['stack_bytes']} bytes; image "
-        f"text {m['image_text_bytes']} bytes (startup, newlib memcpy/memset, float libm, `--gc-sections`).",
+        f"text {m['image_text_bytes']} bytes (the test program, startup, newlib memcpy/memset, float libm, "
+        "`--gc-sections`; without the recorded states).",
         "",
         *md_table(["per tick", "instructions"], rows),
     ]

@@ -201,7 +201,8 @@ class RuntimeParameters:
     fixed: tuple[str, ...] = ()
     """Names that must keep their default: the augmented critic's model (f_z, J1, the
     projection) is built from the scenario's gains and reference, so for that formulation they
-    are compile-time constants (the generated ``NAME_step`` answers ``ERR_INPUT`` if they change)."""
+    are compile-time constants (the generated ``NAME_step`` answers ``ERR_PARAM`` if they change:
+    their valid range is [default, default])."""
 
     @property
     def size(self) -> int:

@@ -658,7 +658,13 @@ def test_project_weights_is_the_euclidean_projection():
     np.testing.assert_allclose(np.array(f(out)).ravel(), out * 2.0 / 13.0, rtol=1e-15)
 
 
-@pytest.mark.parametrize("scenario", ["hover", "helix"])
+def _all_other_scenarios():
+    from symheli.scenario import available_scenarios
+
+    return [pytest.param(n, marks=pytest.mark.slow) for n in available_scenarios() if n not in ("hover", "helix")]
+
+
+@pytest.mark.parametrize("scenario", ["hover", "helix", *_all_other_scenarios()])
 def test_projection_is_inactive_in_nominal_flight(scenario):
     """The shipped flight with its disturbances and noise: bit-identical with and without the projection,
     and the weights stay far inside the ball (so the committed reports' numbers are unchanged)."""
@@ -670,7 +676,8 @@ def test_projection_is_inactive_in_nominal_flight(scenario):
     ra, rb = (simulate_sampled(sc, loop=lp, backend="vm") for lp in (a, b))
     np.testing.assert_array_equal(ra.weights, rb.weights)
     np.testing.assert_array_equal(ra.x, rb.x)
-    assert np.linalg.norm(ra.weights, axis=1).max() < WEIGHT_BOUND / 100  # measured 0.23 (hover), 0.07 (helix)
+    # measured: 0.23 (hover), 0.07 (helix), at most 25.2 (helix_augmented, L = 105) over the shipped scenarios
+    assert np.linalg.norm(ra.weights, axis=1).max() < WEIGHT_BOUND / 10
 
 
 def test_measurement_range_and_rate_checks(hov, hover_loop):
