@@ -101,15 +101,18 @@ def plot_weights(ax, t: np.ndarray, weights: np.ndarray, largest: int = 5) -> li
 def save_figure(fig, path: str | Path) -> Path:
     """Save a figure to PNG atomically and close it.
 
-    Laid out by ``tight_layout`` (one text-extent pass) rather than ``bbox_inches="tight"`` (a whole
-    extra draw): measured, it halves the time of a report's figures.
+    Laid out by ``tight_layout`` (one pass over the text extents) rather than ``bbox_inches="tight"``
+    (which draws the whole figure once more to find its extent).
     """
+    from .io import owned_temp
+
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.tight_layout()
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with owned_temp(path) as tmp:  # a unique temporary name, announced in the folder's manifest
+            fig.tight_layout()
+            fig.savefig(tmp, dpi=110, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -44,8 +44,11 @@ from ..io import OutputError
 from ..limits import MemoryLimitError
 from . import codegen, ocp, report, scenarios, simulate, sweep
 from .args import Parser, UsageError
+from .gap_report import write_report
+from .sweep_report import write_sweep_report
+from .system_file import load_system_file
 
-__all__ = ["COMMANDS", "main"]
+__all__ = ["COMMANDS", "load_system_file", "main", "write_report", "write_sweep_report"]
 
 COMMANDS: dict[str, ModuleType] = {
     "scenarios": scenarios,
@@ -112,9 +115,9 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
     def interrupted() -> int:
-        note = getattr(args, "interrupt_note", None)  # a command's own account of what an interrupt kept
-        text = note() if callable(note) else "interrupted; previous output left unchanged"
-        sys.stderr.write(f"\nsymheli {args.command}: {text}\n")  # one line, whatever was interrupted
+        message = getattr(args, "interrupt_message", None)  # a command's own account of what was kept
+        message = (message() if callable(message) else message) or "interrupted; previous output left unchanged"
+        sys.stderr.write(f"\nsymheli {args.command}: {message}\n")  # one line, whatever was interrupted
         return 130
 
     with handling_interrupts(), warnings.catch_warnings():
