@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FAULT_KINDS", "Fault", "FaultResult", "FlightOutput", "flight_program", "parse_flight"]
+__all__ = ["FAULT_KINDS", "Fault", "FaultResult", "FlightOutput", "flight_program", "parse_flight", "write_program"]
 
 #: Kinds of injected faults (the C enum of the program, in this order).
 FAULT_KINDS = ("none", "value", "null_state", "null_x", "null_params", "null_u", "param", "tick_back", "uninit")

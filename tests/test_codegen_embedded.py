@@ -867,3 +867,26 @@ def test_docs_firmware_example_compiles(tmp_path, hover_loop, real):
     proc = subprocess.run(["gcc", *flags, f"-I{g.out_dir}", "-c", str(tmp_path / "fw.c"), "-o", str(tmp_path / "fw.o")],
                           capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+
+
+def test_size_checked_parameter_updates(hov, hover_loop):
+    api = _Api(hov)
+    rp = hover_loop.parameters
+    NP = rp.size
+    set1 = api.fn("params_set", argtypes=[ctypes.c_void_p, ctypes.c_int, api.real])
+    setq = api.fn("params_set_q", argtypes=[ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p])
+    p = ctypes.byref(api.params)
+    k_v = rp.index("k_v")
+    assert set1(p, k_v, 1.3) == api.status["OK"] and api.params.q[k_v] == 1.3
+    before = bytes(api.params)
+    for idx, val in ((k_v, -1.0), (k_v, math.nan), (NP, 1.0), (-1, 1.0)):
+        assert set1(p, idx, val) == api.status["ERR_PARAM"] and bytes(api.params) == before
+    q = (api.real * NP)(*rp.defaults)
+    bad = ctypes.c_int(-7)
+    assert setq(p, q, NP - 1, ctypes.byref(bad)) == api.status["ERR_PARAM"] and bad.value == NP - 1
+    q[rp.index("k_z")] = -8.0
+    assert setq(p, q, NP, ctypes.byref(bad)) == api.status["ERR_PARAM"] and bad.value == rp.index("k_z")
+    assert bytes(api.params) == before  # all or nothing
+    q[rp.index("k_z")] = 6.0
+    assert setq(p, q, NP, None) == api.status["OK"] and api.params.q[rp.index("k_z")] == 6.0
+    assert set1(None, 0, 1.0) == api.status["ERR_NULL"]
