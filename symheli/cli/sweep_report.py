@@ -25,6 +25,7 @@ import numpy as np
 from reference_ocp.sweep import RATIO_THRESHOLD, SweepResult, SweepTable, table_columns
 
 from ..io import check_output_target, output_directory, write_text
+from ..markdown import Comparison, table, verdict_lines
 from ..plotting import plt, save_figure
 
 __all__ = ["SWEEP_REPORT_SCHEMA_VERSION", "render_sweep_report", "write_sweep_report"]
@@ -117,11 +118,30 @@ def _summary(result: SweepResult, meta: Mapping[str, Any]) -> dict:
     }
 
 
+def _verdict(st: dict, counts: dict) -> list[str]:
+    """The three verdict lines (:func:`symheli.markdown.verdict_lines`): the learned controller (the first of
+    kind ``sola``, else the first one) against the optimum and each other controller."""
+    ctl = st["controllers"]
+    if not ctl:
+        return []
+
+    def comp(cname: str) -> Comparison:
+        v = ctl[cname]
+        return Comparison(cname, v["ratio"]["p50"], v["ratio"]["sup"], v["fraction_ratio_within"],
+                          v.get("ratio_threshold", RATIO_THRESHOLD))
+
+    learned = next((k for k, v in ctl.items() if v["kind"] == "sola"), next(iter(ctl)))
+    transient = ("none in these states: each controller is flown with fixed parameters (the SOLA weights given), "
+                 "not while learning." if ctl[learned]["kind"] == "sola" else "no learned controller in this sweep.")
+    return verdict_lines(comp(learned), [comp(k) for k in ctl if k != learned],
+                         f"{counts['succeeded']} solved states", transient)
+
+
 def _markdown(s: dict, figs: list[str]) -> str:
     st = s["statistics"]
     c = s["counts"]
     name = s.get("system", "system")
-    lines = [f"# Optimality-gap sweep: `{name}`", ""]
+    lines = [f"# Optimality-gap sweep: `{name}`", "", *_verdict(st, c), ""]
     if s.get("command"):
         lines += [f"Regenerate with `{s['command']}`; `table.csv` holds one row per state, `summary.json` "
                   "every number below.", ""]  # fmt: skip
@@ -142,16 +162,12 @@ def _markdown(s: dict, figs: list[str]) -> str:
         "",
         "## Statistics over the solved states",
         "",
-        "| controller | kind | ε_u sup | ε_u RMS | ε_u p50 | ε_u p90 | J/J* p50 | J/J* p90 | J/J* sup | "
-        f"fraction J/J* ≤ {RATIO_THRESHOLD:g} |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        table(["controller", "kind", "ε_u sup [units of u]", "ε_u RMS", "ε_u p50", "ε_u p90", "J/J* p50 [–]",
+               "J/J* p90", "J/J* sup", f"fraction J/J* ≤ {RATIO_THRESHOLD:g} [–]"],
+              [[cname, v["kind"], _fmt(v["eps_u"]["sup"]), _fmt(v["eps_u"]["rms"]), _fmt(v["eps_u"]["p50"]),
+                _fmt(v["eps_u"]["p90"]), _fmt(v["ratio"]["p50"]), _fmt(v["ratio"]["p90"]), _fmt(v["ratio"]["sup"]),
+                _fmt(v["fraction_ratio_within"], 3)] for cname, v in st["controllers"].items()]),
     ]
-    for cname, v in st["controllers"].items():
-        e, r = v["eps_u"], v["ratio"]
-        lines.append(
-            f"| {cname} | {v['kind']} | {_fmt(e['sup'])} | {_fmt(e['rms'])} | {_fmt(e['p50'])} | {_fmt(e['p90'])} | "
-            f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {_fmt(r['sup'])} | {_fmt(v['fraction_ratio_within'], 3)} |"
-        )
     ve, ue = st["reference_value_error"], st["reference_u0_error"]
     lines += [
         "",
