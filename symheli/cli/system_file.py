@@ -42,7 +42,6 @@ from typing import Any
 import casadi as ca
 import cloudpickle
 import numpy as np
-from scipy.stats import qmc
 
 from reference_ocp import CollocationOptions, Controller
 from reference_ocp.sweep import DEFAULT_BATCH_SIZE
@@ -91,6 +90,8 @@ class SystemFile:
 
 def sample_box(bounds: np.ndarray, samples: int, sampler: str, seed: int) -> np.ndarray:
     """K points of the box ``bounds`` (n, 2): Sobol' (scrambled), Latin hypercube or uniform, seeded."""
+    from scipy.stats import qmc  # third-party and heavy (~1–3 s): imported when sampling, not by every command
+
     n = bounds.shape[0]
     if sampler == "sobol":
         with warnings.catch_warnings():
