@@ -98,18 +98,23 @@ def plot_weights(ax, t: np.ndarray, weights: np.ndarray, largest: int = 5) -> li
     return arts
 
 
-def save_figure(fig, path: str | Path) -> Path:
+def save_figure(fig, path: str | Path, margins: dict | None = None) -> Path:
     """Save a figure to PNG atomically and close it.
 
-    Laid out by ``tight_layout`` (one pass over the text extents) rather than ``bbox_inches="tight"``
-    (which draws the whole figure once more to find its extent).
+    Laid out by ``tight_layout``, or — with ``margins`` (keyword arguments of ``Figure.subplots_adjust``,
+    e.g. ``{"left": 0.12, "bottom": 0.12}``) — by those fixed margins: ``tight_layout`` draws the
+    figure once more to measure its texts, which costs as much as the save itself (cProfile of
+    ``symheli report``: 5.6 s of 12.5 s of figures).
     """
     from .io import owned_temp
 
     path = Path(path)
     try:
         with owned_temp(path) as tmp:  # a unique temporary name, announced in the folder's manifest
-            fig.tight_layout()
+            if margins is None:
+                fig.tight_layout()
+            else:
+                fig.subplots_adjust(**margins)
             fig.savefig(tmp, dpi=110, format="png")
     finally:
         plt.close(fig)

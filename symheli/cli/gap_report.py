@@ -103,6 +103,13 @@ def _sum_finite(*xs: object) -> float | None:
 _COST = "cost (11)"  # the unit of W*, Ŵ and J: the weights Q and B_e of (11) make it a number
 
 
+#: Fixed margins of the report's figures (one 7 × 4 in axes; four stacked 7 × 8 in axes; the 3-D path): no
+#: tight_layout pass (plotting.save_figure).
+_M1 = {"left": 0.12, "right": 0.97, "bottom": 0.13, "top": 0.91}
+_M4 = {"left": 0.13, "right": 0.97, "bottom": 0.065, "top": 0.95, "hspace": 0.12}
+_M3D = {"left": 0.0, "right": 0.95, "bottom": 0.03, "top": 0.97}
+
+
 def _figures(gap, out: Path) -> dict[str, str]:
     sim = gap.simulation
     rows = gap.data["samples"]
@@ -113,18 +120,18 @@ def _figures(gap, out: Path) -> dict[str, str]:
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     plot_path_3d(ax, sim.x[:, 0:3], sim.rho_d)
-    figs["path"] = save_figure(fig, out / "path.png").name
+    figs["path"] = save_figure(fig, out / "path.png", _M3D).name
 
     fig, ax = plt.subplots(figsize=(7, 4))
     err = sim.rho_d - sim.x[:, 0:3]
     plot_tracking_errors(ax, sim.t, err, np.angle(np.exp(1j * (sim.psi_d - sim.x[:, 5]))))
     ax.set_title("true tracking errors (online learning run)")
-    figs["errors"] = save_figure(fig, out / "errors.png").name
+    figs["errors"] = save_figure(fig, out / "errors.png", _M1).name
 
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_weights(ax, sim.t, sim.weights)
     ax.set_title(f"critic weights Γ̂(t): the norm and the 5 largest of L = {sim.weights.shape[1]}")
-    figs["weights"] = save_figure(fig, out / "weights.png").name
+    figs["weights"] = save_figure(fig, out / "weights.png", _M1).name
 
     first = next((tr for tr in gap.ocp_trajectories if tr is not None), None)
     fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
@@ -141,7 +148,7 @@ def _figures(gap, out: Path) -> dict[str, str]:
     axes[0].legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title("feedback term u_e at the sample times t_k")
-    figs["controls"] = save_figure(fig, out / "controls.png").name
+    figs["controls"] = save_figure(fig, out / "controls.png", _M4).name
 
     # ε_u per channel (the 2-norm mixes N and N·m)
     errs = {e["k"]: e for e in gap.data["reference_ocp"]["error_estimates"]
@@ -161,7 +168,7 @@ def _figures(gap, out: Path) -> dict[str, str]:
     axes[0].legend(fontsize=7, loc="upper right")
     axes[0].set_title("control gap ε_u per channel at the sample times")
     axes[-1].set_xlabel("t_k [s]")
-    figs["eps_u"] = save_figure(fig, out / "eps_u.png").name
+    figs["eps_u"] = save_figure(fig, out / "eps_u.png", _M4).name
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(tg, [r["W_star"] for r in good], "kx-", label="W* (reference)")
@@ -171,7 +178,7 @@ def _figures(gap, out: Path) -> dict[str, str]:
     ax.set_ylabel(f"value [{_COST}] (symlog, linear below 1e-5)")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    figs["value"] = save_figure(fig, out / "value.png").name
+    figs["value"] = save_figure(fig, out / "value.png", _M1).name
 
     fig, ax = plt.subplots(figsize=(7, 4))
     tk = np.array(tg)
@@ -185,7 +192,7 @@ def _figures(gap, out: Path) -> dict[str, str]:
     ax.set_xlabel("t_k [s]")
     ax.set_ylabel(f"cost over {horizon:g} s from x(t_k) [{_COST}]")
     ax.legend(fontsize=8)
-    figs["costs"] = save_figure(fig, out / "costs.png").name
+    figs["costs"] = save_figure(fig, out / "costs.png", _M1).name
     return figs
 
 
