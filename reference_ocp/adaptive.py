@@ -75,13 +75,15 @@ import numpy as np
 
 from symheli.errors import ParameterError
 
+from .bracket import Bracket, feasible_cost
 from .collocation import CollocationOCP, Guess
 from .result import CollocationResult, ErrorEstimate
 from .scheme import lagrange_basis
 
 __all__ = [
-    "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET", "ToleranceOptions", "continues",
-    "solve_to_tolerance", "starting_problem",
+    "BRACKET_NOT_CLOSED", "ERROR_ESTIMATE_FAILED", "HORIZON_METHODS", "LQR_TAIL_SAFETY", "TOLERANCE_NOT_MET",
+    "ToleranceOptions", "continues",
+    "observed_order", "richardson", "solve_to_tolerance", "starting_problem",
 ]  # fmt: skip
 
 #: Horizon error estimates understood by :class:`ToleranceOptions`.
@@ -94,6 +96,10 @@ LQR_TAIL_SAFETY = 1.5
 
 #: Status of a result whose estimates did not reach the tolerance before a cap.
 TOLERANCE_NOT_MET = "tolerance_not_met"
+
+#: Status of a result whose estimates met the tolerance but whose bracket on V* (lower bound: no
+#: terminal cost; upper bound: a feasible control's cost) was still wider than it at a cap.
+BRACKET_NOT_CLOSED = "bracket_not_closed"
 
 #: Status of a result whose own solve converged but an error-estimate solve did not.
 ERROR_ESTIMATE_FAILED = "ErrorEstimateFailed"
@@ -135,6 +141,15 @@ class ToleranceOptions:
         Start a solve that continues a previous one of the same problem with the same options
         (its result as the guess, or warm without a guess) from the mesh and horizon that one
         ended on (module docstring, *Consecutive solves*). Default True.
+    observed_order : bool
+        Check the declared order of the Richardson estimate on a third, coarser mesh (every second
+        breakpoint) and use the observed order where it is lower (:func:`richardson`). Default True.
+    bracket : bool
+        Also require the two-sided bracket on V* (:mod:`reference_ocp.bracket`: lower bound the
+        window without terminal cost, upper bound the cost of u* then the caller's stabilising
+        feedback) to be within ``tol·|V|``; and double the horizon while the solutions with and
+        without the terminal cost disagree beyond half the budget. Needs ``tail_feedback`` for the
+        upper bound (without it only the lower side is checked). Default True.
 
     Raises
     ------
@@ -151,6 +166,8 @@ class ToleranceOptions:
     marking: float = 0.9
     horizon_method: str = "tail"
     reuse_mesh: bool = True
+    observed_order: bool = True
+    bracket: bool = True
 
     def __post_init__(self) -> None:
         for name, lo in (("tol", 0.0), ("u_tol", 0.0)):
@@ -164,8 +181,9 @@ class ToleranceOptions:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ParameterError(f"{name} must be an integer >= {lo}; got {val!r}")
-        if not isinstance(self.reuse_mesh, bool):
-            raise ParameterError(f"reuse_mesh must be a bool; got {self.reuse_mesh!r}")
+        for name in ("reuse_mesh", "observed_order", "bracket"):
+            if not isinstance(getattr(self, name), bool):
+                raise ParameterError(f"{name} must be a bool; got {getattr(self, name)!r}")
         if self.horizon_method not in HORIZON_METHODS:
             raise ParameterError(f"horizon_method must be one of {list(HORIZON_METHODS)}; got {self.horizon_method!r}")
 
@@ -198,6 +216,8 @@ def solve_to_tolerance(
     guess_fn: GuessFn | None = None,
     p: np.ndarray | None = None,
     tail_model: TailModel | None = None,
+    tail_feedback: ca.Function | None = None,
+    tail_chunk: float | None = None,
 ) -> CollocationResult:
     """Solve ``ocp`` from (x0, t0) and refine until the error estimates meet the tolerance.
 
@@ -219,6 +239,12 @@ def solve_to_tolerance(
     tail_model : callable, optional
         ``tail_model(x, t, p) -> (V, ∇V) or None``: a quadratic model of the cost beyond t, used by
         ``horizon_method='lqr_tail'`` (module docstring). Without it 'lqr_tail' is 'tail'.
+    tail_feedback : casadi.Function, optional
+        κ(x, t, p) → u, a feedback that stabilises the system beyond the window: the upper bound of
+        the bracket (``options.bracket``) is the cost of u* on the window followed by κ.
+    tail_chunk : float, optional
+        Length of one chunk of the upper bound's tail integration (default: a quarter of
+        ``ocp``'s horizon).
 
     Returns
     -------
@@ -230,7 +256,10 @@ def solve_to_tolerance(
         history: one dict per step) and ``base`` (the solution of ``ocp``
         itself, for warm starts). ``success`` is True only if every solve
         converged *and* the tolerance is met; otherwise the status is IPOPT's
-        (a failed solve) or :data:`TOLERANCE_NOT_MET`.
+        (a failed solve), :data:`ERROR_ESTIMATE_FAILED`, :data:`TOLERANCE_NOT_MET` or — the
+        estimates met but the bracket still wider than the tolerance when a cap was reached —
+        :data:`BRACKET_NOT_CLOSED`. ``bracket`` holds the final :class:`~reference_ocp.bracket.Bracket`
+        (None when not computed), ``observed_order`` the orders the mesh estimate used.
     """
     opts = ToleranceOptions() if options is None else options
     if not isinstance(opts, ToleranceOptions):
@@ -252,7 +281,8 @@ def solve_to_tolerance(
         if start is not ocp:  # never worse than a fresh start: drop the carried mesh and begin again
             _CARRY.pop(ocp, None)
             return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
-                                      guess_fn=guess_fn, p=p, tail_model=tail_model)
+                                      guess_fn=guess_fn, p=p, tail_model=tail_model, tail_feedback=tail_feedback,
+                                      tail_chunk=tail_chunk)
         base.update(_empty_fields(ocp, opts), base=base)
         return base
     cur_ocp, cur = start, base
@@ -262,6 +292,9 @@ def solve_to_tolerance(
         sens = _SENSITIVITY[ocp] = _Sensitivity(ocp)
     history: list[dict[str, Any]] = []
     reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
+    he = me = tail = bracket = None  # defined even when the first bisected solve fails
+    orders: dict[str, float] = {}
+    chunk = float(tail_chunk) if tail_chunk is not None else 0.25 * float(ocp.horizon)
     while True:
         fine_ocp = cur_ocp.refined()
         # from the coarse solution, primal and dual mapped to the bisected mesh (one IPOPT iteration on
@@ -273,7 +306,11 @@ def solve_to_tolerance(
             reason = f"the bisected-mesh solve failed ({fine.status})"
             final, he, me, failed_status = cur, None, None, ERROR_ESTIMATE_FAILED
             break
-        me = _richardson(cur, fine, cur_ocp, opts.safety)
+        coarser = None
+        if opts.observed_order:
+            c_ocp = cur_ocp.coarsened()
+            coarser = c_ocp.solve(cur.x0, cur.t0, p=pv, guess=c_ocp.transferred_guess(cur) or cur, warm_start=False)
+        me, orders = richardson(cur, fine, cur_ocp, opts.safety, coarser)
         V = abs(float(fine.value))
         allowed_v, allowed_u = opts.tol * V, opts.u_tol
         he, tail = None, None
@@ -282,6 +319,17 @@ def solve_to_tolerance(
         if he is None:
             he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, prev)
         final = fine
+        est_ok = he.success and he.value + me.value <= allowed_v and he.u0 + me.u0 <= allowed_u
+        lower = None
+        if opts.bracket and he.success:
+            lower = _lower_solve(fine_ocp, fine, pv)
+            # the upper bound (a CVODES replay) only where everything else already passes
+            agree = lower.success and abs(float(fine.value) - float(lower.value)) <= 0.5 * allowed_v
+            if est_ok and agree:
+                bracket = _bracket(ocp, cur_ocp, cur, fine, lower, pv, orders, opts, tail_feedback, chunk,
+                                   allowed_v)
+            else:
+                bracket = None
         step = {
             "horizon": float(fine_ocp.horizon),
             "intervals": int(fine_ocp.intervals),
@@ -295,6 +343,10 @@ def solve_to_tolerance(
             "allowed_u0": allowed_u,
             "horizon_estimate": ("tail model" if he.status == LQR_TAIL_STATUS
                                  else "doubling" if opts.horizon_method == "doubling" else "tail solve"),
+            "order_value": orders.get("value"),
+            "order_u0": orders.get("u0"),
+            "value_without_terminal": float(lower.value) if lower is not None and lower.success else None,
+            "bracket": bracket.as_dict() if bracket is not None else None,
             "action": "",
         }
         history.append(step)
@@ -302,19 +354,32 @@ def solve_to_tolerance(
             reason = f"the horizon-estimate solve failed ({he.status})"
             failed_status = ERROR_ESTIMATE_FAILED
             break
-        if he.value + me.value <= allowed_v and he.u0 + me.u0 <= allowed_u:
+        br_ok = not opts.bracket or (bracket is not None and bracket.width <= allowed_v)
+        if est_ok and br_ok:
             step["action"] = "met"
             break
-        if len(history) > opts.max_refinements:
-            reason = f"max_refinements = {opts.max_refinements} reached"
+        if opts.bracket and lower is not None and not lower.success:
+            reason = f"the lower-bound solve (no terminal cost) failed ({lower.status})"
+            failed_status = ERROR_ESTIMATE_FAILED
             break
-        horizon_short = he.value > 0.5 * allowed_v or he.u0 > 0.5 * allowed_u
+        open_reason = "" if not est_ok else (
+            f"; the estimates meet it but the bracket on V* is not closed ({_bracket_text(bracket, fine, lower)})")
+        if len(history) > opts.max_refinements:
+            reason = f"max_refinements = {opts.max_refinements} reached{open_reason}"
+            break
+        # the terminal cost is biased when the solutions with and without it disagree (the window is
+        # too short however small |V_tail − Φ| looks at x(T)); the upper bound far above V likewise
+        bias = abs(float(fine.value) - float(lower.value)) if (lower is not None and lower.success) else 0.0
+        excess = (bracket.upper + bracket.upper_error - float(fine.value)) if bracket is not None else 0.0
+        step["terminal_bias"] = bias
+        horizon_short = (he.value > 0.5 * allowed_v or he.u0 > 0.5 * allowed_u or bias > 0.5 * allowed_v
+                         or not excess <= 0.5 * allowed_v)
         if horizon_short:
             if 2 * cur_ocp.horizon > T_max:
-                reason = f"max horizon {opts.max_horizon_factor:g}·T0 = {T_max:.4g} reached"
+                reason = f"max horizon {opts.max_horizon_factor:g}·T0 = {T_max:.4g} reached{open_reason}"
                 break
             if 4 * cur_ocp.intervals > opts.max_intervals:
-                reason = f"max_intervals = {opts.max_intervals} reached (doubling the horizon)"
+                reason = f"max_intervals = {opts.max_intervals} reached (doubling the horizon){open_reason}"
                 break
             step["action"] = "double horizon"
             nxt_ocp = cur_ocp.extended()
@@ -322,7 +387,7 @@ def solve_to_tolerance(
         else:
             new_mesh = _split(cur_ocp, cur, opts.marking)
             if 2 * (new_mesh.size - 1) > opts.max_intervals:
-                reason = f"max_intervals = {opts.max_intervals} reached (refining the mesh)"
+                reason = f"max_intervals = {opts.max_intervals} reached (refining the mesh){open_reason}"
                 break
             step["action"] = f"split {new_mesh.size - 1 - cur_ocp.intervals} of {cur_ocp.intervals} intervals"
             nxt_ocp = cur_ocp.on_mesh(new_mesh)
@@ -338,9 +403,11 @@ def solve_to_tolerance(
         # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
         _CARRY.pop(ocp, None)
         return solve_to_tolerance(ocp, x0, t0, options=opts, guess=_plain(guess_in), warm_start=warm_start,
-                                  guess_fn=guess_fn, p=p, tail_model=tail_model)
+                                  guess_fn=guess_fn, p=p, tail_model=tail_model, tail_feedback=tail_feedback,
+                                  tail_chunk=tail_chunk)
     # what a solve continuing this one starts from: the final coarse problem and solution, the tail
     final["_coarse"], final["_tail"], final["_options"], final["_initial"] = cur, tail, opts, ocp
+    bracket_open = bool(reason) and not failed_status and "bracket on V* is not closed" in reason
     if met:
         _CARRY[ocp] = final
     final.update(
@@ -354,6 +421,8 @@ def solve_to_tolerance(
         intervals=int(final["t_mesh"].size - 1),
         degree=int(cur_ocp.options.degree),
         refinements=history,
+        bracket=bracket,
+        observed_order=orders or None,
         base=base,
         adaptation_time=time.perf_counter() - t_start,
     )
@@ -362,10 +431,11 @@ def solve_to_tolerance(
             f"{final['message']}; tolerance met after {len(history) - 1} refinement(s): estimated error "
             f"|ΔV| ≤ {final['value_error']:.2e} (tol {opts.tol:g}·|V|), |Δu0| ≤ {final['u0_error']:.2e} "
             f"(u_tol {opts.u_tol:g})"
+            + (f"; bracket on V* {_bracket_text(bracket, final, None)}" if bracket is not None else "")
         )
     else:
         final["success"] = False
-        final["status"] = failed_status or TOLERANCE_NOT_MET
+        final["status"] = failed_status or (BRACKET_NOT_CLOSED if bracket_open else TOLERANCE_NOT_MET)
         if he is not None and me is not None and he.success:
             final["message"] = (
                 f"tolerance not met: {reason}; estimated error |ΔV| ≤ {final['value_error']:.2e} "
@@ -441,17 +511,107 @@ def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]
         "intervals": int(ocp.intervals),
         "degree": int(ocp.options.degree),
         "refinements": [],
+        "bracket": None,
+        "observed_order": None,
     }
 
 
 # ----------------------------------------------------------------- estimates
-def _richardson(coarse: CollocationResult, fine: CollocationResult, ocp: CollocationOCP, safety: float
-                ) -> ErrorEstimate:
-    """Mesh error of the bisected solution from the declared orders (value 2d−1 / 2d, u0 d)."""
-    p, q = ocp.scheme.order, ocp.options.degree
+#: Differences of the value (relative to max(1, |V|)) and of u(t0) (relative to max(1, ‖u0‖∞)) at or
+#: below which two solves are taken to agree to round-off (IPOPT tol 1e-12): no order is observed there.
+ORDER_NOISE = (1e-13, 1e-11)
+
+
+def observed_order(e_coarse: float, e_fine: float, declared: float, noise: float) -> float:
+    """The order a Richardson estimate uses, from the differences of three meshes 2h, h, h/2.
+
+    ``e_coarse = |V_2h − V_h|``, ``e_fine = |V_h − V_h/2|``. The observed order is
+    log2(e_coarse / e_fine); the estimate uses min(declared, observed). Where ``e_fine`` is at
+    round-off (≤ ``noise``) nothing can be observed and the declared order is kept (the estimate is
+    at round-off either way); where only ``e_coarse`` is, or the differences do not decrease, the
+    sequence is not in its asymptotic regime and 0 is returned (:func:`richardson` then uses the
+    difference itself).
+    """
+    if not e_fine > noise:
+        return float(declared)
+    if not e_coarse > noise or e_coarse <= e_fine:
+        return 0.0
+    return float(min(declared, math.log2(e_coarse / e_fine)))
+
+
+def _extrapolated(diff: float, order: float, safety: float) -> float:
+    """S·diff/(2^p − 1), or S·diff outside the asymptotic regime (p < 1/2)."""
+    return safety * diff / (2.0**order - 1.0) if order >= 0.5 else safety * diff
+
+
+def richardson(coarse: CollocationResult, fine: CollocationResult, ocp: CollocationOCP, safety: float,
+               coarser: CollocationResult | None = None) -> tuple[ErrorEstimate, dict[str, float]]:
+    """Mesh error of the bisected solution ``fine`` and the orders used.
+
+    Declared orders: value 2d − 1 (Radau IIA) / 2d (Gauss), u(t0) d. With ``coarser`` (the solve on
+    every second breakpoint, :meth:`CollocationOCP.coarsened`, converged) each is replaced by
+    :func:`observed_order` where that is lower — the issue-26 case: order 9 declared, 4.4 observed,
+    so the declared-order estimate was 6× too small. Returns the estimate and
+    ``{'value': p, 'u0': q, 'declared_value': …, 'declared_u0': …}``.
+    """
+    p, q = float(ocp.scheme.order), float(ocp.options.degree)
     dv = abs(float(fine.value) - float(coarse.value))
-    du = float(np.max(np.abs(np.asarray(fine.u0) - np.asarray(coarse.u0))))
-    return ErrorEstimate(safety * dv / (2.0**p - 1.0), safety * du / (2.0**q - 1.0), True, str(fine.status))
+    u_f, u_c = np.asarray(fine.u0, dtype=float), np.asarray(coarse.u0, dtype=float)
+    du = float(np.max(np.abs(u_f - u_c)))
+    orders = {"declared_value": p, "declared_u0": q, "value": p, "u0": q}
+    if coarser is not None and coarser.success:
+        nv = ORDER_NOISE[0] * max(1.0, abs(float(fine.value)))
+        nu = ORDER_NOISE[1] * max(1.0, float(np.max(np.abs(u_f))))
+        orders["value"] = observed_order(abs(float(coarse.value) - float(coarser.value)), dv, p, nv)
+        orders["u0"] = observed_order(float(np.max(np.abs(u_c - np.asarray(coarser.u0, dtype=float)))), du, q, nu)
+    est = ErrorEstimate(_extrapolated(dv, orders["value"], safety), _extrapolated(du, orders["u0"], safety), True,
+                        str(fine.status))
+    return est, orders
+
+
+def _lower_solve(fine_ocp: CollocationOCP, fine: CollocationResult, pv: np.ndarray | None) -> CollocationResult:
+    """The window without terminal cost on the reported mesh (``fine`` itself when there is none)."""
+    lo = fine_ocp.without_terminal()
+    if lo is fine_ocp:
+        return fine
+    return lo.solve(fine.x0, fine.t0, p=pv, guess=lo.transferred_guess(fine) or fine, warm_start=False)
+
+
+def _bracket(root: CollocationOCP, cur_ocp: CollocationOCP, cur: CollocationResult, fine: CollocationResult,
+             lower: CollocationResult, pv: np.ndarray | None, orders: dict[str, float], opts: ToleranceOptions,
+             feedback: ca.Function | None, chunk: float, allowed_v: float) -> Bracket:
+    """The bracket of ``fine`` (:mod:`reference_ocp.bracket`): lower bound ``lower`` with its own Richardson
+    error (the same window without Φ on ``cur``'s mesh, the order of the value estimate), upper bound the
+    CVODES cost of ``fine``'s control then ``feedback`` (without one: ``fine``'s value plus its mesh
+    estimate, status says so)."""
+    if lower is fine:
+        lo_c = cur
+    else:
+        lo_ocp = cur_ocp.without_terminal()
+        lo_c = lo_ocp.solve(cur.x0, cur.t0, p=pv, guess=lo_ocp.transferred_guess(cur) or cur, warm_start=False)
+    if not lo_c.success:
+        return Bracket(float(lower.value), float("inf"), float("inf"), float("inf"),
+                       f"the coarse lower-bound solve failed ({lo_c.status})")
+    # the Richardson estimate, at least the round-off level of a converged solve (IPOPT tol 1e-12)
+    floor = ORDER_NOISE[0] * max(1.0, abs(float(lower.value)))
+    lo_err = max(floor, _extrapolated(abs(float(lower.value) - float(lo_c.value)),
+                                      orders.get("value", cur_ocp.scheme.order), opts.safety))
+    if feedback is None:
+        d = _extrapolated(abs(float(fine.value) - float(cur.value)), orders.get("value", cur_ocp.scheme.order),
+                          opts.safety)
+        return Bracket(float(lower.value), lo_err, float(fine.value), max(floor, d),
+                       "lower only: no tail feedback, the upper side is the value plus its mesh estimate")
+    up, up_err, status = feasible_cost(root, feedback, chunk).bound(fine, allowed_v)
+    return Bracket(float(lower.value), lo_err, up, max(floor, up_err), status)
+
+
+def _bracket_text(bracket: Bracket | None, fine: CollocationResult, lower: CollocationResult | None) -> str:
+    if bracket is not None:
+        return (f"[{bracket.lower - bracket.lower_error:.6g}, {bracket.upper + bracket.upper_error:.6g}], "
+                f"width {bracket.width:.2e}, {bracket.status}")
+    if lower is not None and lower.success:
+        return f"the value without terminal cost {float(lower.value):.6g} differs from {float(fine.value):.6g}"
+    return "not computed"
 
 
 class _Sensitivity:

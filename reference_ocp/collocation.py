@@ -442,6 +442,23 @@ class CollocationOCP:
             self._derived["refined"] = self._like(mesh, "h2")
         return self._derived["refined"]
 
+    def coarsened(self) -> CollocationOCP:
+        """The same problem on every second breakpoint (pairs of intervals merged; an odd last interval
+        kept): the third mesh of the observed-order check. Built once and cached."""
+        if "coarsened" not in self._derived:
+            mesh = self.mesh[::2] if self.intervals % 2 == 0 else np.append(self.mesh[:-1:2], self.mesh[-1])
+            self._derived["coarsened"] = self._like(mesh, "2h")
+        return self._derived["coarsened"]
+
+    def without_terminal(self) -> CollocationOCP:
+        """The same problem on the same mesh without the terminal cost (self if it has none): with L ≥ 0
+        its value is a lower bound on the infinite-horizon value. Built once and cached."""
+        if self.terminal_cost is None:
+            return self
+        if "no_terminal" not in self._derived:
+            self._derived["no_terminal"] = self._like(self.mesh, "noPhi", terminal=False)
+        return self._derived["no_terminal"]
+
     def on_mesh(self, mesh: Sequence[float] | np.ndarray) -> CollocationOCP:
         """The same problem on other breakpoints ``mesh`` (relative to t0), e.g. a locally refined mesh.
 
@@ -526,14 +543,14 @@ class CollocationOCP:
             out.append(ErrorEstimate.between(result, aux))
         return out[0], out[1]
 
-    def _like(self, mesh: np.ndarray, suffix: str) -> CollocationOCP:
+    def _like(self, mesh: np.ndarray, suffix: str, *, terminal: bool = True) -> CollocationOCP:
         # The auxiliary problems of the error estimates are solved once each, from this
         # problem's solution: their build time dominates, so a fully expanded NLP ("nlp")
         # is replaced by the interval expansion (10-20x cheaper to build; same arithmetic).
         # "compiled" keeps its mode: the new mesh reuses the compiled interval pieces.
         opts = self.options.replace(expand="interval") if self.options.expand == "nlp" else self.options
         return CollocationOCP(
-            self.F, self.L, self.n, self.m, opts, self.terminal_cost,
+            self.F, self.L, self.n, self.m, opts, self.terminal_cost if terminal else None,
             mesh=mesh, x_bounds=self._x_bounds, u_bounds=self._u_bounds, name=f"{self.name}_{suffix}",
         )
 

@@ -162,6 +162,15 @@ class InfiniteHorizonOCP:
         if terminal == "lqr":
             Tc = ca.Function(f"{system.name}_lqr_tail", [x], [x.T @ ca.DM(self.P) @ x], ["x"], ["V"])
         self.ocp = CollocationOCP(F, L, n, m, self.options, Tc, name=f"{system.name}_ih")
+        #: κ(x, t, p) = −Kx, the LQR of the linearisation: the tail of the bracket's upper bound (None
+        #: without an LQR; the bracket then checks its lower side only)
+        self.tail_feedback: ca.Function | None = None
+        if self.K is not None:
+            ts, ps = ca.SX.sym("t"), ca.SX.sym("p", 0)
+            self.tail_feedback = ca.Function(f"{system.name}_lqr_feedback", [x, ts, ps], [-ca.DM(self.K) @ x],
+                                             ["x", "t", "p"], ["u"])
+        # one tail chunk of the upper bound: 4 LQR time constants (a quarter of the default horizon)
+        self._tail_chunk = 4.0 / decay if decay is not None else 0.25 * self.horizon
 
     @property
     def build_time(self) -> float:
@@ -230,7 +239,8 @@ class InfiniteHorizonOCP:
                        refinements=[], intervals=self.ocp.intervals, degree=self.options.degree)
             return res
         guess_fn = (lambda x, t: self._lqr_guess(x, t)) if self.K is not None else None
-        out = solve_to_tolerance(self.ocp, x0, 0.0, options=topts, guess=guess, warm_start=warm, guess_fn=guess_fn)
+        out = solve_to_tolerance(self.ocp, x0, 0.0, options=topts, guess=guess, warm_start=warm, guess_fn=guess_fn,
+                                 tail_feedback=self.tail_feedback, tail_chunk=self._tail_chunk)
         res = InfiniteHorizonResult(**out)
         res.update(extra)
         return res

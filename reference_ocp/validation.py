@@ -38,6 +38,7 @@ from .infinite_horizon import DEFAULT_INFINITE_HORIZON_OPTIONS, InfiniteHorizonO
 
 __all__ = [
     "ClosedFormProblem",
+    "biased_terminal_problems",
     "lq_cases",
     "run_validation",
     "slow_decay_problems",
@@ -159,6 +160,36 @@ def slow_decay_problems() -> list[ClosedFormProblem]:
         x, ca.log(1 + x1**2) + x2**2, -x2, [[6.0, 0.0], [-10.0, 1.0], [15.0, -2.0]],
     ))
     return out
+
+
+def biased_terminal_problems() -> list[ClosedFormProblem]:
+    """Closed-form problems on which the LQR terminal cost far overprices the tail (issue 26).
+
+    * ``log_slow3``: 3 states, V* = log(1 + x1²) + x2² + x3², g = (0, 1, 0), R = 1, and with
+      a1 = 2x1/(1 + x1²), φ = εx1/(1 + x1²)², b = 1/(1 + x1²), ε = 0.2, c = ½::
+
+          f = (−φ + b·x2,  ½x2 − ½a1·b + c·x3,  −c·x2 − ½x3),   Q = a1·φ + x3²  (semidefinite: no x2)
+
+      so that Q + ∇V*·f − ¼(∇V*g)² = 0 and u* = −x2. Far out the restoring force is weak: the
+      optimal closed loop has ẋ1 ≈ −ε/x1³ − 2/x1⁵, so x1⁴ falls by only ~4ε per second (from
+      x1 = 6 it is still 5.7 after 270 s), V* grows only logarithmically in x1, and the quadratic
+      LQR terminal cost x(T)ᵀPx(T) (P11 ≈ 1) prices a tail of log(1 + x1²) as x1²: the finite
+      window is then solved by driving x1 to 0 at a cost far above V*, while |V_tail − Φ| at that
+      x(T) is small. Only a long horizon (thousands of seconds from x1 = 6) resolves it.
+    """
+    x = ca.SX.sym("x", 3)
+    x1, x2, x3 = x[0], x[1], x[2]
+    eps, c = 0.2, 0.5
+    a1 = 2 * x1 / (1 + x1**2)
+    phi = eps * x1 / (1 + x1**2) ** 2
+    b = 1 / (1 + x1**2)
+    f = ca.vertcat(-phi + b * x2, 0.5 * x2 - 0.5 * a1 * b + c * x3, -c * x2 - 0.5 * x3)
+    return [ClosedFormProblem(
+        "log_slow3", "V* = log(1 + x1²) + x2² + x3², Q = 0.4x1²/(1 + x1²)³ + x3² (semidefinite), ẋ1 ~ −0.2/x1³",
+        ControlAffine(x, f, ca.vertcat(0, 1, 0), a1 * phi + x3**2, [[1.0]], name="log_slow3"),
+        x, ca.log(1 + x1**2) + x2**2 + x3**2, -x2,
+        [[2.0, 0.0, 0.0], [-4.0, 1.0, 0.5], [-3.0, 0.5, 0.5], [6.0, -1.0, 0.0]],
+    )]
 
 
 def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:

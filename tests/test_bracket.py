@@ -1,0 +1,175 @@
+"""Tests of issue 26: the two-sided bracket on V*, the observed mesh order, and no crash.
+
+Truths: closed-form value functions built by the converse-HJB method (the HJB equation is verified
+symbolically by sympy, independently of CasADi), the scalar LQ value (√2 − 1)x0², and exact
+sequences V_h = V + C·h^p for the observed order.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import sympy as sp
+
+import symheli
+from reference_ocp import InfiniteHorizonOCP
+from reference_ocp.adaptive import (
+    BRACKET_NOT_CLOSED, ERROR_ESTIMATE_FAILED, ToleranceOptions, observed_order, richardson, solve_to_tolerance,
+)  # fmt: skip
+from reference_ocp.bracket import Bracket
+from reference_ocp.collocation import CollocationOCP
+from reference_ocp.validation import biased_terminal_problems, slow_decay_problems
+from symheli.errors import ParameterError
+
+LOG3 = biased_terminal_problems()[0]
+
+
+def _value(problem, x0) -> float:
+    return float(ca.Function("V", [problem.x], [problem.V])(x0))
+
+
+def test_log_slow3_satisfies_the_hjb_equation_symbolically():
+    """sympy, from the formulas (not from the CasADi system): Q + ∇V·f − ¼(∇V g)² ≡ 0 and u* = −½gᵀ∇V;
+    and the CasADi system is the same f, g, Q (compared at random points)."""
+    x1, x2, x3 = sp.symbols("x1 x2 x3", real=True)
+    eps, c = sp.Rational(1, 5), sp.Rational(1, 2)
+    a1, phi, b = 2 * x1 / (1 + x1**2), eps * x1 / (1 + x1**2) ** 2, 1 / (1 + x1**2)
+    f = sp.Matrix([-phi + b * x2, x2 / 2 - a1 * b / 2 + c * x3, -c * x2 - x3 / 2])
+    g = sp.Matrix([0, 1, 0])
+    Q = a1 * phi + x3**2
+    V = sp.log(1 + x1**2) + x2**2 + x3**2
+    dV = sp.Matrix([[sp.diff(V, v) for v in (x1, x2, x3)]])
+    hjb = Q + (dV * f)[0] - sp.Rational(1, 4) * ((dV * g)[0]) ** 2
+    assert sp.simplify(hjb) == 0
+    assert sp.simplify(-(dV * g)[0] / 2 - (-x2)) == 0
+    assert sp.simplify(Q - 2 * eps * x1**2 / (1 + x1**2) ** 3 - x3**2) == 0  # Q ≥ 0, semidefinite
+    s = LOG3.system
+    fn = sp.lambdify((x1, x2, x3), [f, Q])
+    rng = np.random.default_rng(3)
+    for x in rng.uniform(-20, 20, size=(50, 3)):
+        f_s, q_s = fn(*x)
+        np.testing.assert_allclose(np.array(s.dynamics(x, [0.0], [])).ravel(), np.array(f_s, dtype=float).ravel(),
+                                   rtol=1e-13, atol=1e-15)
+        assert abs(float(s.running_cost(x, [0.0], [])) - float(q_s)) <= 1e-13 * max(1.0, abs(float(q_s)))
+
+
+@pytest.mark.parametrize("exact_p", [4.4, 9.0, 2.0])
+def test_observed_order_recovers_the_order_of_an_exact_sequence(exact_p):
+    """V_h = V + C h^p on h = 2, 1, 1/2: the observed order is p (capped at the declared 9), and the
+    Richardson estimate with it equals the true error of V_{1/2} times the safety factor."""
+    V, C = 3.0, 1e-3
+    vals = [V + C * h**exact_p for h in (2.0, 1.0, 0.5)]
+    p = observed_order(abs(vals[0] - vals[1]), abs(vals[1] - vals[2]), 9.0, 1e-13)
+    assert p == pytest.approx(min(exact_p, 9.0), rel=1e-9)
+    est = abs(vals[1] - vals[2]) / (2**p - 1)
+    assert est == pytest.approx(vals[2] - V, rel=1e-8)
+    # the declared order 9 alone under-estimates a 4.4-order error by ~16x (the issue-26 case)
+    if exact_p < 9:
+        assert abs(vals[1] - vals[2]) / (2**9 - 1) < 0.2 * (vals[2] - V)
+
+
+def test_observed_order_outside_the_asymptotic_regime_and_at_round_off():
+    assert observed_order(1e-6, 2e-6, 9.0, 1e-13) == 0.0  # differences grow: not asymptotic
+    assert observed_order(1e-15, 1e-9, 9.0, 1e-13) == 0.0  # only the coarse pair agrees: not asymptotic
+    assert observed_order(1e-15, 1e-16, 9.0, 1e-13) == 9.0  # both at round-off: declared kept
+
+
+def _scalar_lq():
+    x = ca.SX.sym("x", 1)
+    return symheli.ControlAffine(x, -x, ca.SX(1), x**2, [[1.0]], name="lq1")
+
+
+def test_bracket_on_scalar_lq_contains_the_riccati_value():
+    """V* = (√2 − 1)x0²: the bracket contains it, is within tol, and the upper bound (CVODES replay
+    of u* then the LQR) agrees with V* to its stated error."""
+    prob = InfiniteHorizonOCP(_scalar_lq())
+    res = prob.solve([1.5], warm_start=False, tol=1e-8)
+    V = (np.sqrt(2) - 1) * 1.5**2
+    br = res.bracket
+    assert res.success and res.tolerance_met, res.message
+    assert isinstance(br, Bracket) and br.status == "closed"
+    assert br.contains(V)
+    assert br.width <= 1e-8 * V
+    assert abs(br.upper - V) <= br.upper_error + 1e-12
+    assert abs(br.lower - V) <= br.lower_error + 1e-12
+    assert res.observed_order["declared_value"] == 9.0
+    assert "bracket on V*" in res.message
+
+
+@pytest.mark.parametrize(("name", "x0"), [("sqrt_scalar", [-20.0]),
+                                          pytest.param("log_scalar", [5.0], marks=pytest.mark.slow),
+                                          pytest.param("log_planar", [6.0, 0.0], marks=pytest.mark.slow)])
+def test_bracket_contains_closed_form_value_slow_decay(name, x0):
+    p = {q.name: q for q in slow_decay_problems()}[name]
+    res = InfiniteHorizonOCP(p.system).solve(x0, warm_start=False, tol=1e-8)
+    V = _value(p, x0)
+    assert res.bracket is not None and res.bracket.contains(V), (res.bracket, V)
+    if res.success:
+        assert abs(res.value - V) <= 1e-8 * V
+        assert res.bracket.width <= 1e-8 * abs(res.value)
+
+
+def test_bracket_can_be_switched_off_and_validated():
+    with pytest.raises(ParameterError, match="bracket"):
+        ToleranceOptions(bracket=1)
+    with pytest.raises(ParameterError, match="observed_order"):
+        ToleranceOptions(observed_order="yes")
+    prob = InfiniteHorizonOCP(_scalar_lq())
+    res = prob.solve([1.0], warm_start=False, adaptive=ToleranceOptions(bracket=False, observed_order=False))
+    assert res.success and res.bracket is None and res.observed_order["value"] == 9.0
+
+
+def test_a_failed_first_bisected_solve_is_a_result_not_a_crash():
+    """Issue 26: UnboundLocalError 'tail' when the first bisected solve failed. The bisected problem
+    here genuinely cannot converge (IPOPT max_iter = 0 from a cold start on the bisected mesh)."""
+    prob = InfiniteHorizonOCP(_scalar_lq())
+    ocp = prob.ocp
+    stuck = CollocationOCP(ocp.F, ocp.L, ocp.n, ocp.m, ocp.options.replace(max_iter=0, warm_solver="ipopt"),
+                           ocp.terminal_cost, mesh=ocp.refined().mesh, name="stuck")
+    ocp._derived["refined"] = stuck  # the bisection of ocp, as refined() would build it, but unable to solve
+    res = solve_to_tolerance(ocp, np.array([1.0]), 0.0, guess=prob._lqr_guess(np.array([1.0])))
+    assert res.success is False and res.status == ERROR_ESTIMATE_FAILED
+    assert res.tolerance_met is False and "bisected-mesh solve failed" in res.message
+    assert res.bracket is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tol", [1e-3, 1e-8])
+def test_biased_terminal_cost_never_certifies_a_wrong_value(tol):
+    """Issue 26's false certification: from (6, −1, 0) the old loop returned success with 11.563 against
+    V* = 4.611. Now a solve either lands within tol of V* or does not claim success, and its bracket
+    contains V*."""
+    x0 = [6.0, -1.0, 0.0]
+    res = InfiniteHorizonOCP(LOG3.system).solve(x0, tol=tol, u_tol=1e-2 if tol > 1e-4 else 1e-6)
+    V = _value(LOG3, x0)
+    if res.success:
+        assert abs(res.value - V) <= tol * V
+    else:
+        assert res.status in (BRACKET_NOT_CLOSED, "tolerance_not_met")
+    if res.bracket is not None:
+        assert res.bracket.contains(V)
+
+
+@pytest.mark.slow
+def test_log_slow3_near_states_warm_sequence():
+    """The warm sequence of the issue's reproducer: each solve within tol of V* or not claiming success."""
+    prob = InfiniteHorizonOCP(LOG3.system)
+    for x0 in ([2.0, 0.0, 0.0], [-4.0, 1.0, 0.5]):
+        res = prob.solve(x0, tol=1e-8)
+        V = _value(LOG3, x0)
+        if res.success:
+            assert abs(res.value - V) <= 1e-8 * V, (x0, res.value, V, res.message)
+            assert res.bracket.contains(V)
+
+
+def test_richardson_uses_the_lower_observed_order():
+    """On a real sequence of three meshes the order used is min(declared, observed)."""
+    prob = InfiniteHorizonOCP(_scalar_lq())
+    o = prob.ocp
+    r_c = o.coarsened().solve([1.0], 0.0, guess=prob._lqr_guess(np.array([1.0])))
+    r = o.solve([1.0], 0.0, guess=r_c)
+    r_f = o.refined().solve([1.0], 0.0, guess=r)
+    est, orders = richardson(r, r_f, o, 4.0, r_c)
+    assert orders["value"] <= orders["declared_value"] and orders["u0"] <= orders["declared_u0"]
+    assert np.isfinite(est.value) and est.value >= 0
