@@ -150,6 +150,11 @@ class ToleranceOptions:
         feedback) to be within ``tol·|V|``; and double the horizon while the solutions with and
         without the terminal cost disagree beyond half the budget. Needs ``tail_feedback`` for the
         upper bound (without it only the lower side is checked). Default True.
+    upper_bound : bool
+        Compute the bracket's upper bound by the CVODES replay when ``tail_feedback`` is given
+        (default True). False: the upper side is the value plus its estimates (status says so) —
+        the helicopter report's default, where the replay of 214 intervals of the 14-state closed
+        loop costs several times the rest of a sample (docs/reference_ocp.md).
 
     Raises
     ------
@@ -168,6 +173,7 @@ class ToleranceOptions:
     reuse_mesh: bool = True
     observed_order: bool = True
     bracket: bool = True
+    upper_bound: bool = True
 
     def __post_init__(self) -> None:
         for name, lo in (("tol", 0.0), ("u_tol", 0.0)):
@@ -181,7 +187,7 @@ class ToleranceOptions:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ParameterError(f"{name} must be an integer >= {lo}; got {val!r}")
-        for name in ("reuse_mesh", "observed_order", "bracket"):
+        for name in ("reuse_mesh", "observed_order", "bracket", "upper_bound"):
             if not isinstance(getattr(self, name), bool):
                 raise ParameterError(f"{name} must be a bool; got {getattr(self, name)!r}")
         if self.horizon_method not in HORIZON_METHODS:
@@ -326,8 +332,8 @@ def solve_to_tolerance(
             # the upper bound (a CVODES replay) only where everything else already passes
             agree = lower.success and abs(float(fine.value) - float(lower.value)) <= 0.5 * allowed_v
             if est_ok and agree:
-                bracket = _bracket(ocp, cur_ocp, cur, fine, lower, pv, orders, opts, tail_feedback, chunk,
-                                   allowed_v)
+                bracket = _bracket(ocp, cur_ocp, cur, fine, lower, pv, orders, opts,
+                                   tail_feedback if opts.upper_bound else None, chunk, allowed_v, he)
             else:
                 bracket = None
         step = {
@@ -354,7 +360,7 @@ def solve_to_tolerance(
             reason = f"the horizon-estimate solve failed ({he.status})"
             failed_status = ERROR_ESTIMATE_FAILED
             break
-        br_ok = not opts.bracket or (bracket is not None and bracket.width <= allowed_v)
+        br_ok = not opts.bracket or (bracket is not None and bracket.deviation(float(fine.value)) <= allowed_v)
         if est_ok and br_ok:
             step["action"] = "met"
             break
@@ -370,7 +376,8 @@ def solve_to_tolerance(
         # the terminal cost is biased when the solutions with and without it disagree (the window is
         # too short however small |V_tail − Φ| looks at x(T)); the upper bound far above V likewise
         bias = abs(float(fine.value) - float(lower.value)) if (lower is not None and lower.success) else 0.0
-        excess = (bracket.upper + bracket.upper_error - float(fine.value)) if bracket is not None else 0.0
+        excess = (bracket.upper + bracket.upper_error - float(fine.value)) if (bracket is not None
+                                                                              and bracket.replayed) else 0.0
         step["terminal_bias"] = bias
         horizon_short = (he.value > 0.5 * allowed_v or he.u0 > 0.5 * allowed_u or bias > 0.5 * allowed_v
                          or not excess <= 0.5 * allowed_v)
@@ -579,11 +586,11 @@ def _lower_solve(fine_ocp: CollocationOCP, fine: CollocationResult, pv: np.ndarr
 
 def _bracket(root: CollocationOCP, cur_ocp: CollocationOCP, cur: CollocationResult, fine: CollocationResult,
              lower: CollocationResult, pv: np.ndarray | None, orders: dict[str, float], opts: ToleranceOptions,
-             feedback: ca.Function | None, chunk: float, allowed_v: float) -> Bracket:
+             feedback: ca.Function | None, chunk: float, allowed_v: float, he: ErrorEstimate) -> Bracket:
     """The bracket of ``fine`` (:mod:`reference_ocp.bracket`): lower bound ``lower`` with its own Richardson
     error (the same window without Φ on ``cur``'s mesh, the order of the value estimate), upper bound the
-    CVODES cost of ``fine``'s control then ``feedback`` (without one: ``fine``'s value plus its mesh
-    estimate, status says so)."""
+    CVODES cost of ``fine``'s control then ``feedback`` (without one: ``fine``'s value plus its horizon
+    and mesh estimates, status says so)."""
     if lower is fine:
         lo_c = cur
     else:
@@ -599,16 +606,16 @@ def _bracket(root: CollocationOCP, cur_ocp: CollocationOCP, cur: CollocationResu
     if feedback is None:
         d = _extrapolated(abs(float(fine.value) - float(cur.value)), orders.get("value", cur_ocp.scheme.order),
                           opts.safety)
-        return Bracket(float(lower.value), lo_err, float(fine.value), max(floor, d),
-                       "lower only: no tail feedback, the upper side is the value plus its mesh estimate")
+        return Bracket(float(lower.value), lo_err, float(fine.value), max(floor, d + float(he.value)),
+                       "lower only: the upper side is the value plus its horizon and mesh estimates")
     up, up_err, status = feasible_cost(root, feedback, chunk).bound(fine, allowed_v)
     return Bracket(float(lower.value), lo_err, up, max(floor, up_err), status)
 
 
 def _bracket_text(bracket: Bracket | None, fine: CollocationResult, lower: CollocationResult | None) -> str:
     if bracket is not None:
-        return (f"[{bracket.lower - bracket.lower_error:.6g}, {bracket.upper + bracket.upper_error:.6g}], "
-                f"width {bracket.width:.2e}, {bracket.status}")
+        return (f"[{bracket.lower - bracket.lower_error:.10g}, {bracket.upper + bracket.upper_error:.10g}], "
+                f"|V − V*| ≤ {bracket.deviation(float(fine.value)):.2e}, {bracket.status}")
     if lower is not None and lower.success:
         return f"the value without terminal cost {float(lower.value):.6g} differs from {float(fine.value):.6g}"
     return "not computed"

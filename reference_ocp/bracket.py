@@ -84,6 +84,12 @@ class Bracket:
         w = (self.upper + self.upper_error) - (self.lower - self.lower_error)
         return w if math.isfinite(w) else float("inf")
 
+    def deviation(self, value: float) -> float:
+        """The largest |value − V*| the bracket allows: max(value − (lower − lower_error), upper + upper_error −
+        value); what the tolerance loop compares with tol·|V| (inf if a side is missing)."""
+        d = max(value - (self.lower - self.lower_error), (self.upper + self.upper_error) - value)
+        return d if math.isfinite(d) else float("inf")
+
     def contains(self, value: float) -> bool:
         """Whether ``value`` lies in [lower − lower_error, upper + upper_error]."""
         return self.lower - self.lower_error <= value <= self.upper + self.upper_error
@@ -95,6 +101,11 @@ class Bracket:
 
         return {"lower": f(self.lower), "lower_error": f(self.lower_error), "upper": f(self.upper),
                 "upper_error": f(self.upper_error), "width": f(self.width), "status": self.status}
+
+    @property
+    def replayed(self) -> bool:
+        """Whether the upper bound is a computed feasible cost (not the value plus its estimates)."""
+        return self.status == "closed"
 
 
 class FeasibleCost:

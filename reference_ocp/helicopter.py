@@ -276,7 +276,8 @@ class HelicopterOCP:
             guess = self.feedforward_guess(xa0, float(t0))
         if topts is not None:
             res = solve_to_tolerance(self.ocp, xa0, float(t0), options=topts, guess=guess, warm_start=warm_start,
-                                     guess_fn=self.tail_guess, tail_model=self.lqr_tail_model)
+                                     guess_fn=self.tail_guess, tail_model=self.lqr_tail_model,
+                                     tail_feedback=self.tail_feedback())
         else:
             res = self.ocp.solve(xa0, float(t0), warm_start=warm_start, guess=guess)
             res.update(horizon_error=None, mesh_error=None, value_error=float("nan"), u0_error=float("nan"),
@@ -285,16 +286,31 @@ class HelicopterOCP:
         _refuse_non_finite(res, "the solution")
         return res
 
+    def tail_feedback(self) -> ca.Function:
+        """κ(xa, t, p) = u_e on the reference (0 on the model, the trim on the true plant): the feedback of
+        the bracket's upper bound beyond the window (:mod:`reference_ocp.bracket`); the closed loop with it
+        is exponentially stable (the module docstring)."""
+        key = self._trim_input.tobytes()
+        cached = getattr(self, "_tail_feedback", None)
+        if cached is None or cached[0] != key:
+            xs, ts, ps = ca.SX.sym("xa", 14), ca.SX.sym("t"), ca.SX.sym("p", 0)
+            fn = ca.Function("heli_tail_feedback", [xs, ts, ps], [ca.DM(self._trim_input) + 0 * xs[:4]],
+                             ["x", "t", "p"], ["u"])
+            cached = self._tail_feedback = (key, fn)
+        return cached[1]
+
     def tolerance_options(self, tol: float | None = None, u_tol: float | None = None,
                           adaptive: ToleranceOptions | None = None) -> ToleranceOptions:
         """The :class:`ToleranceOptions` :meth:`solve` uses with ``estimate_error=True`` and these arguments.
 
-        Default: the scenario's ``[report]`` ``tol``/``u_tol`` with ``horizon_method='lqr_tail'``;
-        ``tol``/``u_tol`` override ``adaptive``'s.
+        Default: the scenario's ``[report]`` ``tol``/``u_tol`` with ``horizon_method='lqr_tail'`` and
+        ``upper_bound=False`` (the bracket's lower side only: the window has no terminal cost, so W* is
+        itself the lower bound; the CVODES replay of the upper bound costs several samples, measured in
+        benchmarks/bench_tolerance.py); ``tol``/``u_tol`` override ``adaptive``'s.
         """
         rs = self.scenario.report
-        topts = (ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol, horizon_method="lqr_tail") if adaptive is None
-                 else adaptive)
+        topts = (ToleranceOptions(tol=rs.tol, u_tol=rs.u_tol, horizon_method="lqr_tail", upper_bound=False)
+                 if adaptive is None else adaptive)
         if not isinstance(topts, ToleranceOptions):
             raise ParameterError(f"adaptive must be a ToleranceOptions; got {type(topts).__name__}")
         return topts.with_tolerances(tol, u_tol)

@@ -15,7 +15,12 @@ import sympy as sp
 import symheli
 from reference_ocp import InfiniteHorizonOCP
 from reference_ocp.adaptive import (
-    BRACKET_NOT_CLOSED, ERROR_ESTIMATE_FAILED, ToleranceOptions, observed_order, richardson, solve_to_tolerance,
+    BRACKET_NOT_CLOSED,
+    ERROR_ESTIMATE_FAILED,
+    ToleranceOptions,
+    observed_order,
+    richardson,
+    solve_to_tolerance,
 )  # fmt: skip
 from reference_ocp.bracket import Bracket
 from reference_ocp.collocation import CollocationOCP
@@ -90,7 +95,7 @@ def test_bracket_on_scalar_lq_contains_the_riccati_value():
     assert res.success and res.tolerance_met, res.message
     assert isinstance(br, Bracket) and br.status == "closed"
     assert br.contains(V)
-    assert br.width <= 1e-8 * V
+    assert br.width <= 1e-8 * V and br.deviation(res.value) <= 1e-8 * res.value
     assert abs(br.upper - V) <= br.upper_error + 1e-12
     assert abs(br.lower - V) <= br.lower_error + 1e-12
     assert res.observed_order["declared_value"] == 9.0
@@ -107,7 +112,7 @@ def test_bracket_contains_closed_form_value_slow_decay(name, x0):
     assert res.bracket is not None and res.bracket.contains(V), (res.bracket, V)
     if res.success:
         assert abs(res.value - V) <= 1e-8 * V
-        assert res.bracket.width <= 1e-8 * abs(res.value)
+        assert res.bracket.deviation(res.value) <= 1e-8 * abs(res.value)
 
 
 def test_bracket_can_be_switched_off_and_validated():
