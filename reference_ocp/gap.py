@@ -21,6 +21,7 @@ out of the statistics.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -106,11 +107,21 @@ def _tolerance_fields(res) -> dict:
         "ocp_horizon": float(res["horizon"]),
         "ocp_intervals": int(res["intervals"]),
         "refinements": len(steps) - 1 if steps else 0,
+        **_bracket_fields(res.get("bracket")),
     }
 
 
+def _bracket_fields(bracket: Any) -> dict:
+    """The bracket on W* (issue 26) as the sample's ``bracket_lower``/``bracket_upper`` (each side with its
+    discretisation error included, None where missing) and ``bracket_status``."""
+    if bracket is None:
+        return {"bracket_lower": None, "bracket_upper": None, "bracket_status": None}
+    return {"bracket_lower": _f(bracket.lower - bracket.lower_error),
+            "bracket_upper": _f(bracket.upper + bracket.upper_error), "bracket_status": str(bracket.status)}
+
+
 _TOLERANCE_KEYS = ("tolerance_met", "value_error_estimate", "u0_error_estimate", "ocp_horizon", "ocp_intervals",
-                   "refinements")
+                   "refinements", "bracket_lower", "bracket_upper", "bracket_status", "resolved")
 
 
 # --------------------------------------------------------------------------- one state
@@ -249,12 +260,12 @@ def evaluate_state(
         evaluated.append((c.name, u_c, float(J_c)))
         row[f"u_{c.name}"] = u_c.tolist()
         row[f"J_{c.name}"] = float(J_c)
-    try:
-        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
-        ok, status, message = bool(res.success), str(res.status), str(res.message)
-    except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
-        res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
-    row.update(success=ok, status=status, message=message, **_tolerance_fields(res))
+    res, ok, status, message = _solve_sample(problem, state, t0, guess, estimate_error, solve_options)
+    resolved = None
+    if ok:  # dominance guard (issue 26): no controller may cost less than the optimum
+        res, ok, status, message, resolved = _dominance_guard(problem, state, t0, res, evaluated, estimate_error,
+                                                              solve_options)
+    row.update(success=ok, status=status, message=message, **_tolerance_fields(res), resolved=resolved)
     if ok:
         u_star = np.asarray(res.u0, dtype=float).reshape(-1)
         W_star = float(res.value)
@@ -272,6 +283,63 @@ def evaluate_state(
             row[f"eps_u_channels_{name}"] = np.abs(diff).tolist()
             row[f"ratio_{name}"] = J_c / W_star if W_star > 0 else None
     return SampleEvaluation(row=row, result=res)
+
+
+def _solve_sample(problem: SampleProblem, state: np.ndarray, t0: float, guess: Any, estimate_error: bool,
+                  solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str]:
+    """(result, success, status, message) of the reference solve; any exception of the solve is a failed
+    sample (status ``'error'``), never an exception of the sweep or the report (issue 26)."""
+    try:
+        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
+        return res, bool(res.success), str(res.status), str(res.message)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # refused state or a solver crash: a failed sample, with the reason
+        return None, False, "error", f"{type(exc).__name__}: {exc}"
+
+
+#: Relative tolerance of the dominance guard when the reference's own tolerance is not known.
+DOMINANCE_TOL = 1e-8
+
+#: Status of a sample whose reference stays above a controller's cost after the re-solve.
+DOMINATED = "dominated"
+
+
+def _dominance_guard(problem: SampleProblem, state: np.ndarray, t0: float, res: Any,
+                     evaluated: list[tuple[str, np.ndarray, float]], estimate_error: bool,
+                     solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str, str | None]:
+    """No evaluated controller may cost less than W*·(1 − tol): else re-solve and record the event.
+
+    A controller's cost is the cost of an admissible control, so J_π < W*·(1 − tol) means the
+    reference is not the optimum to its tolerance (a worse local minimum, or a carried mesh or warm
+    start that led astray). The reference is then re-solved cold (no guess, the initial mesh) and
+    the lower of the two successful values kept; ``resolved`` describes the event (None: no event).
+    If a controller still costs less, the sample fails with status :data:`DOMINATED`.
+    """
+    tol = (res.get("tolerance") or {}).get("tol") or DOMINANCE_TOL
+    W = float(res.value)
+
+    def beaten(w: float) -> list[tuple[str, float]]:
+        return [(n, J) for n, _, J in evaluated if math.isfinite(J) and J < w * (1.0 - tol)]
+
+    low = beaten(W)
+    if not low:
+        return res, True, str(res.status), str(res.message), None
+    name, J = min(low, key=lambda nj: nj[1])
+    opts = {**dict(solve_options or {}), "warm_start": False}
+    new, ok2, _, _ = _solve_sample(problem, state, t0, None, estimate_error, opts)
+    what = f"dominance: J_{name} = {J:.10g} < W*·(1 − {tol:g}) with W* = {W:.10g}; re-solved cold"
+    if ok2 and float(new.value) < W:
+        res, W = new, float(new.value)
+        what += f": W* = {W:.10g}"
+    else:
+        what += " without a lower W*" if ok2 else " (the re-solve failed)"
+    still = beaten(W)
+    if still:
+        n2, J2 = min(still, key=lambda nj: nj[1])
+        return (res, False, DOMINATED,
+                f"{what}; J_{n2} = {J2:.10g} is still below W*·(1 − tol): the reference is not certified here", what)
+    return res, True, str(res.status), f"{res.message}; {what}", what
 
 
 class HelicopterProblem:

@@ -381,6 +381,7 @@ def table_columns(n: int, m: int, controllers: Sequence[Controller]) -> list[str
     cols += [f"u_star_{j}" for j in range(m)]
     cols += ["value_error", "u0_error", "horizon_error_value", "horizon_error_u0", "mesh_error_value", "mesh_error_u0"]
     cols += ["tolerance_met", "ocp_horizon", "ocp_intervals", "refinements"]
+    cols += ["bracket_lower", "bracket_upper", "bracket_status", "resolved"]
     for c in controllers:
         cols += [f"J_{c.name}", f"ratio_{c.name}", f"eps_u_{c.name}", *[f"u_{c.name}_{j}" for j in range(m)]]
     return cols
@@ -416,6 +417,10 @@ def flat_row(index: int, t0: float, state: np.ndarray, row: dict, controllers: S
     out["ocp_horizon"] = _num(row.get("ocp_horizon"))
     out["ocp_intervals"] = row.get("ocp_intervals")
     out["refinements"] = row.get("refinements")
+    out["bracket_lower"] = _num(row.get("bracket_lower"))  # W* ∈ [lower, upper] up to the stated errors (issue 26)
+    out["bracket_upper"] = _num(row.get("bracket_upper"))
+    out["bracket_status"] = row.get("bracket_status")
+    out["resolved"] = row.get("resolved")  # the dominance guard's re-solve, None if none
     for c in controllers:
         out[f"J_{c.name}"] = _num(row[f"J_{c.name}"])
         out[f"ratio_{c.name}"] = _num(row.get(f"ratio_{c.name}"))
@@ -437,6 +442,8 @@ def _format(value: Any) -> str:
 def _parse(column: str, text: str) -> Any:
     if column in ("status", "message"):
         return text
+    if column in ("bracket_status", "resolved"):  # text, or None when empty
+        return text or None
     if text == "":
         return None
     if column in ("success", "tolerance_met"):

@@ -178,3 +178,48 @@ def test_richardson_uses_the_lower_observed_order():
     est, orders = richardson(r, r_f, o, 4.0, r_c)
     assert orders["value"] <= orders["declared_value"] and orders["u0"] <= orders["declared_u0"]
     assert np.isfinite(est.value) and est.value >= 0
+
+
+# ------------------------------------------------------------------ sweep / report samples (issue 26)
+def _lq(q: float):
+    x = ca.SX.sym("x", 1)
+    return symheli.ControlAffine(x, -x, ca.SX(1), q * x**2, [[1.0]], name=f"lq_q{q:g}")
+
+
+def test_dominance_guard_re_solves_a_reference_that_a_controller_beats():
+    """A reference that is not the optimum of this problem (the optimum of Q = 4x², V = (√5 − 1)x0², where
+    this problem's V* = (√2 − 1)x0²): the LQR's cost is below it, so the guard re-solves cold, keeps the
+    lower W* (= V* to tol) and records the event; a consistent reference records none."""
+    from reference_ocp.gap import Controller, _dominance_guard
+    from reference_ocp.sweep import ControlAffineProblem
+
+    prob = ControlAffineProblem(_lq(1.0))
+    x0 = np.array([1.2])
+    lqr = Controller("lqr", "lqr")
+    u, J = prob.controller_cost(lqr, x0)
+    evaluated = [("lqr", u, float(J))]
+    wrong = InfiniteHorizonOCP(_lq(4.0)).solve(x0, estimate_error=False)
+    assert wrong.value > J  # the LQR beats the wrong reference
+    res, ok, status, message, what = _dominance_guard(prob, x0, 0.0, wrong, evaluated, True, {})
+    V = (np.sqrt(2) - 1) * 1.44
+    assert ok and what is not None and what.startswith("dominance: J_lqr")
+    assert abs(res.value - V) <= 1e-8 * V and "re-solved cold" in message
+    good = prob.solve(x0, 0.0, estimate_error=True)
+    res2, ok2, _, _, what2 = _dominance_guard(prob, x0, 0.0, good, evaluated, True, {})
+    assert ok2 and what2 is None and res2 is good
+
+
+def test_a_sample_whose_solve_raises_is_a_failed_row_not_an_exception():
+    """docs/sweep.md: a failed sample is never an exception — whatever the solve raises (issue 26: an
+    UnboundLocalError aborted a whole sweep)."""
+    from reference_ocp.gap import Controller, evaluate_state
+    from reference_ocp.sweep import ControlAffineProblem
+
+    class Raising(ControlAffineProblem):
+        def solve(self, *args, **kwargs):
+            raise UnboundLocalError("cannot access local variable 'tail'")
+
+    prob = Raising(_lq(1.0))
+    ev = evaluate_state(prob, np.array([1.0]), controllers=[Controller("lqr", "lqr")], estimate_error=True)
+    assert ev.row["success"] is False and ev.row["status"] == "error"
+    assert "UnboundLocalError" in ev.row["message"] and ev.result is None
