@@ -200,7 +200,7 @@ def test_dominance_guard_re_solves_a_reference_that_a_controller_beats():
     evaluated = [("lqr", u, float(J))]
     wrong = InfiniteHorizonOCP(_lq(4.0)).solve(x0, estimate_error=False)
     assert wrong.value > J  # the LQR beats the wrong reference
-    res, ok, status, message, what = _dominance_guard(prob, x0, 0.0, wrong, evaluated, True, {})
+    res, ok, _, message, what = _dominance_guard(prob, x0, 0.0, wrong, evaluated, True, {})
     V = (np.sqrt(2) - 1) * 1.44
     assert ok and what is not None and what.startswith("dominance: J_lqr")
     assert abs(res.value - V) <= 1e-8 * V and "re-solved cold" in message
