@@ -18,6 +18,9 @@ Three measurements, each side by side in the same run (medians over repeats):
 3. (full mode) **Helicopter**, default helix, first sample: bare cold solve and
    the adaptive solve with each horizon estimate (the first call builds the
    refined problems; later samples of a report reuse the cached bisected one).
+4. **The certification of issue 26**, side by side: closed-form problems with the
+   bracket and observed order off and on; (full mode) report samples of the helix
+   for each variant of :data:`BRACKET_VARIANTS` interleaved in one run.
 
 Run ``python -m benchmarks.bench_tolerance`` (``--quick`` for a smoke test).
 """
@@ -180,12 +183,87 @@ def _helicopter(repeats: int) -> dict:
     return out
 
 
+#: The certification variants measured side by side (issue 26): today's loop (declared order, no bracket),
+#: + the observed order (a third, coarser mesh), + the bracket's lower side (the helicopter's default), and
+#: the full bracket (the CVODES replay of the upper bound).
+BRACKET_VARIANTS = {
+    "estimates only (before issue 26)": {"bracket": False, "observed_order": False},
+    "+ observed order": {"bracket": False},
+    "+ bracket, lower side (helicopter default)": {"upper_bound": False},
+    "+ bracket, CVODES upper bound": {},
+}
+
+
+def _helicopter_bracket(samples: int, nearby: float = 0.01) -> dict:
+    """Report samples of the default helix (each given the previous, 1 cm apart) for each variant of
+    :data:`BRACKET_VARIANTS`, interleaved in one run; per-sample wall time, medians, ratio to the first."""
+    from reference_ocp.helicopter import HelicopterOCP
+
+    xa = None
+    probs, prev, times, last = {}, {}, {k: [] for k in BRACKET_VARIANTS}, {}
+    for name, kw in BRACKET_VARIANTS.items():
+        ocp = HelicopterOCP()
+        xa = ocp.closed_loop.initial_state()[:14] if xa is None else xa
+        topts = ToleranceOptions(tol=ocp.scenario.report.tol, u_tol=ocp.scenario.report.u_tol,
+                                 horizon_method="lqr_tail", **kw)
+        ocp.solve(xa, 0.0)
+        prev[name] = ocp.solve(xa + _step(nearby, 1), 0.0, estimate_error=True, adaptive=topts)
+        probs[name] = (ocp, topts)
+    for k in range(2, 2 + samples):
+        for name, (ocp, topts) in probs.items():
+            t = time.perf_counter()
+            res = ocp.solve(xa + _step(nearby, k), 0.0, estimate_error=True, guess=prev[name], adaptive=topts)
+            times[name].append(time.perf_counter() - t)
+            prev[name] = last[name] = res
+    base = statistics.median(times[next(iter(BRACKET_VARIANTS))])
+    out = {"problem": f"default helix, report samples 1 cm apart, [report] tol, {samples} samples", "variants": {}}
+    for name in BRACKET_VARIANTS:
+        r, b = last[name], last[name].get("bracket")
+        out["variants"][name] = {
+            "time_s": _stats(times[name]), "ratio": statistics.median(times[name]) / base,
+            "value": float(r.value), "tolerance_met": bool(r.tolerance_met),
+            "bracket": b.as_dict() if b is not None else None,
+            "order_value": (r.get("observed_order") or {}).get("value"),
+        }
+    return out
+
+
+def _step(nearby: float, k: int) -> np.ndarray:
+    d = np.zeros(14)
+    d[0] = k * nearby
+    return d
+
+
+def _bracket_slow(quick: bool) -> list[dict]:
+    """Closed-form problems with and without the bracket (cold solves, tol 1e-8): the certified value, its
+    true error and the wall time, side by side."""
+    rows = []
+    cases = [(cf, x0) for cf in slow_decay_problems() for x0 in cf.states[:1]]
+    for cf, x0 in (cases[1:2] if quick else cases):
+        Vf = ca.Function("V", [cf.x], [cf.V])
+        V = float(Vf(x0))
+        row: dict = {"problem": cf.name, "x0": x0}
+        for label, kw in (("off", {"bracket": False, "observed_order": False}), ("on", {})):
+            prob = InfiniteHorizonOCP(cf.system)
+            t = time.perf_counter()
+            r = prob.solve(np.asarray(x0, dtype=float), warm_start=False, adaptive=ToleranceOptions(**kw))
+            row[label] = {"time_s": time.perf_counter() - t, "tolerance_met": bool(r.tolerance_met),
+                          "rel_error": abs(float(r.value) - V) / V, "horizon": float(r.horizon),
+                          "intervals": int(r.intervals),
+                          "bracket": r.bracket.as_dict() if r.get("bracket") is not None else None,
+                          "bracket_contains": bool(r.bracket.contains(V)) if r.get("bracket") is not None else None}
+        rows.append(row)
+    return rows
+
+
 def bench_tolerance(quick: bool = False, repeats: int = 3) -> dict:
-    """Run the three measurements (``quick``: one slow-decay case, no helicopter)."""
+    """Run the measurements (``quick``: one slow-decay case, no helicopter)."""
     out = {"machine": machine(), "default_problem": _default_problem(2 if quick else max(repeats, 5))}
     out["slow_decay"] = _slow(1 if quick else repeats, quick)
+    out["bracket_closed_form"] = _bracket_slow(quick)
     if not quick:
         out["helicopter"] = _helicopter(1)
+        out["helicopter_bracket"] = _helicopter_bracket(max(repeats, 3))
     return out
 
 
@@ -270,6 +348,38 @@ def _helicopter_lines(h: dict) -> list[str]:
     return lines
 
 
+def _bracket_lines(res: dict) -> list[str]:
+    lines: list[str] = []
+    rows = res.get("bracket_closed_form") or []
+    if rows:
+        body = []
+        for r in rows:
+            for label in ("off", "on"):
+                e = r.get(label) or {}
+                b = e.get("bracket") or {}
+                body.append((r.get("problem"), _x0(r.get("x0")), label, yes_no(e.get("tolerance_met")),
+                             num(e.get("rel_error")), num(e.get("horizon")), num(e.get("intervals"), "d"),
+                             num(b.get("lower"), ".10g"), num(b.get("upper"), ".10g"),
+                             yes_no(e.get("bracket_contains")), seconds(e.get("time_s"))))
+        lines += [r"**The bracket on V\*** (issue 26), closed-form problems, tol 1e-8, cold solves, bracket and "
+                  "observed order off (before) and on, side by side:", "",
+                  *md_table(["problem", "x0", "bracket", "met", "true rel. error", "T", "N", "lower", "upper",
+                             "contains V*", "wall"], body, align=["l", "l", "l", *["r"] * 8])]
+    h = res.get("helicopter_bracket")
+    if isinstance(h, dict):
+        body = []
+        for name, e in (h.get("variants") or {}).items():
+            b = e.get("bracket") or {}
+            body.append((name, mmm_time(e.get("time_s")), num(e.get("ratio"), ".2f") + "×",
+                         yes_no(e.get("tolerance_met")), num(e.get("value"), ".12g"), num(e.get("order_value"), ".3g"),
+                         num(b.get("lower"), ".12g"), num(b.get("upper"), ".12g"), b.get("status") or DASH))
+        lines += ["", f"**Per-sample cost of the certification** ({h.get('problem')}), interleaved in one run:", "",
+                  *md_table(["variant", "wall per sample", "/ before", "met", "W*", "value order used",
+                             "bracket lower", "bracket upper", "bracket status"], body,
+                            align=["l", *["r"] * 7, "l"])]
+    return lines
+
+
 def markdown_lines(res: dict) -> list[str]:
     """The benchmark's section of ``reports/benchmarks.md`` (one table per measurement)."""
     lines: list[str] = []
@@ -279,6 +389,8 @@ def markdown_lines(res: dict) -> list[str]:
         lines += ["", *_slow_lines(res["slow_decay"])]
     if isinstance(res.get("helicopter"), dict):
         lines += ["", *_helicopter_lines(res["helicopter"])]
+    if res.get("bracket_closed_form") or res.get("helicopter_bracket"):
+        lines += ["", *_bracket_lines(res)]
     return lines[1:] if lines[:1] == [""] else lines
 
 

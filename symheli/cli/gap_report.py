@@ -191,6 +191,14 @@ def _met(flag: object) -> str:
     return "—" if flag is None else ("yes" if flag else "**no**")
 
 
+def _bracket_cell(r: dict) -> str:
+    """[lower, upper] of W* with the bracket's status, or — (issue 26)."""
+    lo, up = r.get("bracket_lower"), r.get("bracket_upper")
+    if lo is None and up is None:
+        return "—"
+    return f"[{_fmt(lo, 10)}, {_fmt(up, 10)}] ({r.get('bracket_status')})"
+
+
 def _tolerance_line(ro: dict) -> str:
     tl = ro.get("tolerance")
     if not tl:
@@ -250,11 +258,14 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "",
         "Its own error: the horizon error is the cost of the tail beyond t_k + T (a tail solve from x(t_k + T)), "
         "the mesh error a Richardson estimate from the bisected mesh; the horizon and mesh are refined until their "
-        "sum meets the tolerance:",
+        "sum meets the tolerance. The bracket is W*'s two-sided bound, each side with its discretisation error "
+        "(lower: the window without terminal cost; upper: the cost of a feasible control, or — status "
+        "'lower only' — W* plus its estimates; docs/reference_ocp.md); *re-solved* names a dominance event "
+        "(a controller cheaper than W*·(1 − tol): the reference was re-solved cold):",
         "",
         "| sample | horizon error in W* | mesh error in W* | horizon error in u_e* | mesh error in u_e* | "
-        "tolerance met | T [s] | intervals |",
-        "|---|---|---|---|---|---|---|---|",
+        "tolerance met | T [s] | intervals | W* bracket | re-solved |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     by_k = {r["k"]: r for r in rows}
     for e in ro["error_estimates"]:
@@ -262,10 +273,11 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         lines.append(
             f"| {e['k']} | {_fmt(e['horizon_value'], 3)} | {_fmt(e['mesh_value'], 3)} | "
             f"{_fmt(e['horizon_u0'], 3)} | {_fmt(e['mesh_u0'], 3)} | {_met(r.get('tolerance_met'))} | "
-            f"{_fmt(r.get('ocp_horizon'), 3)} | {_fmt(r.get('ocp_intervals'))} |"
+            f"{_fmt(r.get('ocp_horizon'), 3)} | {_fmt(r.get('ocp_intervals'))} | {_bracket_cell(r)} | "
+            f"{'yes: ' + r['resolved'] if r.get('resolved') else 'no'} |"
         )
     if not ro["error_estimates"]:
-        lines.append("| — | not estimated | | | | | | |")
+        lines.append("| — | not estimated | | | | | | | | |")
     lines += [
         "",
         "## Per sample",
