@@ -56,6 +56,12 @@ NEWTON_CONVERGED = "Newton_Converged"
 
 _SUCCESS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", NEWTON_CONVERGED}
 
+#: Iteration cap of a warm-started IPOPT solve (issue 26). A warm start normally converges in 1-3
+#: iterations; one that has not converged after this many has lost its way (the helix from a state 3 rad
+#: of yaw away: 433 warm iterations against 6 cold) and is abandoned for a cold start
+#: (:attr:`CollocationOCP.cold_guess`).
+WARM_MAX_ITER = 30
+
 #: How many distinct meshes :meth:`CollocationOCP.on_mesh` keeps built per problem.
 ON_MESH_CACHE = 4
 
@@ -157,6 +163,9 @@ class CollocationOCP:
         self._build_nlp()
         self._last: CollocationResult | None = None
         self._derived: dict[str, Any] = {}
+        #: ``cold_guess(x0, t0) -> Guess or None``: the start of the cold solve a failed warm start falls back
+        #: to (None: x ≡ x0, u ≡ 0); inherited by the problems derived on other meshes
+        self.cold_guess: Callable[[np.ndarray, float], Guess | None] | None = None
         self.build_time = time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ build
@@ -266,6 +275,7 @@ class CollocationOCP:
                     "warm_start_bound_push": 1e-9,
                     "warm_start_mult_bound_push": 1e-9,
                     "warm_start_slack_bound_push": 1e-9,
+                    "max_iter": min(int(ipopt["max_iter"]), WARM_MAX_ITER),
                 }
             )
         opts: dict[str, Any] = {
@@ -434,6 +444,15 @@ class CollocationOCP:
             _lam_g=lam_g,
             _owner=self,
         )
+        if dual is not None and not success and status != "Exception":
+            # a warm start that diverged or stalled (WARM_MAX_ITER): abandoned for a cold start
+            cold_start = self.cold_guess(x0, t0) if self.cold_guess is not None else None
+            cold = self.solve(x0, t0, p=pv if self.np else None, warm_start=False, guess=cold_start)
+            cold["message"] = (f"{cold['message']} (cold start: the warm start was abandoned, {status} after "
+                               f"{iters} iterations{error})")
+            cold["warm_abandoned"] = f"{status} after {iters} iterations"
+            cold["solve_time"] = float(cold["solve_time"]) + solve_time
+            return cold
         if success:
             self._last = res
         return res
@@ -565,11 +584,13 @@ class CollocationOCP:
         # is replaced by the interval expansion (10-20x cheaper to build; same arithmetic).
         # "compiled" keeps its mode: the new mesh reuses the compiled interval pieces.
         opts = self.options.replace(expand="interval") if self.options.expand == "nlp" else self.options
-        return CollocationOCP(
+        prob = CollocationOCP(
             self.F, self.L, self.n, self.m, opts, self.terminal_cost if terminal else None,
             mesh=mesh, x_bounds=self._x_bounds, u_bounds=self._u_bounds, name=f"{self.name}_{suffix}",
             _like_of=self if opts is self.options else None,
         )
+        prob.cold_guess = self.cold_guess
+        return prob
 
     # --------------------------------------------------------------- packing
     def _pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -184,6 +184,7 @@ class HelicopterOCP:
         self.F, self.L = self._problem_functions()
         t_start = time.perf_counter()
         self.ocp = CollocationOCP(self.F, self.L, 14, 4, self.options, name="heli_ocp")
+        self.ocp.cold_guess = self.feedforward_guess  # where an abandoned warm start restarts (issue 26)
         self.build_time = time.perf_counter() - t_start
         self._rollouts: dict[str, tuple[FixedStepSimulator, ca.Function]] = {}
         self._lin: tuple[ca.Function, ca.Function] | None = None

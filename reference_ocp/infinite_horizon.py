@@ -162,6 +162,8 @@ class InfiniteHorizonOCP:
         if terminal == "lqr":
             Tc = ca.Function(f"{system.name}_lqr_tail", [x], [x.T @ ca.DM(self.P) @ x], ["x"], ["V"])
         self.ocp = CollocationOCP(F, L, n, m, self.options, Tc, name=f"{system.name}_ih")
+        if self.K is not None:  # an abandoned warm start restarts from the LQR closed loop (issue 26)
+            self.ocp.cold_guess = self._lqr_guess
         #: κ(x, t, p) = −Kx, the LQR of the linearisation: the tail of the bracket's upper bound (None
         #: without an LQR; the bracket then checks its lower side only)
         self.tail_feedback: ca.Function | None = None

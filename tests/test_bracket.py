@@ -13,7 +13,7 @@ import pytest
 import sympy as sp
 
 import symheli
-from reference_ocp import InfiniteHorizonOCP
+from reference_ocp import CollocationOptions, InfiniteHorizonOCP
 from reference_ocp.adaptive import (
     BRACKET_NOT_CLOSED,
     ERROR_ESTIMATE_FAILED,
@@ -223,3 +223,28 @@ def test_a_sample_whose_solve_raises_is_a_failed_row_not_an_exception():
     ev = evaluate_state(prob, np.array([1.0]), controllers=[Controller("lqr", "lqr")], estimate_error=True)
     assert ev.row["success"] is False and ev.row["status"] == "error"
     assert "UnboundLocalError" in ev.row["message"] and ev.result is None
+
+
+def test_a_warm_start_from_a_far_state_is_abandoned_for_a_cold_start():
+    """Issue 26: on the helix a warm start 3 rad of yaw away took 433 IPOPT iterations against 6 cold. A warm
+    start that has not converged within WARM_MAX_ITER is abandoned for the problem's cold start; the result
+    is then the cold solve's optimum (checked against an independent cold solve)."""
+    from reference_ocp.collocation import WARM_MAX_ITER
+    from reference_ocp.helicopter import HelicopterOCP
+    from symheli.scenario import load_scenario
+
+    opts = CollocationOptions(degree=3, intervals=40, horizon=8.0, grading=5.0, tol=1e-10, warm_solver="ipopt")
+    ocp = HelicopterOCP(load_scenario("small"), opts)
+    xa0 = ocp.closed_loop.initial_state()[:14].copy()
+    near = ocp.solve(xa0, 0.0)
+    assert near.success
+    far = xa0.copy()
+    far[5] += 3.0  # 3 rad of yaw
+    warm = ocp.solve(far, 0.0, guess=near)
+    cold = HelicopterOCP(load_scenario("small"), opts).solve(far, 0.0, warm_start=False)
+    assert warm.success and cold.success
+    assert abs(warm.value - cold.value) <= 1e-8 * abs(cold.value)
+    if warm.get("warm_abandoned"):
+        assert "warm start was abandoned" in warm.message
+    else:
+        assert warm.iterations <= WARM_MAX_ITER
