@@ -10,7 +10,11 @@ Shows how good the ground truth is, and whether its *own* error estimates
   Q = x1² + x2², R = 1, with V* = ½x1² + x2² and u* = −(cos 2x1 + 2)x2;
 * three slowly decaying problems of our own (:func:`slow_decay_problems`,
   converse HJB), from states where the default fixed transcription misses
-  1e-8 and the tolerance-driven refinement has to reach it.
+  1e-8 and the tolerance-driven refinement has to reach it;
+* a 3-state problem whose LQR terminal cost far overprices a logarithmic tail
+  (:func:`biased_terminal_problems`, issue 26), as warm sequences at tol 1e-3
+  and 1e-8: every solve must land within tol of V* or not claim success, and
+  every bracket on V* must contain it.
 
 Everything is solved by :func:`~reference_ocp.infinite_horizon.solve_infinite_horizon`
 with its default transcription. Written as ``report.md`` + ``data.json``
@@ -46,8 +50,11 @@ __all__ = [
     "write_validation_report",
 ]
 
-#: Relative value tolerance of every validation solve.
+#: Relative value tolerance of every validation solve (but the biased-terminal cases).
 TOL = 1e-8
+
+#: (tol, u_tol) of the warm sequences on :func:`biased_terminal_problems` (issue 26).
+BIASED_TOLERANCES = ((1e-3, 1e-2), (1e-8, 1e-6))
 
 
 def lq_cases() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]]]]:
@@ -221,7 +228,15 @@ def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:
         "u_tol": (res.get("tolerance") or {}).get("u_tol"),
         "intervals": int(res.get("intervals", 0)),
         "refinements": max(0, len(res.get("refinements") or []) - 1),
+        **_bracket_row(res.get("bracket"), V_true),
     }
+
+
+def _bracket_row(bracket, V_true: float) -> dict:
+    """The bracket on V* (issue 26) and whether it contains the closed-form value."""
+    if bracket is None:
+        return {"bracket": None, "bracket_contains_true": None}
+    return {"bracket": bracket.as_dict(), "bracket_contains_true": bool(bracket.contains(V_true))}
 
 
 def run_validation() -> tuple[dict, dict]:
@@ -269,6 +284,18 @@ def run_validation() -> tuple[dict, dict]:
             )
             rows.append(row)
         timings[cf.name] = time.perf_counter() - t_s
+    for cf in biased_terminal_problems():  # issue 26: tol 1e-3 and 1e-8, each a warm sequence over the states
+        Vf, uf = ca.Function("V", [cf.x], [cf.V]), ca.Function("u", [cf.x], [cf.u])
+        for tol, u_tol in BIASED_TOLERANCES:
+            t_s = time.perf_counter()
+            prob = InfiniteHorizonOCP(cf.system)
+            for x0 in cf.states:
+                x0a = np.asarray(x0, dtype=float)
+                res = prob.solve(x0a, tol=tol, u_tol=u_tol)  # warm: continues the previous solve
+                row = _row(f"biased terminal cost: {cf.name}", x0, res, float(Vf(x0a)), np.array(uf(x0a)).ravel())
+                row["warm_sequence"] = True
+                rows.append(row)
+            timings[f"{cf.name} tol {tol:g}"] = time.perf_counter() - t_s
     timings["total"] = time.perf_counter() - t_all
     o = DEFAULT_INFINITE_HORIZON_OPTIONS
     ok = [r for r in rows if r["success"]]
@@ -299,6 +326,12 @@ def run_validation() -> tuple[dict, dict]:
             "within_tolerance_true": sum(
                 1 for r in ok if r["tol"] is not None and r["value_rel_error_true"] <= r["tol"]
             ),
+            # issue 26: a solve that claims success must be within its tol of V*, and every bracket contain V*
+            "claimed_success_outside_tol": sum(
+                1 for r in ok if r["tol"] is not None and r["value_rel_error_true"] > r["tol"]
+            ),
+            "brackets": sum(1 for r in rows if r["bracket_contains_true"] is not None),
+            "brackets_containing_true": sum(1 for r in rows if r["bracket_contains_true"]),
         },
     }
     return data, timings
@@ -370,7 +403,9 @@ def _markdown(data: dict, timings: dict) -> str:
         f"{sm['estimate_within_10x_or_1e-9']} of {sm['cases'] - sm['failed']} cases the true value error is "
         "within 10× the estimated one (or below 1e-9 relative, the IPOPT tolerance level). "
         f"The tolerance was met in {sm['tolerance_met']} cases, and the true relative error is below the "
-        f"requested tolerance in {sm['within_tolerance_true']}.",
+        f"requested tolerance in {sm['within_tolerance_true']}; successes outside their tolerance: "
+        f"{sm['claimed_success_outside_tol']}. The bracket on V* contains the analytic value in "
+        f"{sm['brackets_containing_true']} of {sm['brackets']} cases.",
         "",
         f"Wall time {timings['total']:.1f} s.",
         "",
