@@ -172,6 +172,10 @@ class CollocationResult(OptimizeResult):
         Wall time [s] of this IPOPT call.
     warm_started : bool
         Whether the solve started from a previous primal-dual solution.
+    warm_abandoned : str, optional
+        Present when a warm start did not converge within
+        :data:`~reference_ocp.collocation.WARM_MAX_ITER` iterations and the result is the cold
+        solve's: the warm run's status and iterations.
     """
 
     def state(self, t: float | np.ndarray, *, extrapolate: bool = False) -> np.ndarray:
@@ -200,6 +204,11 @@ class InfiniteHorizonResult(CollocationResult):
         ``tol`` (relative on V), ``u_tol`` (absolute on u0), ``horizon_method``.
     refinements : list of dict
         One entry per step of :func:`~reference_ocp.adaptive.solve_to_tolerance`.
+    bracket : reference_ocp.bracket.Bracket or None
+        Continuous-time bounds lower − lower_error ≤ V* ≤ upper + upper_error (issue 26; None when
+        not computed: the estimates or the lower bound did not pass yet, or ``bracket=False``).
+    observed_order : dict or None
+        The orders the mesh estimate used (``value``, ``u0``) and the declared ones.
     horizon : float
         Horizon T of the reported solution (may exceed the initial one).
     intervals, degree : int
