@@ -376,8 +376,8 @@ def solve_to_tolerance(
         # the terminal cost is biased when the solutions with and without it disagree (the window is
         # too short however small |V_tail − Φ| looks at x(T)); the upper bound far above V likewise
         bias = abs(float(fine.value) - float(lower.value)) if (lower is not None and lower.success) else 0.0
-        excess = (bracket.upper + bracket.upper_error - float(fine.value)) if (bracket is not None
-                                                                              and bracket.replayed) else 0.0
+        # the feasible control's cost above V (not its integration error, which no horizon reduces)
+        excess = (bracket.upper - float(fine.value)) if (bracket is not None and bracket.replayed) else 0.0
         step["terminal_bias"] = bias
         horizon_short = (he.value > 0.5 * allowed_v or he.u0 > 0.5 * allowed_u or bias > 0.5 * allowed_v
                          or not excess <= 0.5 * allowed_v)

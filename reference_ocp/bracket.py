@@ -25,8 +25,9 @@ and only continuous or discontinuous across them), all intervals in one CasADi `
 The tail is integrated in chunks of ``chunk`` seconds until a chunk costs ≤ :data:`TAIL_STOP` of
 the budget while the chunk costs decrease geometrically (ratio ρ < 1); the geometric remainder
 c·ρ/(1 − ρ) is added to the upper bound's error, which is otherwise the difference to the same
-integration at :data:`LOOSE_RTOL` (conservative: the error of rtol 1e-12 is ~100× smaller than that
-difference). A tail that does not decay within :data:`MAX_TAIL_CHUNKS` chunks, or a failed
+integration :data:`LOOSE_FACTOR` = 10× looser (conservative: with a global error roughly proportional to
+rtol, ~9× the tight replay's own); where that exceeds a quarter of the budget both are tightened, down to
+:data:`TIGHTEST_RTOL`. A tail that does not decay within :data:`MAX_TAIL_CHUNKS` chunks, or a failed
 integration, gives V_upper = +inf (the bracket cannot close; the status says so).
 
 Guaranteed: V_lower − e_lower ≤ V* ≤ V_upper + e_upper for the continuous-time problem, up to the
@@ -45,12 +46,15 @@ import numpy as np
 from .collocation import CollocationOCP
 from .result import CollocationResult
 
-__all__ = ["LOOSE_RTOL", "MAX_TAIL_CHUNKS", "TAIL_STOP", "UPPER_RTOL", "Bracket", "FeasibleCost"]
+__all__ = ["LOOSE_FACTOR", "MAX_TAIL_CHUNKS", "TAIL_STOP", "TIGHTEST_RTOL", "UPPER_RTOL", "Bracket", "FeasibleCost"]
 
 #: Relative (and, times 1e-2, absolute) tolerance of the CVODES replay of the upper bound.
 UPPER_RTOL = 1e-12
-#: The second, looser replay whose difference is the upper bound's integration error.
-LOOSE_RTOL = 1e-10
+#: The second replay is this factor looser; the difference of the two is the upper bound's integration
+#: error (with a global error roughly proportional to rtol, ~9× the tight replay's own).
+LOOSE_FACTOR = 10.0
+#: The tightest rtol tried when the integration error exceeds a quarter of the value budget.
+TIGHTEST_RTOL = 1e-13
 #: The tail stops when a chunk costs at most this fraction of the value budget (and decays).
 TAIL_STOP = 1e-3
 #: Cap on the number of tail chunks (each ``chunk`` seconds long).
@@ -224,13 +228,20 @@ class FeasibleCost:
         return float("inf"), float("inf"), f"tail not converged in {MAX_TAIL_CHUNKS} chunks of {self.chunk:g} s"
 
     def bound(self, res: CollocationResult, budget: float) -> tuple[float, float, str]:
-        """(V_upper, its error, status): the tight replay, its error from the loose one plus the remainder."""
-        up, rem, status = self.cost(res, budget, UPPER_RTOL)
-        if status != "closed":
-            return up, rem, status
-        loose, _, st2 = self.cost(res, budget, LOOSE_RTOL)
-        err = abs(up - loose) if st2 == "closed" else float("inf")
-        return up, err + rem, status
+        """(V_upper, its error, status): the tight replay (rtol :data:`UPPER_RTOL`), its error the difference
+        to the replay :data:`LOOSE_FACTOR` looser plus the tail remainder; tightened to
+        :data:`TIGHTEST_RTOL` when that error exceeds a quarter of ``budget``."""
+        rtol, out = UPPER_RTOL, (float("inf"), float("inf"), "not computed")
+        while True:
+            up, rem, status = self.cost(res, budget, rtol)
+            if status != "closed":
+                return up, rem, status
+            loose, _, st2 = self.cost(res, budget, rtol * LOOSE_FACTOR)
+            err = abs(up - loose) if st2 == "closed" else float("inf")
+            out = (up, err + rem, status)
+            if err + rem <= 0.25 * budget or rtol <= TIGHTEST_RTOL * (1 + 1e-9):
+                return out
+            rtol = max(TIGHTEST_RTOL, rtol / 10.0)
 
 
 def _lagrange(nodes: list[float], tau: ca.MX) -> ca.MX:
