@@ -538,7 +538,7 @@ def system_sweep(
         "set": the_set,
         "seed": seed,
         "tolerance": tolerance,
-        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "command": f"symheli sweep --system {spec.path} --samples {len(X)} --seed {seed}",
         "run": {**cluster, "wall_time": wall, "resumed": resume},
     }
     files = render_sweep_report(result, out, meta)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.ticker import NullFormatter
 
 from reference_ocp.sweep import RATIO_THRESHOLD, SweepResult, SweepTable, table_columns
 
@@ -60,7 +61,8 @@ def _figures(result: SweepResult, folder: Path) -> list[str]:
     axes[0].set_xlabel("ε_u = ‖u* − π(x0)‖ (symlog, linear below 1e-12)")
     axes[1].axvline(RATIO_THRESHOLD, color="k", lw=0.6, ls=":")
     axes[1].set_xscale("log")
-    axes[1].set_xlabel("J / J*")
+    axes[1].xaxis.set_minor_formatter(NullFormatter())  # the labels of the minor ticks overlap on a short range
+    axes[1].set_xlabel("J / J* (log)")
     for ax in axes:
         ax.set_ylabel("fraction of the solved states")
         ax.grid(True, which="both", alpha=0.3)
