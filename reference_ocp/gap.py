@@ -149,8 +149,9 @@ class Controller:
         * ``"linear"``: u = −K δx with the given ``parameter`` K (m × n);
         * ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (L,);
         * ``"function"``: a ``casadi.Function`` ``parameter`` with inputs (x)
-          or (x, t) and one output u (m × 1); its rollouts run inside CasADi
-          (a ``mapaccum`` loop of RK4 steps), not per step in Python;
+          or (x, t) and one output u (m × 1) — SX, MX, or C code loaded with
+          ``casadi.external`` (a shared library); its rollouts run inside
+          CasADi (a loop of RK4 steps that calls it), not per step in Python;
         * ``"callable"``: a Python callable ``parameter(x, t) -> u`` (x an
           ndarray (n,), t a float, u array-like (m,)); its rollouts call it
           at each RK4 stage.

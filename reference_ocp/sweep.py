@@ -847,7 +847,10 @@ def sweep(
     states : array_like (K, n)
         Initial states.
     client : dask.distributed.Client, optional
-        Run on that cluster; default: in this process.
+        Run on that cluster; default: in this process. A script that starts a
+        ``LocalCluster`` must do so under ``if __name__ == "__main__":`` (Dask
+        starts its workers with ``spawn``, which re-imports the main module;
+        without the guard the first run fails with "Nanny failed to start").
     options : CollocationOptions, optional
         Transcription of the reference problem.
     controllers : sequence of Controller

@@ -22,6 +22,7 @@ from reference_ocp import Controller, sweep
 from reference_ocp.sweep import ControlAffineProblem
 from symheli.cli import main, write_sweep_report
 from symheli.cli.system_file import load_system_file
+from symheli.compiled import find_compiler
 from symheli.errors import ParameterError, ShapeError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,6 +132,24 @@ def test_casadi_function_and_callable_controllers_in_process_with_tolerance(tmp_
         sweep(system, states, controllers=ctl, tol=1e-9, estimate_error=False)
     with pytest.raises(ParameterError, match="tol"):
         sweep(system, states, controllers=ctl, tol=-1.0)
+
+
+def test_a_compiled_c_controller_runs_in_the_compiled_rollout(tmp_path):
+    """A controller in C (CasADi's C code of u*, compiled by gcc, loaded by casadi.external): the rollout
+    calls the C function from CasADi's loop; it equals the closed form, also after a pickle round trip."""
+    x = ca.SX.sym("x", 2)
+    cg = ca.CodeGenerator("ustar.c")
+    cg.add(ca.Function("ustar", [x], [-(ca.cos(2 * x[0]) + 2) * x[1]]))
+    src = cg.generate(str(tmp_path) + os.sep)
+    lib = tmp_path / "libustar.so"
+    subprocess.run([find_compiler(), "-shared", "-fPIC", "-O2", "-o", str(lib), src, "-lm"], check=True)
+    ext = ca.external("ustar", str(lib))
+    ctl = pickle.loads(pickle.dumps(Controller("c", ext)))
+    assert ctl.kind == "function"
+    res = sweep(_vl_system(), [[0.7, -0.5]], controllers=[ctl], estimate_error=False)
+    assert res.success.all()
+    assert res.value[0] == pytest.approx(v_star(np.array([0.7, -0.5])), rel=1e-7)
+    assert res.eps_u["c"][0] < 1e-6 and res.ratios["c"][0] == pytest.approx(1.0, abs=1e-6)
 
 
 def test_controllers_pickle_and_refuse_bad_definitions():
