@@ -115,7 +115,8 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
     def interrupted() -> int:
-        sys.stderr.write(f"\nsymheli {args.command}: interrupted; previous output left unchanged\n")
+        message = getattr(args, "interrupt_message", None) or "interrupted; previous output left unchanged"
+        sys.stderr.write(f"\nsymheli {args.command}: {message}\n")
         return 130
 
     with handling_interrupts(), warnings.catch_warnings():
