@@ -303,10 +303,10 @@ class HelicopterProblem:
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
-        if controller.kind == "sola":
+        if controller.kind == "sola":  # Γ̂, with integral action (E8) followed by ι
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
-            if par.shape != (ocp.closed_loop.L,):
-                raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
+            if par.shape != (ocp.sola_parameter_size,):
+                raise ValueError(f"weights must have {ocp.sola_parameter_size} entries; got {par.shape}")
         else:
             gain = ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
             if gain.shape != (4, 14):
@@ -314,7 +314,8 @@ class HelicopterProblem:
             policy, par = "linear", np.asarray(gain, dtype=float).reshape(-1, order="F")
         n = round(ocp.horizon / ocp.rollout_dt)
         sim, pol = ocp._rollout_simulator(policy, par.size)
-        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.broadcast_to(par, (n, par.size)))
+        z0, w_par = ocp._rollout_start(policy, xa0, par)
+        res = sim.run(z0, float(t0), n, np.broadcast_to(w_par, (n, w_par.size)))
         u0 = np.asarray(pol(xa0, float(t0), par), dtype=float).reshape(-1)
         return u0, float(res.x[-1, 14]) if res.success else float("nan")
 
@@ -423,15 +424,18 @@ def compute_gap(
         tk = float(sim.t[i])
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
+        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E8): ι(t_k)
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
         # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        cd = cl.critic_diagnostics(xa, tk, Gk)
+        cd = cl.critic_diagnostics(xa, tk, Gk, Ik)
         W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
-        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)
+        sola_par = Gk if Ik is None else np.concatenate([Gk, Ik])
+        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(sola_par), guess=previous,
+                            estimate_error=est)
         solve_times.append(time.perf_counter() - t_s)
         r = report_row(ev.row)
         row.update(
@@ -520,7 +524,8 @@ def compute_gap(
                 "ratio": (j_online / good[0]["W_star"]) if good and good[0]["k"] == 0 else None,
                 "J_sola_frozen_final_weights_from_start": _f(
                     ocp.rollout(
-                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola", weights=sim.weights[-1]
+                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola",  # ι(0) = 0 with integral action
+                        weights=sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], np.zeros(3)],
                     ).value
                 ),
             },

@@ -407,17 +407,20 @@ class HelicopterOCP:
             par = K.reshape(-1, order="F")
         elif policy == "sola":
             par = np.asarray(weights, dtype=float).reshape(-1)
-            if par.shape != (L,):
-                raise ShapeError(f"weights must have {L} entries; got {par.shape}")
+            if par.shape != (self.sola_parameter_size,):
+                raise ShapeError(f"weights must have {self.sola_parameter_size} entries; got {par.shape}")
         else:
             raise ParameterError(f"policy must be 'zero', 'linear' or 'sola'; got {policy!r}")
         sim, pol = self._rollout_simulator(policy, par.size)
-        z0 = np.concatenate([xa0, [0.0]])
-        w = np.broadcast_to(par, (n, par.size))
+        z0, w_par = self._rollout_start(policy, xa0, par)
+        w = np.broadcast_to(w_par, (n, w_par.size))
         res = sim.run(z0, float(t0), n, w)
         N = len(res.t)
         xa = res.x[:, :14]
-        u = np.array(pol.map(N)(xa.T, res.t[None, :], np.broadcast_to(par, (N, par.size)).T)).T
+        par_t = np.broadcast_to(par, (N, par.size)).copy()
+        if policy == "sola" and self.closed_loop.integral:
+            par_t[:, L:] = res.x[:, 15:18]  # the integrator state along the run
+        u = np.array(pol.map(N)(xa.T, res.t[None, :], par_t.T)).T
         e = np.array(self.closed_loop.functions["tracking_error"].map(N)(xa.T, res.t[None, :])).T
         return RolloutResult(
             value=float(res.x[-1, 14]),
@@ -440,16 +443,42 @@ class HelicopterOCP:
         elif policy == "linear":
             K = ca.reshape(par, 4, 14)
             u = -K @ self._heading_frame_error(xa, t)
+        elif self.closed_loop.integral:  # par = (Γ̂, ι): the critic on (z, ι) (E8)
+            L = self.closed_loop.L
+            u = self.closed_loop.critic_terms(xa, t, par[:L], integral=par[L:]).u_hat
         else:
             u = self.closed_loop.critic_terms(xa, t, par).u_hat  # paper (on e) or augmented (on z)
         return ca.Function(f"policy_{policy}", [xa, t, par], [u], ["xa", "t", "par"], ["u_e"])
+
+    @property
+    def sola_parameter_size(self) -> int:
+        """Entries of a frozen SOLA controller's parameter: Γ̂ (L), with integral action (E8) followed by ι (3)."""
+        return self.closed_loop.L + (3 if self.closed_loop.integral else 0)
+
+    def _rollout_start(self, policy: str, xa0: np.ndarray, par: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(z0, held parameter) of a rollout: (xa0, J = 0[, ι0]) and the policy parameter (Γ̂ without ι0)."""
+        if policy == "sola" and self.closed_loop.integral:
+            L = self.closed_loop.L
+            return np.concatenate([xa0, [0.0], par[L:]]), par[:L]
+        return np.concatenate([xa0, [0.0]]), par
 
     def _rollout_simulator(self, policy: str, npar: int) -> tuple[FixedStepSimulator, ca.Function]:
         key = f"{policy}:{npar}"
         if key not in self._rollouts:
             pol = self._policy(policy, npar)
-            z = ca.SX.sym("z", 15)
             t = ca.SX.sym("t")
+            if policy == "sola" and self.closed_loop.integral:  # (xa, J, ι), ι̇ = z_ρ, held Γ̂
+                L = self.closed_loop.L
+                z = ca.SX.sym("z", 18)
+                par = ca.SX.sym("par", L)
+                u = pol(z[:14], t, ca.vertcat(par, z[15:18]))
+                iota_dot = self.closed_loop.error_coordinates.functions["error_coordinates"](z[:14], t)[0:3]
+                rhs = ca.Function(f"rollout_{policy}", [z, t, par],
+                                  [ca.vertcat(self.F(z[:14], u, t), self.L(z[:14], u, t), iota_dot)])
+                step = rk4_step(rhs, self.rollout_dt, name=f"rollout_{policy}_rk4")
+                self._rollouts[key] = (FixedStepSimulator(step, self.rollout_dt, chunk=5000), pol)
+                return self._rollouts[key]
+            z = ca.SX.sym("z", 15)
             par = ca.SX.sym("par", npar)
             u = pol(z[:14], t, par)
             rhs = ca.Function(

@@ -26,6 +26,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import solve_continuous_are
 
 from .basis import paper_basis, polynomial_basis, quadratic_basis
 from .critic import Sola, SolaTerms
@@ -111,6 +112,22 @@ def _check_stationary(ec: ErrorCoordinates, sc: Scenario) -> None:
         )
 
 
+def integral_error_system(ec: ErrorCoordinates, weight: float) -> ControlAffine:
+    """The exact error system extended by integral action (E8): state (z, ι) ∈ R¹⁷, p = (t,).
+
+    ż = f_z(z, t) + g_z(z, t) u_e, ι̇ = z_ρ (the heading-frame position error), cost
+    Q(e(z, t)) + q_ι ιᵀι with q_ι = ``weight``, input weight B_e; (z, ι) = 0 is an equilibrium.
+    """
+    zs = ec.system
+    zi = ca.SX.sym("zi", 17)
+    t = zs.p
+    sub = [zs.x, zi[0:14]]
+    f = ca.vertcat(ca.substitute(zs.f, *sub), zi[0:3])
+    g = ca.vertcat(ca.substitute(ca.SX(zs.g), *sub), ca.SX.zeros(3, 4))
+    Q = ca.substitute(zs.Q, *sub) + float(weight) * zi[14:17].T @ zi[14:17]
+    return ControlAffine(zi, f, g, Q, zs.R, p=t, name="heli_z_integral")
+
+
 def helicopter_error_system(
     model: HelicopterModel, Q_diag: np.ndarray | tuple, B_e: np.ndarray | tuple
 ) -> ControlAffine:
@@ -177,6 +194,7 @@ class ClosedLoop:
     error_coordinates: ErrorCoordinates | None = field(init=False)
     critic_coordinates: ca.SX = field(init=False, repr=False, compare=False)
     critic: Sola = field(init=False)
+    integral: bool = field(init=False)
     functions: dict[str, ca.Function] = field(init=False, repr=False)
     _diag: ca.Function | None = field(init=False, repr=False, default=None)
     _simulators: dict = field(init=False, repr=False, default_factory=dict)
@@ -189,13 +207,19 @@ class ClosedLoop:
         err = helicopter_error_system(model, cs.Q, cs.B_e)
         ec = None
         extra: dict = {}
+        integral = sc.robust is not None and sc.robust.integral
         if cs.formulation == "augmented":
             # the critic on the exact error coordinates z (beyond the seed, docs/critic.md)
             ec = ErrorCoordinates(model, controller, cs.Q, cs.B_e)
             learned = ec.system
             # Lemma 1: J1 = ½ zᵀ P_ε z with P_ε the CARE solution of the linearisation at t = 0 for
             # Q_z + εI, so that J̇1 = −zᵀ(Q_z + εI + P_ε B B_e⁻¹ Bᵀ P_ε)z < 0 near z = 0 under the LQ law
-            P_eps, _ = ec.riccati(0.0, J1_REGULARISATION)
+            if integral:  # integral action (E8): the critic on (z, ι), ι̇ = z_ρ
+                learned = integral_error_system(ec, sc.robust.integral_weight)
+                A, B, Qzz = learned.linearize(p=np.zeros(1))
+                P_eps = solve_continuous_are(A, B, Qzz / 2 + J1_REGULARISATION * np.eye(17), np.diag(cs.B_e))
+            else:
+                P_eps, _ = ec.riccati(0.0, J1_REGULARISATION)
             z = learned.x
             extra["J1"] = 0.5 * z.T @ ca.DM(P_eps) @ z
             if cs.learning == "extrapolation":
@@ -205,7 +229,8 @@ class ClosedLoop:
                 extra["extrapolation_gain"] = cs.extrapolation_gain
             elif cs.learning == "projection":
                 _check_stationary(ec, sc)
-                extra["projection_points"] = projection_points(cs.extrapolation_points, cs.extrapolation_scale)
+                scale = cs.extrapolation_scale + ((sc.robust.integral_scale,) * 3 if integral else ())
+                extra["projection_points"] = projection_points(cs.extrapolation_points, scale)
                 extra["projection_gain"] = cs.extrapolation_gain
                 extra["projection_parameter"] = np.zeros(1)
             coords = ec.velocity_coordinates(z) if cs.basis in _VELOCITY_BASES else z
@@ -236,6 +261,7 @@ class ClosedLoop:
         object.__setattr__(self, "error_system", err)
         object.__setattr__(self, "error_coordinates", ec)
         object.__setattr__(self, "critic_coordinates", coords)
+        object.__setattr__(self, "integral", integral)
         object.__setattr__(self, "critic", critic)
         object.__setattr__(self, "functions", self._build())
 
@@ -251,8 +277,8 @@ class ClosedLoop:
 
     @property
     def n_state(self) -> int:
-        """Size of the simulation state (x, xc, Γ̂, J)."""
-        return 12 + 2 + self.L + 1
+        """Size of the simulation state (x, xc, Γ̂, J[, ι])."""
+        return 12 + 2 + self.L + 1 + (3 if self.integral else 0)
 
     @property
     def n_held(self) -> int:
@@ -290,6 +316,7 @@ class ClosedLoop:
         controller: Any = None,
         probing_amplitude: ca.SX | None = None,
         probing_time: ca.SX | None = None,
+        integral: ca.SX | None = None,
     ) -> dict[str, ca.SX]:
         """Controller-side signals for true state ``x``, noise ``xi``, weights ``Gamma`` at ``t``.
 
@@ -299,14 +326,15 @@ class ClosedLoop:
         parameters, ``controller`` (an object with ``expressions(x, xc, t)``,
         e.g. :class:`~symheli.tracking.ParametricLaw`), ``probing_amplitude``
         and ``probing_time`` (the probing signal's own clock) replace the
-        scenario's law, a0 and ``t``.
+        scenario's law, a0 and ``t``. With integral action (E8) ``integral`` is the state ι and the
+        dict has ``iota_dot`` = z_ρ of the measured state.
         """
         use_critic = self.scenario.critic.enabled if critic is None else critic
         xm = x + xi
         ctl = (self.controller if controller is None else controller).expressions(xm, xc, t)
         V_d = ctl["V_d"]
         e = xm[6:12] - V_d
-        terms = self.critic_terms(ca.vertcat(xm, xc), t, Gamma, controller)
+        terms = self.critic_terms(ca.vertcat(xm, xc), t, Gamma, controller, integral)
         if use_critic:
             u_e = terms.u_hat + self.probing_expr(t if probing_time is None else probing_time, probing_amplitude)
             Gamma_dot = terms.Gamma_dot
@@ -330,23 +358,32 @@ class ClosedLoop:
             "delta1": ctl["delta1"],
             "e_psi": ctl["e_psi"],
             "xc_dot": ctl["xc_dot"],
+            **({"iota_dot": self.error_coordinates.functions["error_coordinates"](ca.vertcat(xm, xc), t)[0:3]}
+               if self.integral else {}),
         }
 
-    def critic_terms(self, xa: ca.SX, t: ca.SX, Gamma: ca.SX, controller: Any = None) -> SolaTerms:
+    def critic_terms(
+        self, xa: ca.SX, t: ca.SX, Gamma: ca.SX, controller: Any = None, integral: Any = None
+    ) -> SolaTerms:
         """The critic's terms (18)–(25) at closed-loop state ``xa`` = (x, ζ, ζ̇), time ``t``, weights Γ̂.
 
         Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d), V_d from ``controller`` (default
         the scenario's law); augmented: on z = Ψ(xa, t), p = t, with the scenario's reference and
-        gains (the critic's model f_z is built from them).
+        gains (the critic's model f_z is built from them). With integral action (``integral``, the
+        state ι (3) of E8; zero when not given) on (z, ι).
         """
         if self.error_coordinates is not None:
             z = self.error_coordinates.functions["error_coordinates"](xa, t)
+            if self.integral:
+                z = ca.vertcat(z, ca.SX.zeros(3) if integral is None else integral)
             return self.critic.expressions(z, Gamma, ca.SX(t))
         V_d = (self.controller if controller is None else controller).expressions(xa[0:12], xa[12:14], t)["V_d"]
         e = xa[6:12] - V_d
         return self.critic.expressions(e, Gamma, ca.vertcat(xa[0:6], V_d))
 
-    def critic_diagnostics(self, xa: np.ndarray, t: float, Gamma: np.ndarray) -> dict[str, np.ndarray | float]:
+    def critic_diagnostics(
+        self, xa: np.ndarray, t: float, Gamma: np.ndarray, integral: np.ndarray | None = None
+    ) -> dict[str, np.ndarray | float]:
         """Numeric Ŵ (21) and û_e (22) at a state, and û_e at zero error (the reference) with the same Γ̂.
 
         Returns ``{"W_hat": float, "u_hat": (4,), "u_hat_zero_error": (4,)}``; û_e at zero error is
@@ -356,7 +393,8 @@ class ClosedLoop:
             xs = ca.SX.sym("xa", 14)
             ts = ca.SX.sym("t")
             G = ca.SX.sym("Gamma", self.L)
-            tm = self.critic_terms(xs, ts, G)
+            io = ca.SX.sym("iota", 3)
+            tm = self.critic_terms(xs, ts, G, integral=io)
             if self.error_coordinates is not None:
                 t0 = self.critic.expressions(ca.SX.zeros(self.critic.n), G, ca.SX(ts))
             else:
@@ -364,13 +402,14 @@ class ClosedLoop:
                 t0 = self.critic.expressions(ca.SX.zeros(6), G, ca.vertcat(xs[0:6], V_d))
             fn = ca.Function(
                 "critic_diagnostics",
-                [xs, ts, G],
+                [xs, ts, G, io],
                 [tm.W_hat, tm.u_hat, t0.u_hat],
-                ["xa", "t", "Gamma"],
+                ["xa", "t", "Gamma", "iota"],
                 ["W_hat", "u_hat", "u_hat_zero_error"],
             )
             object.__setattr__(self, "_diag", fn)
-        W, u, u0 = self._diag(np.asarray(xa, dtype=float), float(t), np.asarray(Gamma, dtype=float))
+        io_v = np.zeros(3) if integral is None else np.asarray(integral, dtype=float)
+        W, u, u0 = self._diag(np.asarray(xa, dtype=float), float(t), np.asarray(Gamma, dtype=float), io_v)
         return {
             "W_hat": float(np.asarray(W).reshape(-1)[0]),
             "u_hat": np.asarray(u).reshape(-1),
@@ -379,18 +418,18 @@ class ClosedLoop:
 
     def _build(self) -> dict[str, ca.Function]:
         L = self.L
-        s = ca.SX.sym("s", 12 + 2 + L + 1)
+        s = ca.SX.sym("s", self.n_state)
         t = ca.SX.sym("t")
         w = ca.SX.sym("w", 18)
         x, xc, Gamma = s[0:12], s[12:14], s[14 : 14 + L]
         tau_d, xi = w[0:6], w[6:18]
-        ex = self.loop_expressions(x, xc, Gamma, t, xi)
+        ex = self.loop_expressions(x, xc, Gamma, t, xi, integral=s[15 + L : 18 + L] if self.integral else None)
         xdot = self.plant_rhs_expr(x, ex["U"], tau_d, t)
         sampled = self.scenario.critic.weight_update == "sampled"
         # sampled: Γ̂ is held over the RK4 step (its block of sdot is 0) and advanced once per step
         # by the Euler step of ``critic_update`` (see ``simulator``)
         Gamma_rate = ca.SX.zeros(L) if sampled else ex["Gamma_dot"]
-        sdot = ca.vertcat(xdot, ex["xc_dot"], Gamma_rate, ex["r"])
+        sdot = ca.vertcat(xdot, ex["xc_dot"], Gamma_rate, ex["r"], *([ex["iota_dot"]] if self.integral else []))
         # common-subexpression elimination (ca.cse) merges the repeated trigonometry of R(Θ), T(Θ)
         # and the controller's derivatives: same arithmetic, ~13–30 % fewer instructions
         fns = {
@@ -472,7 +511,7 @@ class ClosedLoop:
             s = ca.SX.sym("x", self.n_state)
             t = ca.SX.sym("t")
             w = ca.SX.sym("w", self.n_held)
-            inc = ca.vertcat(ca.SX.zeros(14), float(dt) * cu(s, t, w), ca.SX.zeros(1))
+            inc = ca.vertcat(ca.SX.zeros(14), float(dt) * cu(s, t, w), ca.SX.zeros(self.n_state - 14 - self.L))
         else:
             s = ca.MX.sym("x", self.n_state)
             t = ca.MX.sym("t")
@@ -480,15 +519,15 @@ class ClosedLoop:
             k = ca.floor(t / float(dt) + 0.5)
             due = ca.fmod(k, per) == 0
             G = ca.if_else(due, float(per * dt) * cu(s, t, w), ca.MX.zeros(self.L), True)
-            inc = ca.vertcat(ca.MX.zeros(14), G, ca.MX.zeros(1))
+            inc = ca.vertcat(ca.MX.zeros(14), G, ca.MX.zeros(self.n_state - 14 - self.L))
         return ca.Function("closed_loop_sampled_step", [s, t, w], [rk4(s, t, w) + inc], ["x", "t", "w"], ["x_next"])
 
     def initial_state(self) -> np.ndarray:
-        """s(0) = (x_ref(0) + offset, ζ(0) = m‖ḡe3 − ρ̈_d(0)‖, ζ̇ = 0, Γ̂(0), J = 0)."""
+        """s(0) = (x_ref(0) + offset, ζ(0) = m‖ḡe3 − ρ̈_d(0)‖, ζ̇ = 0, Γ̂(0), J = 0[, ι(0) = 0])."""
         x0 = self.controller.state_on_reference(0.0) + np.asarray(self.scenario.initial_offset)
         xc0 = self.controller.initial_extension(0.0)
         G0 = np.full(self.L, self.scenario.critic.weights0)
-        return np.concatenate([x0, xc0, G0, [0.0]])
+        return np.concatenate([x0, xc0, G0, [0.0], np.zeros(3 if self.integral else 0)])
 
     def held_inputs(self, n_steps: int, t0: float = 0.0, seed: int | None = None) -> np.ndarray:
         """Seeded disturbance τ_d and sensor noise ξ for each step, shape (n_steps, 18).

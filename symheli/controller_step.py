@@ -350,6 +350,9 @@ class SampledDataLoop:
     def __post_init__(self) -> None:
         if not isinstance(self.scenario, Scenario):
             raise ParameterError(f"scenario must be a Scenario; got {type(self.scenario).__name__}")
+        if self.scenario.robust is not None:
+            raise ParameterError("the generated controller does not carry the [robust] extensions (integral "
+                                 "action) yet; remove the scenario's [robust] table to generate C")
         cl = self.closed_loop if self.closed_loop is not None else ClosedLoop(self.scenario)
         object.__setattr__(self, "closed_loop", cl)
         dt = self.scenario.dt

@@ -40,6 +40,7 @@ __all__ = [
     "PlantSettings",
     "ReferenceSpec",
     "ReportSettings",
+    "RobustSettings",
     "Scenario",
     "SweepSettings",
     "available_scenarios",
@@ -415,6 +416,41 @@ class PlantSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RobustSettings:
+    """The robust extensions of the tracking loop (issue 22; extension E8, docs/critic.md).
+
+    Parameters
+    ----------
+    integral : bool
+        Integral action: the integral ι of the heading-frame position error z_ρ (ι̇ = z_ρ, measured
+        state) is a controller state, and the critic (``formulation = "augmented"``) learns on the
+        extended state (z, ι) ∈ R¹⁷ — its model ż = f_z + g_z u_e, ι̇ = z_ρ, its cost
+        Q(e) + q_ι ιᵀι + u_eᵀB_e u_e, its quadratic basis on (z, ι) (L = 153) and its J1 from the
+        Riccati solution of that extended linearisation. A steady error of the model that is constant
+        in the heading frame (mass, inertia, torque constants, gains, gravity; any constant force at
+        hover) then leaves no steady position error.
+    integral_weight : float
+        q_ι > 0 [1/(m² s²)]: the weight of ιᵀι in the critic's cost.
+    integral_scale : float
+        Half-width s_ι > 0 [m·s] of the projection box in the ι directions (``learning = "projection"``).
+    """
+
+    integral: bool = True
+    integral_weight: float = 1.0
+    integral_scale: float = 5e-4
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.integral, bool):
+            raise ParameterError(f"integral must be true or false; got {self.integral!r}")
+        object.__setattr__(self, "integral_weight", v.positive("integral_weight", self.integral_weight))
+        object.__setattr__(self, "integral_scale", v.positive("integral_scale", self.integral_scale))
+
+    def to_dict(self) -> dict:
+        """JSON/TOML-serialisable representation."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True, kw_only=True)
 class ReportSettings:
     """Settings of the optimality-gap report (``symheli report``) and its reference OCPs.
 
@@ -609,6 +645,8 @@ class Scenario:
     plant : PlantSettings or None
         The true plant where it differs from ``params`` (overrides, wind, gust); None (default):
         the plant is the model.
+    robust : RobustSettings or None
+        The robust extensions of the loop (integral action); None (default): the seed's loop.
     """
 
     name: str = "helix"
@@ -625,6 +663,7 @@ class Scenario:
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
     plant: PlantSettings | None = None
+    robust: RobustSettings | None = None
 
     def __post_init__(self) -> None:
         check_name("name", self.name)
@@ -655,10 +694,20 @@ class Scenario:
             ("report", ReportSettings),
             ("sweep", SweepSettings),
             ("plant", (PlantSettings, type(None))),
+            ("robust", (RobustSettings, type(None))),
         ):
             if not isinstance(getattr(self, name), typ):
-                what = "a PlantSettings or None" if name == "plant" else f"a {typ.__name__}"
+                what = {"plant": "a PlantSettings or None", "robust": "a RobustSettings or None"}.get(
+                    name, f"a {getattr(typ, '__name__', '')}")
                 raise ScenarioError(f"{name} must be {what}; got {type(getattr(self, name)).__name__}")
+        if self.robust is not None and self.robust.integral:
+            cs = self.critic
+            learning_ok = cs.learning in ("gradient", "projection")
+            if (cs.formulation, cs.basis) != ("augmented", "quadratic") or not learning_ok:
+                raise ScenarioError(
+                    "robust.integral needs critic.formulation = 'augmented', basis = 'quadratic' and learning = "
+                    f"'gradient' or 'projection'; got {cs.formulation!r}, {cs.basis!r}, {cs.learning!r}"
+                )
         late = [t for t in self.sweep.times if t > self.duration]
         if late:
             raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
@@ -708,6 +757,7 @@ class Scenario:
             "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
             "sweep": {f.name: _plain(getattr(self.sweep, f.name)) for f in dataclasses.fields(self.sweep)},
             **({} if self.plant is None else {"plant": self.plant.to_dict()}),
+            **({} if self.robust is None else {"robust": self.robust.to_dict()}),
         }
 
     @classmethod
@@ -729,6 +779,7 @@ class Scenario:
             "report": ReportSettings,
             "sweep": SweepSettings,
             "plant": PlantSettings,
+            "robust": RobustSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}

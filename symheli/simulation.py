@@ -63,6 +63,8 @@ class SimulationResult:
         Diagnostics of :data:`~symheli.closed_loop.OUTPUT_NAMES`.
     success, status, message
         Outcome; on failure the arrays stop before the failing step.
+    integral : ndarray (N, 3) or None
+        With integral action (``[robust]``, E8): the integrator state ι(t); None otherwise (not saved).
     wall_time : float
         Seconds spent integrating (not part of saved data comparisons).
     """
@@ -90,6 +92,7 @@ class SimulationResult:
     status: str
     message: str
     wall_time: float = field(default=0.0, compare=False)
+    integral: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def position_error(self) -> np.ndarray:
@@ -230,5 +233,6 @@ def simulate(
         status=res.status,
         message=res.message,
         wall_time=wall,
+        integral=res.x[:, 15 + L : 18 + L].copy() if cl.integral else None,
         **diag,
     )
