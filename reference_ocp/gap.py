@@ -525,7 +525,8 @@ def compute_gap(
                 "J_sola_frozen_final_weights_from_start": _f(
                     ocp.rollout(
                         np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola",  # ι(0) = 0 with integral action
-                        weights=sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], np.zeros(3)],
+                        weights=(sim.weights[-1] if sim.integral is None
+                                 else np.r_[sim.weights[-1], np.zeros_like(sim.integral[0])]),
                     ).value
                 ),
             },

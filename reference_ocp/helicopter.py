@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from symheli.closed_loop import ClosedLoop, helicopter_error_system
+from symheli.closed_loop import INTEGRAL_COMPONENTS, NI, ClosedLoop, helicopter_error_system
 from symheli.error_coordinates import heading_frame_error, reference_state_expr
 from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
@@ -419,7 +419,7 @@ class HelicopterOCP:
         xa = res.x[:, :14]
         par_t = np.broadcast_to(par, (N, par.size)).copy()
         if policy == "sola" and self.closed_loop.integral:
-            par_t[:, L:] = res.x[:, 15:18]  # the integrator state along the run
+            par_t[:, L:] = res.x[:, 15:]  # the integrator state along the run
         u = np.array(pol.map(N)(xa.T, res.t[None, :], par_t.T)).T
         e = np.array(self.closed_loop.functions["tracking_error"].map(N)(xa.T, res.t[None, :])).T
         return RolloutResult(
@@ -452,8 +452,8 @@ class HelicopterOCP:
 
     @property
     def sola_parameter_size(self) -> int:
-        """Entries of a frozen SOLA controller's parameter: Γ̂ (L), with integral action (E8) followed by ι (3)."""
-        return self.closed_loop.L + (3 if self.closed_loop.integral else 0)
+        """Entries of a frozen SOLA controller's parameter: Γ̂ (L), with integral action (E8) followed by ι (4)."""
+        return self.closed_loop.L + (NI if self.closed_loop.integral else 0)
 
     def _rollout_start(self, policy: str, xa0: np.ndarray, par: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(z0, held parameter) of a rollout: (xa0, J = 0[, ι0]) and the policy parameter (Γ̂ without ι0)."""
@@ -467,12 +467,13 @@ class HelicopterOCP:
         if key not in self._rollouts:
             pol = self._policy(policy, npar)
             t = ca.SX.sym("t")
-            if policy == "sola" and self.closed_loop.integral:  # (xa, J, ι), ι̇ = z_ρ, held Γ̂
+            if policy == "sola" and self.closed_loop.integral:  # (xa, J, ι), ι̇ = (z_ρ, z_ψ), held Γ̂
                 L = self.closed_loop.L
-                z = ca.SX.sym("z", 18)
+                z = ca.SX.sym("z", 15 + NI)
                 par = ca.SX.sym("par", L)
-                u = pol(z[:14], t, ca.vertcat(par, z[15:18]))
-                iota_dot = self.closed_loop.error_coordinates.functions["error_coordinates"](z[:14], t)[0:3]
+                u = pol(z[:14], t, ca.vertcat(par, z[15:]))
+                z_err = self.closed_loop.error_coordinates.functions["error_coordinates"](z[:14], t)
+                iota_dot = z_err[list(INTEGRAL_COMPONENTS)]
                 rhs = ca.Function(f"rollout_{policy}", [z, t, par],
                                   [ca.vertcat(self.F(z[:14], u, t), self.L(z[:14], u, t), iota_dot)])
                 step = rk4_step(rhs, self.rollout_dt, name=f"rollout_{policy}_rk4")

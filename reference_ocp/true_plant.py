@@ -49,7 +49,7 @@ from symheli.scenario import Scenario, load_scenario
 from .helicopter import HelicopterOCP
 from .options import CollocationOptions
 
-__all__ = ["TRIM_CHECK_TIMES", "Trim", "TruePlantOCP", "ground_truth_ocp", "true_trim"]
+__all__ = ["TRIM_CHECK_TIMES", "Trim", "TruePlantOCP", "ground_truth_ocp", "trim_states", "true_trim"]
 
 TRIM_CHECK_TIMES = (0.37, 1.3, 4.1, 11.7)
 """Times [s] at which the trim found at t = 0 is checked to hold (stationarity)."""
@@ -143,6 +143,14 @@ def true_trim(closed_loop: ClosedLoop, *, max_iterations: int = 50) -> Trim:
             f"t = 0 leaves a residual {worst:.3g} at t = {t_bad:g} s"
         )
     return Trim(delta=w[0:14].copy(), u=w[14:18].copy(), residual=worst, iterations=it)
+
+
+def trim_states(closed_loop: ClosedLoop, trim: Trim, times: np.ndarray) -> np.ndarray:
+    """The trim states xa*(t) = Ψ⁻¹(δ*, t) at ``times``, shape (len(times), 14)."""
+    ts = ca.SX.sym("t")
+    fn = ca.Function("trim_state", [ts], [_heading_frame_inverse(closed_loop.controller, ca.DM(trim.delta), ts)])
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    return np.array(fn.map(times.size)(times[None, :])).T
 
 
 class TruePlantOCP(HelicopterOCP):

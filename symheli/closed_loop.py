@@ -40,7 +40,9 @@ from .scenario import Scenario
 from .system import ControlAffine
 from .tracking import TrackingController
 
-__all__ = ["OUTPUT_NAMES", "ClosedLoop", "closed_loop_for", "extrapolation_points_expr", "helicopter_error_system"]
+__all__ = [
+    "INTEGRAL_COMPONENTS",
+    "OUTPUT_NAMES", "ClosedLoop", "closed_loop_for", "extrapolation_points_expr", "helicopter_error_system"]
 
 OUTPUT_NAMES = (
     "e",
@@ -112,19 +114,26 @@ def _check_stationary(ec: ErrorCoordinates, sc: Scenario) -> None:
         )
 
 
-def integral_error_system(ec: ErrorCoordinates, weight: float) -> ControlAffine:
-    """The exact error system extended by integral action (E8): state (z, ι) ∈ R¹⁷, p = (t,).
+INTEGRAL_COMPONENTS = (0, 1, 2, 5)
+"""The components of z that integral action (E8) integrates: the heading-frame position error z_ρ and the
+heading error z_ψ — one integrator per input channel, so that a steady model error leaves no steady
+position or heading error."""
+NI = len(INTEGRAL_COMPONENTS)
 
-    ż = f_z(z, t) + g_z(z, t) u_e, ι̇ = z_ρ (the heading-frame position error), cost
+
+def integral_error_system(ec: ErrorCoordinates, weight: float) -> ControlAffine:
+    """The exact error system extended by integral action (E8): state (z, ι) ∈ R¹⁸, p = (t,).
+
+    ż = f_z(z, t) + g_z(z, t) u_e, ι̇ = (z_ρ, z_ψ) (:data:`INTEGRAL_COMPONENTS`), cost
     Q(e(z, t)) + q_ι ιᵀι with q_ι = ``weight``, input weight B_e; (z, ι) = 0 is an equilibrium.
     """
     zs = ec.system
-    zi = ca.SX.sym("zi", 17)
+    zi = ca.SX.sym("zi", 14 + NI)
     t = zs.p
     sub = [zs.x, zi[0:14]]
-    f = ca.vertcat(ca.substitute(zs.f, *sub), zi[0:3])
-    g = ca.vertcat(ca.substitute(ca.SX(zs.g), *sub), ca.SX.zeros(3, 4))
-    Q = ca.substitute(zs.Q, *sub) + float(weight) * zi[14:17].T @ zi[14:17]
+    f = ca.vertcat(ca.substitute(zs.f, *sub), zi[list(INTEGRAL_COMPONENTS)])
+    g = ca.vertcat(ca.substitute(ca.SX(zs.g), *sub), ca.SX.zeros(NI, 4))
+    Q = ca.substitute(zs.Q, *sub) + float(weight) * zi[14:].T @ zi[14:]
     return ControlAffine(zi, f, g, Q, zs.R, p=t, name="heli_z_integral")
 
 
@@ -214,10 +223,10 @@ class ClosedLoop:
             learned = ec.system
             # Lemma 1: J1 = ½ zᵀ P_ε z with P_ε the CARE solution of the linearisation at t = 0 for
             # Q_z + εI, so that J̇1 = −zᵀ(Q_z + εI + P_ε B B_e⁻¹ Bᵀ P_ε)z < 0 near z = 0 under the LQ law
-            if integral:  # integral action (E8): the critic on (z, ι), ι̇ = z_ρ
+            if integral:  # integral action (E8): the critic on (z, ι), ι̇ = (z_ρ, z_ψ)
                 learned = integral_error_system(ec, sc.robust.integral_weight)
                 A, B, Qzz = learned.linearize(p=np.zeros(1))
-                P_eps = solve_continuous_are(A, B, Qzz / 2 + J1_REGULARISATION * np.eye(17), np.diag(cs.B_e))
+                P_eps = solve_continuous_are(A, B, Qzz / 2 + J1_REGULARISATION * np.eye(14 + NI), np.diag(cs.B_e))
             else:
                 P_eps, _ = ec.riccati(0.0, J1_REGULARISATION)
             z = learned.x
@@ -229,7 +238,7 @@ class ClosedLoop:
                 extra["extrapolation_gain"] = cs.extrapolation_gain
             elif cs.learning == "projection":
                 _check_stationary(ec, sc)
-                scale = cs.extrapolation_scale + ((sc.robust.integral_scale,) * 3 if integral else ())
+                scale = cs.extrapolation_scale + ((sc.robust.integral_scale,) * NI if integral else ())
                 extra["projection_points"] = projection_points(cs.extrapolation_points, scale)
                 extra["projection_gain"] = cs.extrapolation_gain
                 extra["projection_parameter"] = np.zeros(1)
@@ -278,7 +287,7 @@ class ClosedLoop:
     @property
     def n_state(self) -> int:
         """Size of the simulation state (x, xc, Γ̂, J[, ι])."""
-        return 12 + 2 + self.L + 1 + (3 if self.integral else 0)
+        return 12 + 2 + self.L + 1 + (NI if self.integral else 0)
 
     @property
     def n_held(self) -> int:
@@ -327,7 +336,7 @@ class ClosedLoop:
         e.g. :class:`~symheli.tracking.ParametricLaw`), ``probing_amplitude``
         and ``probing_time`` (the probing signal's own clock) replace the
         scenario's law, a0 and ``t``. With integral action (E8) ``integral`` is the state ι and the
-        dict has ``iota_dot`` = z_ρ of the measured state.
+        dict has ``iota_dot`` = (z_ρ, z_ψ) of the measured state.
         """
         use_critic = self.scenario.critic.enabled if critic is None else critic
         xm = x + xi
@@ -358,7 +367,8 @@ class ClosedLoop:
             "delta1": ctl["delta1"],
             "e_psi": ctl["e_psi"],
             "xc_dot": ctl["xc_dot"],
-            **({"iota_dot": self.error_coordinates.functions["error_coordinates"](ca.vertcat(xm, xc), t)[0:3]}
+            **({"iota_dot": self.error_coordinates.functions["error_coordinates"](ca.vertcat(xm, xc), t)[
+                list(INTEGRAL_COMPONENTS)]}
                if self.integral else {}),
         }
 
@@ -370,12 +380,12 @@ class ClosedLoop:
         Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d), V_d from ``controller`` (default
         the scenario's law); augmented: on z = Ψ(xa, t), p = t, with the scenario's reference and
         gains (the critic's model f_z is built from them). With integral action (``integral``, the
-        state ι (3) of E8; zero when not given) on (z, ι).
+        state ι (4) of E8; zero when not given) on (z, ι).
         """
         if self.error_coordinates is not None:
             z = self.error_coordinates.functions["error_coordinates"](xa, t)
             if self.integral:
-                z = ca.vertcat(z, ca.SX.zeros(3) if integral is None else integral)
+                z = ca.vertcat(z, ca.SX.zeros(NI) if integral is None else integral)
             return self.critic.expressions(z, Gamma, ca.SX(t))
         V_d = (self.controller if controller is None else controller).expressions(xa[0:12], xa[12:14], t)["V_d"]
         e = xa[6:12] - V_d
@@ -393,7 +403,7 @@ class ClosedLoop:
             xs = ca.SX.sym("xa", 14)
             ts = ca.SX.sym("t")
             G = ca.SX.sym("Gamma", self.L)
-            io = ca.SX.sym("iota", 3)
+            io = ca.SX.sym("iota", NI)
             tm = self.critic_terms(xs, ts, G, integral=io)
             if self.error_coordinates is not None:
                 t0 = self.critic.expressions(ca.SX.zeros(self.critic.n), G, ca.SX(ts))
@@ -408,7 +418,7 @@ class ClosedLoop:
                 ["W_hat", "u_hat", "u_hat_zero_error"],
             )
             object.__setattr__(self, "_diag", fn)
-        io_v = np.zeros(3) if integral is None else np.asarray(integral, dtype=float)
+        io_v = np.zeros(NI) if integral is None else np.asarray(integral, dtype=float)
         W, u, u0 = self._diag(np.asarray(xa, dtype=float), float(t), np.asarray(Gamma, dtype=float), io_v)
         return {
             "W_hat": float(np.asarray(W).reshape(-1)[0]),
@@ -423,7 +433,7 @@ class ClosedLoop:
         w = ca.SX.sym("w", 18)
         x, xc, Gamma = s[0:12], s[12:14], s[14 : 14 + L]
         tau_d, xi = w[0:6], w[6:18]
-        ex = self.loop_expressions(x, xc, Gamma, t, xi, integral=s[15 + L : 18 + L] if self.integral else None)
+        ex = self.loop_expressions(x, xc, Gamma, t, xi, integral=s[15 + L : 15 + L + NI] if self.integral else None)
         xdot = self.plant_rhs_expr(x, ex["U"], tau_d, t)
         sampled = self.scenario.critic.weight_update == "sampled"
         # sampled: Γ̂ is held over the RK4 step (its block of sdot is 0) and advanced once per step
@@ -527,7 +537,7 @@ class ClosedLoop:
         x0 = self.controller.state_on_reference(0.0) + np.asarray(self.scenario.initial_offset)
         xc0 = self.controller.initial_extension(0.0)
         G0 = np.full(self.L, self.scenario.critic.weights0)
-        return np.concatenate([x0, xc0, G0, [0.0], np.zeros(3 if self.integral else 0)])
+        return np.concatenate([x0, xc0, G0, [0.0], np.zeros(NI if self.integral else 0)])
 
     def held_inputs(self, n_steps: int, t0: float = 0.0, seed: int | None = None) -> np.ndarray:
         """Seeded disturbance τ_d and sensor noise ξ for each step, shape (n_steps, 18).

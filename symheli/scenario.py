@@ -422,13 +422,14 @@ class RobustSettings:
     Parameters
     ----------
     integral : bool
-        Integral action: the integral ι of the heading-frame position error z_ρ (ι̇ = z_ρ, measured
-        state) is a controller state, and the critic (``formulation = "augmented"``) learns on the
-        extended state (z, ι) ∈ R¹⁷ — its model ż = f_z + g_z u_e, ι̇ = z_ρ, its cost
-        Q(e) + q_ι ιᵀι + u_eᵀB_e u_e, its quadratic basis on (z, ι) (L = 153) and its J1 from the
-        Riccati solution of that extended linearisation. A steady error of the model that is constant
-        in the heading frame (mass, inertia, torque constants, gains, gravity; any constant force at
-        hover) then leaves no steady position error.
+        Integral action: the integral ι ∈ R⁴ of the heading-frame position error z_ρ and of the heading
+        error z_ψ (ι̇ = (z_ρ, z_ψ), measured state; one integrator per input channel) is a controller state,
+        and the critic (``formulation = "augmented"``) learns on the extended state (z, ι) ∈ R¹⁸ — its
+        model ż = f_z + g_z u_e, ι̇ = (z_ρ, z_ψ), its cost Q(e) + q_ι ιᵀι + u_eᵀB_e u_e, its quadratic
+        basis on (z, ι) (L = 171) and its J1 from the Riccati solution of that extended linearisation.
+        A steady error of the model that is constant in the heading frame (mass, inertia, torque
+        constants, gains, gravity; any constant force at hover) then leaves no steady position or
+        heading error.
     integral_weight : float
         q_ι > 0 [1/(m² s²)]: the weight of ιᵀι in the critic's cost.
     integral_scale : float

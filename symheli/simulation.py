@@ -63,7 +63,7 @@ class SimulationResult:
         Diagnostics of :data:`~symheli.closed_loop.OUTPUT_NAMES`.
     success, status, message
         Outcome; on failure the arrays stop before the failing step.
-    integral : ndarray (N, 3) or None
+    integral : ndarray (N, 4) or None
         With integral action (``[robust]``, E8): the integrator state ι(t); None otherwise (not saved).
     wall_time : float
         Seconds spent integrating (not part of saved data comparisons).
@@ -233,6 +233,6 @@ def simulate(
         status=res.status,
         message=res.message,
         wall_time=wall,
-        integral=res.x[:, 15 + L : 18 + L].copy() if cl.integral else None,
+        integral=res.x[:, 15 + L :].copy() if cl.integral else None,
         **diag,
     )

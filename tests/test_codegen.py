@@ -406,8 +406,9 @@ def test_controller_tick_is_controller_step_at_the_defaults(loop):
         np.testing.assert_allclose(np.array(w), np.array(u), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("scenario", available_scenarios())
+@pytest.mark.parametrize("scenario", [n for n in available_scenarios() if load_scenario(n).robust is None])
 def test_runtime_parameters_are_regeneration_for_every_shipped_scenario(scenario):
+    # (the [robust] scenarios are refused by the code generator, tests/test_integral_action.py)
     """controller_tick(q) = controller_step of the scenario regenerated with q, every parameter perturbed."""
     lp = SampledDataLoop(load_scenario(scenario))
     rp = lp.parameters

@@ -41,6 +41,7 @@ from tqdm import tqdm
 from reference_ocp.gap import Controller
 from reference_ocp.helicopter import options_from_report
 from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
+from reference_ocp.true_plant import trim_states, true_trim
 
 from ..closed_loop import ClosedLoop
 from ..errors import ParameterError
@@ -79,8 +80,13 @@ def sample_upsilon(
     delta = settings.bounds * (2.0 * U[:, :12] - 1.0)
     ti = np.minimum((U[:, 12] * len(times)).astype(int), len(times) - 1) if d == 13 else np.zeros(samples, int)
     t = np.array([times[i] for i in ti], dtype=float)
-    ctl = ClosedLoop(scenario).controller
-    ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    cl = ClosedLoop(scenario)
+    ctl = cl.controller
+    if scenario.plant is None:
+        ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    else:  # around the true plant's trim (the state its ground truth is measured from, reference_ocp/true_plant.py)
+        trim = true_trim(cl)
+        ref = {tt: (xs[:12], xs[12:]) for tt in set(t.tolist()) for xs in trim_states(cl, trim, np.array([tt]))}
     xa = np.array([np.concatenate([ref[tk][0] + dk, ref[tk][1]]) for tk, dk in zip(t, delta, strict=True)])
     return t, delta, xa
 
@@ -95,7 +101,8 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
             sim = simulate(scenario)
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
-            out.append(Controller("sola", "sola", np.asarray(sim.weights[-1], dtype=float)))
+            par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E8: ι too
+            out.append(Controller("sola", "sola", np.asarray(par, dtype=float)))
         elif name == "feedforward":
             out.append(Controller("feedforward", "zero"))
         else:
