@@ -20,9 +20,9 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     out = out_dir(args, Path("runs") / sc.name)
     check_memory(sc, ocp=False)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="simulate")
     res = simulate(sc, critic=False if args.no_critic else None)
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="simulate") as tmp:
         res.save(tmp / f"simulation.{args.format}")
         if not args.no_plots:
             save_simulation_figures(res, tmp)

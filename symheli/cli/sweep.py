@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -40,18 +41,38 @@ from tqdm import tqdm
 
 from reference_ocp.gap import Controller
 from reference_ocp.helicopter import options_from_report
-from reference_ocp.sweep import HelicopterBuilder, SweepTable, run_batches, sweep_statistics, table_columns
+from reference_ocp.sweep import (
+    HelicopterBuilder,
+    SweepTable,
+    run_batches,
+    sweep,
+    sweep_statistics,
+    table_columns,
+    tolerance_options,
+)
 from reference_ocp.true_plant import trim_states, true_trim
 
 from ..closed_loop import ClosedLoop
-from ..errors import ParameterError
-from ..io import _register, check_writable, claim_directory, write_owned
+from ..cluster import check_scheduler_address
+from ..errors import ParameterError, ScenarioError
+from ..io import (
+    check_output_target,
+    claim_directory,
+    read_owned,
+    read_regular_file,
+    record_owned,
+    release_directory,
+    write_owned,
+)
+from ..limits import MAX_SWEEP_SAMPLES, SWEEP_ROW_BYTES, MemoryLimitError, available_memory
 from ..plotting import plt, save_figure
 from ..scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
 from ..simulation import simulate
-from .args import add_scenario, nonneg_int, positive_int
+from .args import nonneg_int, positive_int
+from .sweep_report import FIGURES, render_sweep_report
+from .system_file import SystemFile, load_system_file
 
-__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register", "run", "sample_upsilon"]
+__all__ = ["SUMMARY_SCHEMA_VERSION", "helicopter_sweep", "register", "run", "sample_upsilon", "system_sweep"]
 
 SUMMARY_SCHEMA_VERSION = "1.0"
 _MANIFEST = "sweep.json"
@@ -99,6 +120,11 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
             if progress:
                 sys.stderr.write(f"symheli sweep: flying {scenario.name} ({scenario.duration:g} s) to learn Γ̂ ...\n")
             sim = simulate(scenario)
+            if not sim.success:  # SOLA would be evaluated with untrained weights: a failure, not a result
+                raise ScenarioError(
+                    f"the learning flight of scenario {scenario.name!r} failed ({sim.status}: {sim.message}), so "
+                    "SOLA has no learned weights to evaluate; fix the flight or leave 'sola' out of [sweep] controllers"
+                )
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
             par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E8: ι too
@@ -111,19 +137,12 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 
 def _connect(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes."""
-    from distributed import Client, LocalCluster  # the Dask cluster is the sweep's only use of distributed
+    """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
+    from ..cluster import connect, local_cluster  # the Dask cluster is the sweep's only use of distributed
 
     if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
-        return client, None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
-    )
-    return Client(cluster), cluster
+        return connect(scheduler), None
+    return local_cluster(int(workers or 1))
 
 
 def _cluster_info(client) -> dict:
@@ -169,16 +188,19 @@ def helicopter_sweep(
     quiet : bool
         No progress bar.
     """
+    # ---- everything is checked before anything is written (a refused run creates no folder, no file)
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     st = sc.sweep
     K = st.samples if samples is None else samples
     seed = sc.seed if seed is None else seed
     if isinstance(K, bool) or not isinstance(K, int) or K < 1:
-        raise ParameterError(f"samples must be a positive integer; got {K!r}")
+        raise ParameterError(f"--samples must be a positive integer; got {K!r}")
+    _check_count(K)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    if scheduler is not None and client is None:
+        scheduler = check_scheduler_address(scheduler)
     out = Path(out)
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
     options = options_from_report(sc.report)
     definition = {
         "scenario": sc.to_dict(),
@@ -190,41 +212,21 @@ def helicopter_sweep(
         "batch_size": st.batch_size,
         "warm_start": False,
     }
-    manifest = out / _MANIFEST
-    if resume:
-        if not manifest.exists():
-            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
-        old = json.loads(manifest.read_text())
-        if old.get("definition") != json.loads(json.dumps(definition)):
-            raise ParameterError(
-                f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
-            )
-    elif manifest.exists():
-        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
-    claim_directory(out, what="--out folder")  # refuses a folder with files symheli did not write
+    definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
+    _precheck(out, definition, resume)
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)
-    controllers, flight = _controllers(sc, st, show)
-    if not resume:
-        write_owned(out, _MANIFEST, json.dumps({
-            "definition": definition,
-            "controllers": [c.as_dict() for c in controllers],
-        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
-    else:
-        old_ctl = json.loads(manifest.read_text()).get("controllers")
-        if old_ctl != [c.as_dict() for c in controllers]:
-            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
-    table = SweepTable(out / _TABLE, table_columns(14, 4, controllers))
-    _register(out, _TABLE)
-    builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
-    items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
-
+    controllers, flight = _controllers(sc, st, show)  # a failed learning flight is refused here
     own = None
     if client is None:
         client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
     bar = None
-    t_start = time.perf_counter()
     try:
+        _claim(out, definition, json.loads(json.dumps([c.as_dict() for c in controllers], allow_nan=False)), resume)
+        table = SweepTable(out / _TABLE, table_columns(14, 4, controllers), owned=True)
+        builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
+        items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
+        t_start = time.perf_counter()
         cluster = _cluster_info(client)
         if show:
             bar = tqdm(total=K, unit="sample", desc=f"sweep {sc.name}", file=sys.stderr, dynamic_ncols=True)
@@ -238,14 +240,13 @@ def helicopter_sweep(
             builder, items, controllers, client=client, batch_size=st.batch_size,
             estimate_error=st.error_estimates, table=table, resume=resume, progress=progress,
         )  # fmt: skip
+    except BaseException:
+        release_directory(out)
+        raise
     finally:
         if bar is not None:
             bar.close()
-        if own is not None:
-            client.close()
-            own.close()
-        elif client is not None and scheduler is not None:
-            client.close()
+        _close(client, own, scheduler)
     wall = time.perf_counter() - t_start
     ordered = [rows[k] for k in range(K)]
     stats = sweep_statistics(ordered, controllers)
@@ -275,12 +276,129 @@ def helicopter_sweep(
         "wall_time_this_run": wall,
         "resumed": resume,
     }
-    figs = _figures(ordered, delta, st, controllers, out)
-    for name in figs.values():
-        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
-    write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    write_owned(out, "report.md", _markdown(summary, figs))
+    try:
+        figs = _figures(ordered, delta, st, controllers, out)  # recorded in the manifest as they are saved
+        write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+        write_owned(out, "report.md", _markdown(summary, figs))
+    finally:
+        release_directory(out)
     return summary
+
+
+def _check_count(K: int) -> None:
+    """Refuse a sweep of more samples than the documented limit, or whose rows would not fit in memory."""
+    if K > MAX_SWEEP_SAMPLES:
+        raise ParameterError(f"--samples must be <= {MAX_SWEEP_SAMPLES} (the documented limit); got {K}")
+    have = available_memory()
+    if have is not None and K * SWEEP_ROW_BYTES > have:
+        raise MemoryLimitError(
+            f"--samples {K}: the rows need about {K * SWEEP_ROW_BYTES / 2**30:.2g} GiB of memory in this process; "
+            f"only {have / 2**30:.2g} GiB are available"
+        )
+
+
+def _precheck(out: Path, definition: dict, resume: bool) -> None:
+    """Before any work and without writing anything: the folder may take this sweep (or hold this sweep)."""
+    if resume:
+        if not (out.is_dir() and not out.is_symlink()):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep (no such folder)")
+        _check_definition(_read_definition(out / _MANIFEST, out), definition, out)
+    else:
+        if os.path.lexists(out / _MANIFEST):
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out"
+            )
+        if os.path.lexists(out / _TABLE):  # its sweep.json was deleted: whose rows these are is unknown
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep table ({_TABLE}) without its {_MANIFEST}; choose another --out"
+            )
+    check_output_target(out, what="--out folder", command="sweep")  # a foreign or changed folder: refused
+
+
+def _claim(out: Path, definition: dict, controllers: list, resume: bool) -> None:
+    """Claim (and lock) ``out``; on a resume check ``sweep.json`` again through its digest, else write it."""
+    claim_directory(out, what="--out folder", command="sweep")  # holds the folder's lock until released
+    if resume:  # again under the lock, now through the manifest's digests
+        old = _read_definition(out / _MANIFEST, out, owned=True)
+        _check_definition(old, definition, out)
+        if old.get("controllers") != controllers:
+            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
+    else:
+        write_owned(out, _MANIFEST, json.dumps({
+            "definition": definition,
+            "definition_sha256": _definition_digest(definition),
+            "controllers": controllers,
+        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
+
+
+def _definition_digest(definition: dict) -> str:
+    """SHA-256 of the canonical JSON of a sweep's definition (scenario, Υ, samples, seed, options)."""
+    import hashlib
+
+    text = json.dumps(definition, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _read_definition(path: Path, out: Path, *, owned: bool = False) -> dict:
+    """The content of ``sweep.json``: a regular file, valid JSON, an object with a definition and its digest."""
+    shown = str(path)
+    if owned:
+        raw = read_owned(out, path.name, limit=16 << 20, what=shown)
+        if raw is None:
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+    else:
+        if not os.path.lexists(path):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+        raw = read_regular_file(path, limit=16 << 20, what="sweep definition", error=ParameterError,
+                                follow_symlinks=False)  # fmt: skip
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"--resume: {shown!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    except ValueError as exc:
+        raise ParameterError(f"--resume: {shown!r} is not valid JSON ({exc}); it was cut or edited") from None
+    if not isinstance(data, dict) or not isinstance(data.get("definition"), dict):
+        raise ParameterError(
+            f"--resume: {shown!r} is not a sweep definition (a JSON {type(data).__name__}, expected an object with "
+            "'definition')"
+        )
+    digest = data.get("definition_sha256")
+    if digest != _definition_digest(data["definition"]):
+        raise ParameterError(
+            f"--resume: {shown!r} does not match its own digest (definition_sha256): it was edited or written by an "
+            "older symheli; start a new sweep"
+        )
+    return data
+
+
+def _check_definition(old: dict, definition: dict, out: Path) -> None:
+    if old["definition"] != definition:
+        keys = sorted(k for k in set(old["definition"]) | set(definition)
+                      if old["definition"].get(k) != definition.get(k))  # fmt: skip
+        raise ParameterError(
+            f"--resume: the sweep in {str(out)!r} was run with other settings ({', '.join(keys)} differ: "
+            "scenario, samples or seed)"
+        )
+
+
+def _close(client: Any, own: Any, scheduler: str | None) -> None:
+    """Close a client (and a cluster) this sweep created, quietly (no tracebacks on Ctrl-C)."""
+    import contextlib
+
+    if client is None or (own is None and scheduler is None):
+        return
+    level = logging.getLogger("distributed").level
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    try:
+        with contextlib.suppress(Exception):
+            client.close(timeout=10)
+        if own is not None:
+            with contextlib.suppress(Exception):
+                own.close(timeout=10)
+    finally:
+        logging.getLogger("distributed").setLevel(level)
 
 
 def _upsilon(sc: Scenario, st: SweepSettings) -> dict:
@@ -425,26 +543,148 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
 
 
 # ------------------------------------------------------------------ command line
-def run(args: argparse.Namespace) -> int:
-    """Run (or resume) the sweep of ``--scenario`` into ``--out`` and print one summary line."""
-    sc = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
+def system_sweep(
+    spec: SystemFile | str | Path,
+    out: str | Path,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client: Any = None,
+    resume: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """Run (or resume) the sweep of a user's system file into ``out``; return the summary.
+
+    The folder holds what a helicopter sweep writes (``sweep.json``, ``table.csv`` grown as batches
+    finish, ``summary.json``, ``report.md``, figures: :mod:`symheli.cli.sweep_report`).
+
+    Parameters
+    ----------
+    spec : SystemFile or path
+        The system file (:func:`~symheli.cli.system_file.load_system_file`).
+    out : path
+        Output folder.
+    samples, seed : int, optional
+        Override the file's ``samples`` (with ``states``: the first K) and ``seed``.
+    workers, scheduler, client, resume, quiet
+        As in :func:`helicopter_sweep`.
+    """
+    spec = spec if isinstance(spec, SystemFile) else load_system_file(spec)
+    if samples is not None and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
+        raise ParameterError(f"samples must be a positive integer; got {samples!r}")
+    if samples is not None:
+        _check_count(samples)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    if scheduler is not None and client is None:
+        scheduler = check_scheduler_address(scheduler)
+    seed = spec.seed if seed is None else seed
+    X = spec.sample(samples, seed)
+    _check_count(len(X))
+    out = Path(out)
+    if spec.states is not None:
+        the_set = f"the array `states` of `{spec.path.name}`"
+    else:
+        box = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in spec.bounds)
+        the_set = f"{spec.sampler} sample (seed {seed}) of the box {box}"
+    tol = tolerance_options(spec.tol, spec.u_tol, spec.error_estimates)
+    definition = {
+        "system_file": spec.path.name,
+        "system_file_sha256": spec.sha256,
+        "samples": len(X),
+        "seed": seed,
+        "states_sha256": hashlib.sha256(np.ascontiguousarray(X).tobytes()).hexdigest(),
+        "options": None if spec.options is None else _options_dict(spec.options),
+        "tolerance": tol,
+        "error_estimates": spec.error_estimates,
+        "batch_size": spec.batch_size,
+    }
+    definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
+    controllers = json.loads(json.dumps([c.as_dict() for c in spec.controllers], allow_nan=False))
+    _precheck(out, definition, resume)
+    own = None
+    if client is None:
+        client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
+    bar = None
+    t_start = time.perf_counter()
     try:
+        _claim(out, definition, controllers, resume)
+        cluster = _cluster_info(client)
+        if not quiet:
+            bar = tqdm(total=len(X), unit="state", desc=f"sweep {spec.name}", file=sys.stderr, dynamic_ncols=True)
+
+        def progress(done: int, total: int) -> None:
+            if bar is not None:
+                bar.n = done
+                bar.refresh()
+
+        result = sweep(
+            spec.system, X, client=client, options=spec.options, controllers=spec.controllers, basis=spec.basis,
+            estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol, batch_size=spec.batch_size,
+            table=out / _TABLE, resume=resume, progress=progress, owned_table=True,
+        )  # fmt: skip
+    except BaseException:
+        release_directory(out)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        _close(client, own, scheduler)
+    wall = time.perf_counter() - t_start
+    tolerance = None
+    if spec.error_estimates:
+        tolerance = f"|ΔW*| ≤ {tol.get('tol', 1e-8):g}·|W*| and ‖Δu*‖ ≤ {tol.get('u_tol', 1e-6):g}"
+    meta = {
+        "system": spec.name,
+        "system_file": spec.path.name,
+        "set": the_set,
+        "seed": seed,
+        "tolerance": tolerance,
+        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "run": {**cluster, "wall_time": wall, "resumed": resume},
+    }
+    try:
+        files = render_sweep_report(result, out, meta)  # figures recorded in the manifest as they are saved
+        for name in FIGURES:
+            record_owned(out, name)
+        for name, text in files.items():
+            write_owned(out, name, text)
+    finally:
+        release_directory(out)
+    return json.loads(files["summary.json"])
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run (or resume) the sweep of ``--scenario`` or ``--system`` into ``--out`` and print one summary line."""
+    if args.system is not None:
+        spec = load_system_file(args.system)
+        label = spec.name
+        out = Path(args.out) if args.out else Path("runs") / f"{spec.name}_sweep"
+    else:
+        sc = load_scenario(args.scenario)
+        label = sc.name
+        out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
+    # Ctrl-C: the dispatcher prints this one line (exit 130); the cluster is closed quietly
+    args.interrupt_message = f"interrupted; the finished rows are kept in {out / _TABLE} — continue with --resume"
+    if args.system is not None:
+        s = system_sweep(
+            spec, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+            resume=args.resume, quiet=args.quiet,
+        )  # fmt: skip
+        workers, wall = s["run"]["workers"], s["run"]["wall_time"]
+    else:
         s = helicopter_sweep(
             sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
             resume=args.resume, quiet=args.quiet,
         )  # fmt: skip
-    except KeyboardInterrupt:
-        table = out / _TABLE
-        sys.stderr.write(
-            f"symheli sweep: interrupted; the finished rows are kept in {table} — continue with --resume\n"
-        )
-        return 130
+        workers, wall = s["cluster"]["workers"], s["wall_time_this_run"]
     c = s["counts"]
     parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
     print(
-        f"{sc.name}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
-        f"{s['cluster']['workers']} workers in {s['wall_time_this_run']:.1f} s; {', '.join(parts)}; wrote {out}/"
+        f"{label}: {c['succeeded']} of {c['samples']} samples solved ({c['failed']} failed) on "
+        f"{workers} workers in {wall:.1f} s; {', '.join(parts)}; wrote {out}/"
     )
     return 0
 
@@ -452,7 +692,12 @@ def run(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
     """Add the ``sweep`` sub-command to ``symheli``'s parser."""
     s = sub.add_parser(name, help="the optimality gap over the set Υ of initial states (on Dask)")
-    add_scenario(s)
+    what = s.add_mutually_exclusive_group()
+    what.add_argument("--scenario", default=None, help="shipped scenario name or TOML file (default: helix)")
+    what.add_argument(
+        "--system", default=None, metavar="FILE.py",
+        help="a Python file defining system, controllers and states or bounds (docs/sweep.md)",
+    )  # fmt: skip
     s.add_argument("--samples", type=positive_int, default=None, help="number K of samples (default: [sweep] samples)")
     s.add_argument("--seed", type=nonneg_int, default=None, help="seed of the sampler (default: the scenario's seed)")
     g = s.add_mutually_exclusive_group()
