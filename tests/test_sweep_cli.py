@@ -151,7 +151,8 @@ def test_tiny_sweep_outputs(tiny_run):
     assert lqr["eps_u"]["sup"] == pytest.approx(df["eps_u_lqr"].max(), rel=1e-12)
     assert lqr["fraction_ratio_within"] == pytest.approx(float((df["ratio_lqr"] <= 1.05).mean()))
     md = (tiny_run / "report.md").read_text()
-    assert "| lqr |" in md and "(ecdf.png)" in md and "2 workers" in md
+    assert re.search(r"(?m)^\| lqr +\|", md) and "(ecdf.png)" in md and "2 workers" in md
+    assert md.splitlines()[2].startswith("**Learned controller (sola) vs the optimum**")  # the verdict comes first
 
 
 def test_rerun_into_a_finished_sweep_refused(tiny_run, capsys):
@@ -188,7 +189,8 @@ def test_interrupted_client_then_resume_gives_the_uninterrupted_table(tiny_run, 
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    assert "interrupted; the finished rows are kept" in err and "--resume" in err
+    assert "finished rows are kept" in err and "--resume" in err
+    assert sum("interrupted" in line for line in err.splitlines()) == 1, err  # one line, not two contradictory
     n_kept = len(table.read_text().splitlines()) - 1
     assert 2 <= n_kept < 6
     assert main(["sweep", "--scenario", str(sc), "--workers", "2", "--out", str(out), "--resume", "--quiet"]) == 0
@@ -211,3 +213,17 @@ def test_bench_sweep_quick_runs():
     for w in r["runs"]:
         assert f"\n| {w} | " in md
     assert "nan" not in md.lower() and "Speed-up" in md
+
+
+def test_interrupt_note_says_what_was_kept(tmp_path):
+    """Ctrl-C before the sweep started, before the first batch finished, and after some batches: one true line."""
+    from symheli.cli.sweep import _interrupt_note
+
+    out = tmp_path / "run"
+    assert _interrupt_note(out, False) == "interrupted before the sweep started; nothing was written"
+    out.mkdir()
+    (out / "sweep.json").write_text("{}")
+    note = _interrupt_note(out, False)
+    assert "before a batch finished" in note and "no rows yet" in note and "--resume" in note
+    (out / "table.csv").write_text("index,t0\n0,0.0\n1,0.0\n")
+    assert _interrupt_note(out, False).startswith("interrupted; 2 finished rows are kept in ")
