@@ -51,6 +51,11 @@ __all__ = [
 
 SCHEMA_VERSION = "1.0"
 CHANNELS = ("thrust", "w1", "w2", "w3")
+CHANNEL_UNITS = ("N", "N·m", "N·m", "N·m")
+
+#: A sample is in the learning transient when ‖Γ̂(t_k)‖ ≤ this fraction of the largest ‖Γ̂‖ of the flight
+#: (Γ̂ ≈ 0: the critic has not learned yet; at t = 0 with Γ̂(0) = 0, û_e = 0 and ε_u = ‖u_e*‖).
+TRANSIENT_FRACTION = 0.01
 
 
 @dataclass
@@ -388,10 +393,10 @@ class HelicopterProblem:
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
-        if controller.kind == "sola":
+        if controller.kind == "sola":  # Γ̂, with integral action (E8) followed by ι
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
-            if par.shape != (ocp.closed_loop.L,):
-                raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
+            if par.shape != (ocp.sola_parameter_size,):
+                raise ValueError(f"weights must have {ocp.sola_parameter_size} entries; got {par.shape}")
         else:
             gain = ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
             if gain.shape != (4, 14):
@@ -399,7 +404,8 @@ class HelicopterProblem:
             policy, par = "linear", np.asarray(gain, dtype=float).reshape(-1, order="F")
         n = round(ocp.horizon / ocp.rollout_dt)
         sim, pol = ocp._rollout_simulator(policy, par.size)
-        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.broadcast_to(par, (n, par.size)))
+        z0, w_par = ocp._rollout_start(policy, xa0, par)
+        res = sim.run(z0, float(t0), n, np.broadcast_to(w_par, (n, w_par.size)))
         u0 = np.asarray(pol(xa0, float(t0), par), dtype=float).reshape(-1)
         return u0, float(res.x[-1, 14]) if res.success else float("nan")
 
@@ -437,6 +443,8 @@ def report_row(evaluation: dict) -> dict:
             eps_u_channels=r["eps_u_channels_sola"],
             eps_u_lqr=r["eps_u_lqr"],
             eps_u_feedforward=r["eps_u_feedforward"],
+            eps_u_channels_lqr=r["eps_u_channels_lqr"],
+            eps_u_channels_feedforward=r["eps_u_channels_feedforward"],
             ratio_sola=r["ratio_sola"],
             ratio_feedforward=r["ratio_feedforward"],
             ratio_lqr=r["ratio_lqr"],
@@ -508,26 +516,30 @@ def compute_gap(
         tk = float(sim.t[i])
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
+        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E8): ι(t_k)
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
         # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        cd = cl.critic_diagnostics(xa, tk, Gk)
+        cd = cl.critic_diagnostics(xa, tk, Gk, Ik)
         W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
-        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)
+        sola_par = Gk if Ik is None else np.concatenate([Gk, Ik])
+        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(sola_par), guess=previous,
+                            estimate_error=est)
         solve_times.append(time.perf_counter() - t_s)
         r = report_row(ev.row)
         row.update(
-            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias))
+            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias)),
+            weights_norm=float(np.linalg.norm(Gk)),
         )
         row.update(r)
         if r["success"]:
             res = ev.result
             previous = res
             row["value_gap"] = abs(r["W_star"] - W_hat)
-            tt = np.linspace(tk, tk + min(rs.horizon, 10.0), 400)
+            tt = np.linspace(tk, tk + float(res.get("horizon", rs.horizon)), 400)  # the whole horizon solved
             trajectories.append({"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T})
         else:
             trajectories.append(None)
@@ -538,6 +550,10 @@ def compute_gap(
     timings["ocp_solve_each"] = [float(x) for x in solve_times]
 
     good = [r for r in rows if r["success"]]
+    # the learning transient: samples where the critic has not learned yet (Γ̂ ≈ 0), stated apart
+    w_max = float(np.max(np.linalg.norm(sim.weights, axis=1)))
+    transient = [r["k"] for r in rows if r["weights_norm"] <= TRANSIENT_FRACTION * w_max]
+    learned = [r for r in good if r["k"] not in transient]
     eps = np.array([r["eps_u"] for r in good]) if good else np.zeros(0)
     chans = np.array([r["eps_u_channels"] for r in good]) if good else np.zeros((0, 4))
     half = sim.t >= 0.5 * sim.t[-1]
@@ -589,6 +605,19 @@ def compute_gap(
             "samples_failed": K - len(good),
             "eps_u": summary_statistics(eps),
             "eps_u_channels": {c: summary_statistics(chans[:, j]) for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_lqr": {c: summary_statistics(np.array([r["eps_u_channels_lqr"][j] for r in good]))
+                                   for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_feedforward": {
+                c: summary_statistics(np.array([r["eps_u_channels_feedforward"][j] for r in good]))
+                for j, c in enumerate(CHANNELS)},
+            "learning_transient": {
+                "criterion": f"‖Γ̂(t_k)‖ ≤ {TRANSIENT_FRACTION:g}·max_t ‖Γ̂(t)‖",
+                "samples": transient,
+                "after": {key: summary_statistics(np.array([r[key] or np.nan for r in learned]))
+                          for key in ("eps_u", "ratio_sola", "ratio_feedforward", "ratio_lqr")},
+                "after_channels": {c: summary_statistics(np.array([r["eps_u_channels"][j] for r in learned]))
+                                   for j, c in enumerate(CHANNELS)},
+            },
             "eps_u_lqr": summary_statistics(np.array([r["eps_u_lqr"] for r in good])),
             "eps_u_feedforward": summary_statistics(np.array([r["eps_u_feedforward"] for r in good])),
             "value_gap": summary_statistics(np.array([r["value_gap"] for r in good])),
@@ -603,10 +632,10 @@ def compute_gap(
                 "J_sola_online": j_online,
                 "J_star": good[0]["W_star"] if good and good[0]["k"] == 0 else None,
                 "ratio": (j_online / good[0]["W_star"]) if good and good[0]["k"] == 0 else None,
-                "J_sola_frozen_final_weights_from_start": _f(
-                    ocp.rollout(
-                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola", weights=sim.weights[-1]
-                    ).value
+                "J_sola_frozen_final_weights_from_start": _f(  # the integration only (no u_e(t), e(t) maps)
+                    problem.controller_cost(Controller("sola", "sola", sim.weights[-1] if sim.integral is None
+                                                       else np.r_[sim.weights[-1], np.zeros_like(sim.integral[0])]),
+                                            np.concatenate([sim.x[0], sim.xc[0]]), 0.0)[1]  # ι(0) = 0
                 ),
             },
         },

@@ -115,8 +115,9 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"symheli {args.command}: warning: {' '.join(str(message).split())}\n")
 
     def interrupted() -> int:
-        message = getattr(args, "interrupt_message", None) or "interrupted; previous output left unchanged"
-        sys.stderr.write(f"\nsymheli {args.command}: {message}\n")
+        message = getattr(args, "interrupt_message", None)  # a command's own account of what was kept
+        message = (message() if callable(message) else message) or "interrupted; previous output left unchanged"
+        sys.stderr.write(f"\nsymheli {args.command}: {message}\n")  # one line, whatever was interrupted
         return 130
 
     with handling_interrupts(), warnings.catch_warnings():
