@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ __all__ = [
     "PlantSettings",
     "ReferenceSpec",
     "ReportSettings",
+    "RobustSettings",
     "Scenario",
     "SweepSettings",
     "available_scenarios",
@@ -415,6 +417,42 @@ class PlantSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RobustSettings:
+    """The robust extensions of the tracking loop (issue 22; extension E8, docs/critic.md).
+
+    Parameters
+    ----------
+    integral : bool
+        Integral action: the integral ι ∈ R⁴ of the heading-frame position error z_ρ and of the heading
+        error z_ψ (ι̇ = (z_ρ, z_ψ), measured state; one integrator per input channel) is a controller state,
+        and the critic (``formulation = "augmented"``) learns on the extended state (z, ι) ∈ R¹⁸ — its
+        model ż = f_z + g_z u_e, ι̇ = (z_ρ, z_ψ), its cost Q(e) + q_ι ιᵀι + u_eᵀB_e u_e, its quadratic
+        basis on (z, ι) (L = 171) and its J1 from the Riccati solution of that extended linearisation.
+        A steady error of the model that is constant in the heading frame (mass, inertia, torque
+        constants, gains, gravity; any constant force at hover) then leaves no steady position or
+        heading error.
+    integral_weight : float
+        q_ι > 0 [1/(m² s²)]: the weight of ιᵀι in the critic's cost.
+    integral_scale : float
+        Half-width s_ι > 0 [m·s] of the projection box in the ι directions (``learning = "projection"``).
+    """
+
+    integral: bool = True
+    integral_weight: float = 1.0
+    integral_scale: float = 5e-4
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.integral, bool):
+            raise ParameterError(f"integral must be true or false; got {self.integral!r}")
+        object.__setattr__(self, "integral_weight", v.positive("integral_weight", self.integral_weight))
+        object.__setattr__(self, "integral_scale", v.positive("integral_scale", self.integral_scale))
+
+    def to_dict(self) -> dict:
+        """JSON/TOML-serialisable representation."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True, kw_only=True)
 class ReportSettings:
     """Settings of the optimality-gap report (``symheli report``) and its reference OCPs.
 
@@ -541,6 +579,10 @@ class SweepSettings:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, int) or val < 1:
                 raise ParameterError(f"{name} must be a positive integer; got {val!r}")
+        if self.samples > limits.MAX_SWEEP_SAMPLES:
+            raise ParameterError(
+                f"samples must be <= {limits.MAX_SWEEP_SAMPLES} (the documented limit); got {self.samples!r}"
+            )
         if not isinstance(self.times, tuple):
             raise ParameterError(f"times must be a list of numbers; got {self.times!r}")
         object.__setattr__(self, "times", tuple(v.nonnegative(f"times[{i}]", t) for i, t in enumerate(self.times)))
@@ -609,6 +651,8 @@ class Scenario:
     plant : PlantSettings or None
         The true plant where it differs from ``params`` (overrides, wind, gust); None (default):
         the plant is the model.
+    robust : RobustSettings or None
+        The robust extensions of the loop (integral action); None (default): the seed's loop.
     """
 
     name: str = "helix"
@@ -625,6 +669,7 @@ class Scenario:
     initial_offset: tuple[float, ...] = (1.0, -0.5, 0.5, 0.0, 0.0, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
     singularity_margin: float = 0.05
     plant: PlantSettings | None = None
+    robust: RobustSettings | None = None
 
     def __post_init__(self) -> None:
         check_name("name", self.name)
@@ -655,10 +700,20 @@ class Scenario:
             ("report", ReportSettings),
             ("sweep", SweepSettings),
             ("plant", (PlantSettings, type(None))),
+            ("robust", (RobustSettings, type(None))),
         ):
             if not isinstance(getattr(self, name), typ):
-                what = "a PlantSettings or None" if name == "plant" else f"a {typ.__name__}"
+                what = {"plant": "a PlantSettings or None", "robust": "a RobustSettings or None"}.get(
+                    name, f"a {getattr(typ, '__name__', '')}")
                 raise ScenarioError(f"{name} must be {what}; got {type(getattr(self, name)).__name__}")
+        if self.robust is not None and self.robust.integral:
+            cs = self.critic
+            learning_ok = cs.learning in ("gradient", "projection")
+            if (cs.formulation, cs.basis) != ("augmented", "quadratic") or not learning_ok:
+                raise ScenarioError(
+                    "robust.integral needs critic.formulation = 'augmented', basis = 'quadratic' and learning = "
+                    f"'gradient' or 'projection'; got {cs.formulation!r}, {cs.basis!r}, {cs.learning!r}"
+                )
         late = [t for t in self.sweep.times if t > self.duration]
         if late:
             raise ScenarioError(f"sweep.times must lie in [0, duration = {self.duration:g}]; got {late[0]!r}")
@@ -708,6 +763,7 @@ class Scenario:
             "report": {f.name: getattr(self.report, f.name) for f in dataclasses.fields(self.report)},
             "sweep": {f.name: _plain(getattr(self.sweep, f.name)) for f in dataclasses.fields(self.sweep)},
             **({} if self.plant is None else {"plant": self.plant.to_dict()}),
+            **({} if self.robust is None else {"robust": self.robust.to_dict()}),
         }
 
     @classmethod
@@ -729,6 +785,7 @@ class Scenario:
             "report": ReportSettings,
             "sweep": SweepSettings,
             "plant": PlantSettings,
+            "robust": RobustSettings,
         }
         top = {f.name for f in dataclasses.fields(cls)}
         kwargs: dict[str, Any] = {}
@@ -766,13 +823,12 @@ class Scenario:
         ScenarioError
             If the file is missing, is not valid TOML, or has bad settings.
         """
+        from .io import read_regular_file
+
         path = Path(path)
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror or exc}") from None
-        if len(raw) > 1_000_000:
-            raise ScenarioError(f"scenario file {str(path)!r} is larger than 1 MB ({len(raw)} bytes)")
+        # a regular file only (a FIFO or a device such as a link to /dev/zero is refused without reading),
+        # its size checked before reading
+        raw = read_regular_file(path, limit=limits.MAX_SCENARIO_BYTES, what="scenario file", error=ScenarioError)
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError as exc:
@@ -817,14 +873,28 @@ def available_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
-    """Load a shipped scenario by name (default ``"helix"``) or a TOML file by path."""
+    """Load a shipped scenario by name (default ``"helix"``) or a TOML file by path.
+
+    A bare name (no folder separator, no ``.toml``) that is a shipped scenario's name while a file or
+    folder of that name exists in the current directory is ambiguous and refused (one line saying how
+    to pick either: ``./NAME`` for the file, or another working directory for the shipped scenario);
+    an existing path never silently wins over a shipped name, nor the other way round.
+    """
     if name_or_path is None:
         name_or_path = "helix"
+    text = str(name_or_path)
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return Scenario.from_toml(p)
     names = available_scenarios()
-    if str(name_or_path) not in names:
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file, and not one of {names}")
+    spelled_as_path = isinstance(name_or_path, Path) or "/" in text or os.sep in text or p.suffix == ".toml"
+    if not spelled_as_path and text in names and os.path.lexists(p):
+        raise ScenarioError(
+            f"--scenario {text!r} is ambiguous: it names the shipped scenario {text!r} and the path "
+            f"{text!r} in the current directory; write './{text}' for the file, or rename it (or run from "
+            "another folder) for the shipped scenario"
+        )
+    if spelled_as_path or (text not in names and os.path.lexists(p)):
+        return Scenario.from_toml(p)
+    if text not in names:
+        raise ScenarioError(f"unknown scenario {text!r}: not a file, and not one of {names}")
     res = resources.files("symheli").joinpath("scenarios", f"{name_or_path}.toml")
     return Scenario.from_dict(tomllib.loads(res.read_text()), source=f"scenario {name_or_path!r}")

@@ -24,7 +24,7 @@ import numpy as np
 
 from .closed_loop import OUTPUT_NAMES, ClosedLoop, closed_loop_for
 from .integrators import Backend, map_over_trajectory
-from .io import dumps_json, write_text
+from .io import dumps_json, owned_temp, write_text
 from .scenario import Scenario, load_scenario
 
 __all__ = ["SimulationResult", "simulate"]
@@ -63,6 +63,8 @@ class SimulationResult:
         Diagnostics of :data:`~symheli.closed_loop.OUTPUT_NAMES`.
     success, status, message
         Outcome; on failure the arrays stop before the failing step.
+    integral : ndarray (N, 4) or None
+        With integral action (``[robust]``, E8): the integrator state ι(t); None otherwise (not saved).
     wall_time : float
         Seconds spent integrating (not part of saved data comparisons).
     """
@@ -90,6 +92,7 @@ class SimulationResult:
     status: str
     message: str
     wall_time: float = field(default=0.0, compare=False)
+    integral: np.ndarray | None = field(default=None, compare=False)
 
     @property
     def position_error(self) -> np.ndarray:
@@ -118,9 +121,8 @@ class SimulationResult:
             data = {**meta, **{k: v for k, v in self.arrays().items()}}
             write_text(path, dumps_json(data) + "\n")  # strict JSON: a non-finite value is null
         elif path.suffix == ".npz":
-            tmp = path.with_name(f".{path.name}.tmp.npz")
-            np.savez_compressed(tmp, meta=dumps_json(meta), **self.arrays())
-            tmp.replace(path)
+            with owned_temp(path) as tmp, open(tmp, "wb") as fh:  # unique temporary name, announced
+                np.savez_compressed(fh, meta=dumps_json(meta), **self.arrays())
         else:
             raise ValueError(f"path must end in .npz or .json; got {str(path)!r}")
         return path
@@ -230,5 +232,6 @@ def simulate(
         status=res.status,
         message=res.message,
         wall_time=wall,
+        integral=res.x[:, 15 + L :].copy() if cl.integral else None,
         **diag,
     )

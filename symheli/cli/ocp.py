@@ -28,11 +28,11 @@ def run_system(args: argparse.Namespace) -> int:
     spec = load_system_file(args.system)
     x0 = spec.x0 if spec.x0 is not None else spec.sample()[0]
     out = out_dir(args, Path("runs") / f"{spec.name}_ocp")
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="ocp")
     res = solve_infinite_horizon(
         spec.system, x0, options=spec.options, estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol
     )
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="ocp") as tmp:
         data = {
             "system_file": spec.path.name,
             "system_file_sha256": spec.sha256,
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         )
     out = out_dir(args, Path("runs") / f"{sc.name}_ocp")
     check_memory(sc, samples=1)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="ocp")
     if args.time > 0:
         steps = max(1, round(args.time / sc.dt))
         sim = simulate(sc.replace(duration=steps * sc.dt))
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         xa0, t0 = ocp.closed_loop.initial_state()[:14], 0.0
     res = ocp.solve(xa0, t0, estimate_error=True)
     tt = np.linspace(t0, t0 + ocp.horizon, 1001)
-    with output_directory(out, what="--out") as tmp:
+    with output_directory(out, what="--out", command="ocp") as tmp:
         data = {
             "scenario": sc.to_dict(),
             "t0": t0,

@@ -27,7 +27,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -36,12 +35,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
+from matplotlib.lines import Line2D
+from matplotlib.ticker import LogLocator, NullFormatter
 from tqdm import tqdm
 
 from reference_ocp.gap import Controller
 from reference_ocp.helicopter import options_from_report
 from reference_ocp.sweep import (
+    RATIO_THRESHOLD,
     HelicopterBuilder,
     SweepTable,
     run_batches,
@@ -50,10 +51,22 @@ from reference_ocp.sweep import (
     table_columns,
     tolerance_options,
 )
+from reference_ocp.true_plant import trim_states, true_trim
 
 from ..closed_loop import ClosedLoop
-from ..errors import ParameterError
-from ..io import _register, check_writable, claim_directory, write_owned
+from ..cluster import check_scheduler_address, connect, local_cluster
+from ..errors import ParameterError, ScenarioError
+from ..io import (
+    check_output_target,
+    claim_directory,
+    read_owned,
+    read_regular_file,
+    record_owned,
+    release_directory,
+    write_owned,
+)
+from ..limits import MAX_SWEEP_SAMPLES, SWEEP_ROW_BYTES, MemoryLimitError, available_memory
+from ..markdown import Comparison, fmt, table, verdict_lines
 from ..plotting import plt, save_figure
 from ..scenario import STATE_NAMES, Scenario, SweepSettings, load_scenario
 from ..simulation import simulate
@@ -77,6 +90,8 @@ def sample_upsilon(
     has more than one; sample k depends only on (sampler, seed, k) for Sobol'
     and uniform, on (seed, K) for the Latin hypercube.
     """
+    from scipy.stats import qmc  # third-party and heavy (~1–3 s): imported by the sweep only, not by every command
+
     times = settings.sample_times(scenario.duration)
     d = 12 + (1 if len(times) > 1 else 0)
     if settings.sampler == "sobol":
@@ -90,8 +105,13 @@ def sample_upsilon(
     delta = settings.bounds * (2.0 * U[:, :12] - 1.0)
     ti = np.minimum((U[:, 12] * len(times)).astype(int), len(times) - 1) if d == 13 else np.zeros(samples, int)
     t = np.array([times[i] for i in ti], dtype=float)
-    ctl = ClosedLoop(scenario).controller
-    ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    cl = ClosedLoop(scenario)
+    ctl = cl.controller
+    if scenario.plant is None:
+        ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    else:  # around the true plant's trim (the state its ground truth is measured from, reference_ocp/true_plant.py)
+        trim = true_trim(cl)
+        ref = {tt: (xs[:12], xs[12:]) for tt in set(t.tolist()) for xs in trim_states(cl, trim, np.array([tt]))}
     xa = np.array([np.concatenate([ref[tk][0] + dk, ref[tk][1]]) for tk, dk in zip(t, delta, strict=True)])
     return t, delta, xa
 
@@ -104,9 +124,15 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
             if progress:
                 sys.stderr.write(f"symheli sweep: flying {scenario.name} ({scenario.duration:g} s) to learn Γ̂ ...\n")
             sim = simulate(scenario)
+            if not sim.success:  # SOLA would be evaluated with untrained weights: a failure, not a result
+                raise ScenarioError(
+                    f"the learning flight of scenario {scenario.name!r} failed ({sim.status}: {sim.message}), so "
+                    "SOLA has no learned weights to evaluate; fix the flight or leave 'sola' out of [sweep] controllers"
+                )
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
-            out.append(Controller("sola", "sola", np.asarray(sim.weights[-1], dtype=float)))
+            par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E8: ι too
+            out.append(Controller("sola", "sola", np.asarray(par, dtype=float)))
         elif name == "feedforward":
             out.append(Controller("feedforward", "zero"))
         else:
@@ -115,19 +141,10 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 
 def _connect(workers: int | None, scheduler: str | None):
-    """A Dask client: on ``scheduler`` or on a new LocalCluster of ``workers`` processes."""
-    from distributed import Client, LocalCluster  # the Dask cluster is the sweep's only use of distributed
-
+    """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
     if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError) as exc:
-            raise ParameterError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
-        return client, None
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR
-    )
-    return Client(cluster), cluster
+        return connect(scheduler), None
+    return local_cluster(int(workers or 1))
 
 
 def _cluster_info(client) -> dict:
@@ -173,16 +190,19 @@ def helicopter_sweep(
     quiet : bool
         No progress bar.
     """
+    # ---- everything is checked before anything is written (a refused run creates no folder, no file)
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     st = sc.sweep
     K = st.samples if samples is None else samples
     seed = sc.seed if seed is None else seed
     if isinstance(K, bool) or not isinstance(K, int) or K < 1:
-        raise ParameterError(f"samples must be a positive integer; got {K!r}")
+        raise ParameterError(f"--samples must be a positive integer; got {K!r}")
+    _check_count(K)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    if scheduler is not None and client is None:
+        scheduler = check_scheduler_address(scheduler)
     out = Path(out)
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
     options = options_from_report(sc.report)
     definition = {
         "scenario": sc.to_dict(),
@@ -194,41 +214,21 @@ def helicopter_sweep(
         "batch_size": st.batch_size,
         "warm_start": False,
     }
-    manifest = out / _MANIFEST
-    if resume:
-        if not manifest.exists():
-            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
-        old = json.loads(manifest.read_text())
-        if old.get("definition") != json.loads(json.dumps(definition)):
-            raise ParameterError(
-                f"--resume: the sweep in {str(out)!r} was run with other settings (scenario, samples or seed)"
-            )
-    elif manifest.exists():
-        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
-    claim_directory(out, what="--out folder")  # refuses a folder with files symheli did not write
+    definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
+    _precheck(out, definition, resume)
     show = not quiet
     t, delta, xa = sample_upsilon(sc, st, K, seed)
-    controllers, flight = _controllers(sc, st, show)
-    if not resume:
-        write_owned(out, _MANIFEST, json.dumps({
-            "definition": definition,
-            "controllers": [c.as_dict() for c in controllers],
-        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
-    else:
-        old_ctl = json.loads(manifest.read_text()).get("controllers")
-        if old_ctl != [c.as_dict() for c in controllers]:
-            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
-    table = SweepTable(out / _TABLE, table_columns(14, 4, controllers))
-    _register(out, _TABLE)
-    builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
-    items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
-
+    controllers, flight = _controllers(sc, st, show)  # a failed learning flight is refused here
     own = None
     if client is None:
         client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
     bar = None
-    t_start = time.perf_counter()
     try:
+        _claim(out, definition, json.loads(json.dumps([c.as_dict() for c in controllers], allow_nan=False)), resume)
+        table = SweepTable(out / _TABLE, table_columns(14, 4, controllers), owned=True)
+        builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
+        items = [(k, float(t[k]), xa[k].tolist()) for k in range(K)]
+        t_start = time.perf_counter()
         cluster = _cluster_info(client)
         if show:
             bar = tqdm(total=K, unit="sample", desc=f"sweep {sc.name}", file=sys.stderr, dynamic_ncols=True)
@@ -242,14 +242,13 @@ def helicopter_sweep(
             builder, items, controllers, client=client, batch_size=st.batch_size,
             estimate_error=st.error_estimates, table=table, resume=resume, progress=progress,
         )  # fmt: skip
+    except BaseException:
+        release_directory(out)
+        raise
     finally:
         if bar is not None:
             bar.close()
-        if own is not None:
-            client.close()
-            own.close()
-        elif client is not None and scheduler is not None:
-            client.close()
+        _close(client, own, scheduler)
     wall = time.perf_counter() - t_start
     ordered = [rows[k] for k in range(K)]
     stats = sweep_statistics(ordered, controllers)
@@ -279,12 +278,129 @@ def helicopter_sweep(
         "wall_time_this_run": wall,
         "resumed": resume,
     }
-    figs = _figures(ordered, delta, st, controllers, out)
-    for name in figs.values():
-        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
-    write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    write_owned(out, "report.md", _markdown(summary, figs))
+    try:
+        figs = _figures(ordered, delta, st, controllers, out)  # recorded in the manifest as they are saved
+        write_owned(out, "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+        write_owned(out, "report.md", _markdown(summary, figs))
+    finally:
+        release_directory(out)
     return summary
+
+
+def _check_count(K: int) -> None:
+    """Refuse a sweep of more samples than the documented limit, or whose rows would not fit in memory."""
+    if K > MAX_SWEEP_SAMPLES:
+        raise ParameterError(f"--samples must be <= {MAX_SWEEP_SAMPLES} (the documented limit); got {K}")
+    have = available_memory()
+    if have is not None and K * SWEEP_ROW_BYTES > have:
+        raise MemoryLimitError(
+            f"--samples {K}: the rows need about {K * SWEEP_ROW_BYTES / 2**30:.2g} GiB of memory in this process; "
+            f"only {have / 2**30:.2g} GiB are available"
+        )
+
+
+def _precheck(out: Path, definition: dict, resume: bool) -> None:
+    """Before any work and without writing anything: the folder may take this sweep (or hold this sweep)."""
+    if resume:
+        if not (out.is_dir() and not out.is_symlink()):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep (no such folder)")
+        _check_definition(_read_definition(out / _MANIFEST, out), definition, out)
+    else:
+        if os.path.lexists(out / _MANIFEST):
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out"
+            )
+        if os.path.lexists(out / _TABLE):  # its sweep.json was deleted: whose rows these are is unknown
+            raise ParameterError(
+                f"--out {str(out)!r} holds a sweep table ({_TABLE}) without its {_MANIFEST}; choose another --out"
+            )
+    check_output_target(out, what="--out folder", command="sweep")  # a foreign or changed folder: refused
+
+
+def _claim(out: Path, definition: dict, controllers: list, resume: bool) -> None:
+    """Claim (and lock) ``out``; on a resume check ``sweep.json`` again through its digest, else write it."""
+    claim_directory(out, what="--out folder", command="sweep")  # holds the folder's lock until released
+    if resume:  # again under the lock, now through the manifest's digests
+        old = _read_definition(out / _MANIFEST, out, owned=True)
+        _check_definition(old, definition, out)
+        if old.get("controllers") != controllers:
+            raise ParameterError(f"--resume: the controllers of the sweep in {str(out)!r} differ from this run's")
+    else:
+        write_owned(out, _MANIFEST, json.dumps({
+            "definition": definition,
+            "definition_sha256": _definition_digest(definition),
+            "controllers": controllers,
+        }, indent=2, sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
+
+
+def _definition_digest(definition: dict) -> str:
+    """SHA-256 of the canonical JSON of a sweep's definition (scenario, Υ, samples, seed, options)."""
+    import hashlib
+
+    text = json.dumps(definition, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _read_definition(path: Path, out: Path, *, owned: bool = False) -> dict:
+    """The content of ``sweep.json``: a regular file, valid JSON, an object with a definition and its digest."""
+    shown = str(path)
+    if owned:
+        raw = read_owned(out, path.name, limit=16 << 20, what=shown)
+        if raw is None:
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+    else:
+        if not os.path.lexists(path):
+            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
+        raw = read_regular_file(path, limit=16 << 20, what="sweep definition", error=ParameterError,
+                                follow_symlinks=False)  # fmt: skip
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ParameterError(
+            f"--resume: {shown!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    except ValueError as exc:
+        raise ParameterError(f"--resume: {shown!r} is not valid JSON ({exc}); it was cut or edited") from None
+    if not isinstance(data, dict) or not isinstance(data.get("definition"), dict):
+        raise ParameterError(
+            f"--resume: {shown!r} is not a sweep definition (a JSON {type(data).__name__}, expected an object with "
+            "'definition')"
+        )
+    digest = data.get("definition_sha256")
+    if digest != _definition_digest(data["definition"]):
+        raise ParameterError(
+            f"--resume: {shown!r} does not match its own digest (definition_sha256): it was edited or written by an "
+            "older symheli; start a new sweep"
+        )
+    return data
+
+
+def _check_definition(old: dict, definition: dict, out: Path) -> None:
+    if old["definition"] != definition:
+        keys = sorted(k for k in set(old["definition"]) | set(definition)
+                      if old["definition"].get(k) != definition.get(k))  # fmt: skip
+        raise ParameterError(
+            f"--resume: the sweep in {str(out)!r} was run with other settings ({', '.join(keys)} differ: "
+            "scenario, samples or seed)"
+        )
+
+
+def _close(client: Any, own: Any, scheduler: str | None) -> None:
+    """Close a client (and a cluster) this sweep created, quietly (no tracebacks on Ctrl-C)."""
+    import contextlib
+
+    if client is None or (own is None and scheduler is None):
+        return
+    level = logging.getLogger("distributed").level
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    try:
+        with contextlib.suppress(Exception):
+            client.close(timeout=10)
+        if own is not None:
+            with contextlib.suppress(Exception):
+                own.close(timeout=10)
+    finally:
+        logging.getLogger("distributed").setLevel(level)
 
 
 def _upsilon(sc: Scenario, st: SweepSettings) -> dict:
@@ -308,11 +424,11 @@ def _options_dict(options) -> dict:
 
 
 def _fmt(x: Any, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "—"
-    if isinstance(x, float):
-        return f"{x:.{digits}g}"
-    return str(x)
+    return fmt(x, digits)
+
+
+#: Units of the plant-state perturbation components δ (STATE_NAMES order).
+_STATE_UNITS = ("m",) * 3 + ("rad",) * 3 + ("m/s",) * 3 + ("rad/s",) * 3
 
 
 def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers, out: Path) -> dict[str, str]:
@@ -320,19 +436,29 @@ def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers
     figs: dict[str, str] = {}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for c in controllers:
-        for ax, key in zip(axes, ("eps_u", "ratio"), strict=True):
-            v = np.sort([r[f"{key}_{c.name}"] for r in good if r[f"{key}_{c.name}"] is not None])
-            if v.size:
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=c.name)
+        e = np.sort([r[f"eps_u_{c.name}"] for r in good if r[f"eps_u_{c.name}"] is not None])
+        if e.size:
+            axes[0].step(e, np.arange(1, e.size + 1) / e.size, where="post", label=c.name)
+        # the excess cost J/J* − 1 on a log axis: decades from 1e-4 to 1e3 label without overlap
+        x = np.sort([r[f"ratio_{c.name}"] - 1.0 for r in good if r[f"ratio_{c.name}"] is not None])
+        if x.size:
+            axes[1].step(np.maximum(x, 1e-9), np.arange(1, x.size + 1) / x.size, where="post", label=c.name)
     axes[0].set_xscale("log")
-    axes[0].set_xlabel("ε_u = ‖u_e* − û_e‖")
+    axes[0].set_xlabel("ε_u = ‖u_e* − π‖₂ [N, N·m mixed]")
     axes[1].set_xscale("log")
-    axes[1].axvline(1.05, color="k", lw=0.6, ls=":")
-    axes[1].set_xlabel("J / J*")
+    axes[1].axvline(RATIO_THRESHOLD - 1.0, color="k", lw=0.8, ls=":")
+    axes[1].set_xlabel("excess cost J/J* − 1 [–]")
     for ax in axes:
-        ax.set_ylabel("fraction of samples")
+        ax.xaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_ylabel("fraction of samples [–]")
+        ax.set_ylim(0, 1.02)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+    axes[0].legend(fontsize=8)
+    handles, labels = axes[1].get_legend_handles_labels()
+    handles.append(Line2D([], [], color="k", lw=0.8, ls=":"))
+    labels.append(f"J/J* = {RATIO_THRESHOLD:g} (near-optimal)")
+    axes[1].legend(handles, labels, fontsize=8)
     figs["ecdf"] = save_figure(fig, out / "ecdf.png").name
 
     size = np.max(np.abs(delta) / np.where(st.bounds > 0, st.bounds, 1.0), axis=1)
@@ -341,8 +467,8 @@ def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers
     for c in controllers:
         e = np.array([np.nan if r[f"eps_u_{c.name}"] is None else r[f"eps_u_{c.name}"] for r in good])
         ax.semilogy(size[idx], e + 1e-16, ".", alpha=0.6, label=c.name)
-    ax.set_xlabel("perturbation size max_i |δ_i| / b_i")
-    ax.set_ylabel("ε_u")
+    ax.set_xlabel("perturbation size max_i |δ_i| / b_i [–]")
+    ax.set_ylabel("ε_u [N, N·m mixed]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     figs["eps_u_size"] = save_figure(fig, out / "eps_u_vs_perturbation.png").name
@@ -362,13 +488,53 @@ def _figures(rows: list[dict], delta: np.ndarray, st: SweepSettings, controllers
                 sel = (ix == a) & (iy == b) & np.isfinite(e)
                 if sel.any():
                     H[b, a] = np.median(e[sel])
-        im = ax.pcolormesh(bx, by, np.log10(H), shading="flat", cmap="viridis")
-        fig.colorbar(im, ax=ax, label=f"log10 median ε_u ({name})")
-    ax.set_xlabel(f"δ{st.slice[0]}")
-    ax.set_ylabel(f"δ{st.slice[1]}")
+        with np.errstate(divide="ignore"):
+            im = ax.pcolormesh(bx, by, np.log10(H), shading="flat", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=f"log10 of the median ε_u ({name}) [ε_u in N, N·m mixed]")
+    ax.set_xlabel(f"δ{st.slice[0]} [{_STATE_UNITS[i]}]")
+    ax.set_ylabel(f"δ{st.slice[1]} [{_STATE_UNITS[j]}]")
     ax.set_title("ε_u binned over two perturbation components\n(median over the other components)", fontsize=9)
     figs["heatmap"] = save_figure(fig, out / "heatmap.png").name
     return figs
+
+
+#: Columns of the sweep's statistics table: (header, function of a controller's statistics). Data-driven:
+#: another engineer's columns (e.g. brackets, re-solves) are one entry each.
+SWEEP_COLUMNS: tuple[tuple[str, Any], ...] = (
+    ("ε_u sup [N, N·m]", lambda c: fmt(c["eps_u"]["sup"])),
+    ("ε_u RMS", lambda c: fmt(c["eps_u"]["rms"])),
+    ("ε_u p50", lambda c: fmt(c["eps_u"]["p50"])),
+    ("ε_u p90", lambda c: fmt(c["eps_u"]["p90"])),
+    ("ε_u p99", lambda c: fmt(c["eps_u"]["p99"])),
+    ("J/J* p50 [–]", lambda c: fmt(c["ratio"]["p50"])),
+    ("J/J* p90", lambda c: fmt(c["ratio"]["p90"])),
+    ("J/J* p99", lambda c: fmt(c["ratio"]["p99"])),
+    ("J/J* sup", lambda c: fmt(c["ratio"]["sup"])),
+    ("fraction J/J* ≤ 1.05 [–]", lambda c: fmt(c["fraction_ratio_within"], 3)),
+)
+
+
+def _sweep_verdict(s: dict) -> list[str]:
+    """The three verdict lines of a sweep report."""
+    ctl = s["statistics"]["controllers"]
+
+    def comp(name: str) -> Comparison:
+        c = ctl[name]
+        return Comparison(name, c["ratio"]["p50"], c["ratio"]["sup"], c["fraction_ratio_within"],
+                          c.get("ratio_threshold", 1.05))
+
+    n = s["counts"]["succeeded"]
+    where = f"{n} successful samples of Υ"
+    learned = next((name for name, c in ctl.items() if c["kind"] == "sola"), None)
+    if learned is None:
+        first, *rest = list(ctl) or ["—"]
+        lines = verdict_lines(comp(first), [comp(b) for b in rest], where,
+                              "no learned controller in this sweep (no SOLA weights).") if ctl else []
+        return lines
+    fl = s.get("flight") or {}
+    transient = (f"none in these samples: SOLA is flown with the final weights of the learning flight "
+                 f"(‖Γ̂‖ = {fmt(fl.get('final_weights_norm'), 3)}), not with Γ̂ ≈ 0.")
+    return verdict_lines(comp(learned), [comp(b) for b in ctl if b != learned], where, transient)
 
 
 def _markdown(s: dict, figs: dict[str, str]) -> str:
@@ -377,6 +543,8 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
     b = up["bounds"]
     lines = [
         f"# Optimality-gap sweep: `{s['scenario']}`",
+        "",
+        *_sweep_verdict(s),
         "",
         f"Regenerate with `symheli sweep --scenario {s['scenario']} --samples {s['samples']} --seed {s['seed']}`; "
         "`table.csv` holds one row per sample, `summary.json` every number below.",
@@ -395,24 +563,20 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
         "",
         "## Statistics over the successful samples",
         "",
-        "| controller | ε_u sup | ε_u RMS | ε_u p50 | ε_u p90 | ε_u p99 | J/J* p50 | J/J* p90 | J/J* p99 | J/J* sup | "
-        "fraction J/J* ≤ 1.05 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "ε_u is the 2-norm over thrust [N] and torques [N·m] of u_e* − π at t0; J/J* the cost of the controller "
+        "over the reference's horizon divided by the optimum.",
+        "",
+        table(["controller"] + [h for h, _ in SWEEP_COLUMNS],
+              [[name] + [f(c) for _, f in SWEEP_COLUMNS] for name, c in st["controllers"].items()]),
     ]
-    for name, c in st["controllers"].items():
-        e, r = c["eps_u"], c["ratio"]
-        lines.append(
-            f"| {name} | {_fmt(e['sup'])} | {_fmt(e['rms'])} | {_fmt(e['p50'])} | {_fmt(e['p90'])} | "
-            f"{_fmt(e['p99'])} | "
-            f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {_fmt(r['p99'])} | {_fmt(r['sup'])} | "
-            f"{_fmt(c['fraction_ratio_within'], 3)} |"
-        )
     ve, ue = st["reference_value_error"], st["reference_u0_error"]
     lines += [
         "",
-        f"The reference's own estimated error (horizon doubled + mesh bisected): in W* at most {_fmt(ve['sup'], 3)} "
-        f"(median {_fmt(ve['p50'], 3)}), in u_e* at most {_fmt(ue['sup'], 3)} (median {_fmt(ue['p50'], 3)}); "
-        f"W* itself ranges up to {_fmt(st['W_star']['sup'], 4)} (median {_fmt(st['W_star']['p50'], 4)}).",
+        "The reference's own estimated error (tolerance loop: the cost of the tail beyond the horizon — the LQR "
+        "tail model where it applies, else a tail solve — plus a Richardson estimate from the bisected mesh): "
+        f"in W* at most {fmt(ve['sup'], 3)} (median {fmt(ve['p50'], 3)}) [cost (11)], in u_e* at most "
+        f"{fmt(ue['sup'], 3)} (median {fmt(ue['p50'], 3)}) [N, N·m]; "
+        f"W* itself ranges up to {fmt(st['W_star']['sup'], 4)} (median {fmt(st['W_star']['p50'], 4)}).",
         "",
         f"![ECDFs]({figs['ecdf']})",
         "",
@@ -428,7 +592,6 @@ def _markdown(s: dict, figs: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------ command line
 def system_sweep(
     spec: SystemFile | str | Path,
     out: str | Path,
@@ -460,12 +623,16 @@ def system_sweep(
     spec = spec if isinstance(spec, SystemFile) else load_system_file(spec)
     if samples is not None and (isinstance(samples, bool) or not isinstance(samples, int) or samples < 1):
         raise ParameterError(f"samples must be a positive integer; got {samples!r}")
+    if samples is not None:
+        _check_count(samples)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ParameterError(f"workers must be a positive integer; got {workers!r}")
+    if scheduler is not None and client is None:
+        scheduler = check_scheduler_address(scheduler)
     seed = spec.seed if seed is None else seed
     X = spec.sample(samples, seed)
+    _check_count(len(X))
     out = Path(out)
-    check_writable(out.parent if str(out.parent) else Path("."), what="output directory")
     if spec.states is not None:
         the_set = f"the array `states` of `{spec.path.name}`"
     else:
@@ -483,29 +650,16 @@ def system_sweep(
         "error_estimates": spec.error_estimates,
         "batch_size": spec.batch_size,
     }
-    manifest = out / _MANIFEST
-    controllers = [c.as_dict() for c in spec.controllers]
-    if resume:
-        if not manifest.exists():
-            raise ParameterError(f"--resume: {str(out)!r} holds no sweep ({_MANIFEST} missing)")
-        old = json.loads(manifest.read_text())
-        if old.get("definition") != json.loads(json.dumps(definition)) or old.get("controllers") != controllers:
-            raise ParameterError(
-                f"--resume: the sweep in {str(out)!r} was run with another file, settings or controllers"
-            )
-    elif manifest.exists():
-        raise ParameterError(f"--out {str(out)!r} holds a sweep; pass --resume to continue it, or choose another --out")
-    claim_directory(out, what="--out folder")
-    if not resume:
-        write_owned(out, _MANIFEST, json.dumps({"definition": definition, "controllers": controllers}, indent=2,
-                                               sort_keys=True, allow_nan=False) + "\n")  # fmt: skip
-    _register(out, _TABLE)
+    definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
+    controllers = json.loads(json.dumps([c.as_dict() for c in spec.controllers], allow_nan=False))
+    _precheck(out, definition, resume)
     own = None
     if client is None:
         client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
     bar = None
     t_start = time.perf_counter()
     try:
+        _claim(out, definition, controllers, resume)
         cluster = _cluster_info(client)
         if not quiet:
             bar = tqdm(total=len(X), unit="state", desc=f"sweep {spec.name}", file=sys.stderr, dynamic_ncols=True)
@@ -518,16 +672,15 @@ def system_sweep(
         result = sweep(
             spec.system, X, client=client, options=spec.options, controllers=spec.controllers, basis=spec.basis,
             estimate_error=spec.error_estimates, tol=spec.tol, u_tol=spec.u_tol, batch_size=spec.batch_size,
-            table=out / _TABLE, resume=resume, progress=progress,
+            table=out / _TABLE, resume=resume, progress=progress, owned_table=True,
         )  # fmt: skip
+    except BaseException:
+        release_directory(out)
+        raise
     finally:
         if bar is not None:
             bar.close()
-        if own is not None:
-            client.close()
-            own.close()
-        elif client is not None and scheduler is not None:
-            client.close()
+        _close(client, own, scheduler)
     wall = time.perf_counter() - t_start
     tolerance = None
     if spec.error_estimates:
@@ -538,14 +691,17 @@ def system_sweep(
         "set": the_set,
         "seed": seed,
         "tolerance": tolerance,
-        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "command": f"symheli sweep --system {spec.path} --samples {len(X)} --seed {seed}",
         "run": {**cluster, "wall_time": wall, "resumed": resume},
     }
-    files = render_sweep_report(result, out, meta)
-    for name in FIGURES:
-        _register(out, name)  # binary files: saved by matplotlib, registered as symheli's
-    for name, text in files.items():
-        write_owned(out, name, text)
+    try:
+        files = render_sweep_report(result, out, meta)  # figures recorded in the manifest as they are saved
+        for name in FIGURES:
+            record_owned(out, name)
+        for name, text in files.items():
+            write_owned(out, name, text)
+    finally:
+        release_directory(out)
     return json.loads(files["summary.json"])
 
 
@@ -559,25 +715,21 @@ def run(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario)
         label = sc.name
         out = Path(args.out) if args.out else Path("runs") / f"{sc.name}_sweep"
-    try:
-        if args.system is not None:
-            s = system_sweep(
-                spec, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                resume=args.resume, quiet=args.quiet,
-            )  # fmt: skip
-            workers, wall = s["run"]["workers"], s["run"]["wall_time"]
-        else:
-            s = helicopter_sweep(
-                sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                resume=args.resume, quiet=args.quiet,
-            )  # fmt: skip
-            workers, wall = s["cluster"]["workers"], s["wall_time_this_run"]
-    except KeyboardInterrupt:
-        table = out / _TABLE
-        sys.stderr.write(
-            f"symheli sweep: interrupted; the finished rows are kept in {table} — continue with --resume\n"
-        )
-        return 130
+    # Ctrl-C: the dispatcher prints this one line (exit 130), saying what was kept; the cluster is closed quietly
+    existed = (out / _MANIFEST).exists()
+    args.interrupt_message = lambda: _interrupt_note(out, existed)
+    if args.system is not None:
+        s = system_sweep(
+            spec, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+            resume=args.resume, quiet=args.quiet,
+        )  # fmt: skip
+        workers, wall = s["run"]["workers"], s["run"]["wall_time"]
+    else:
+        s = helicopter_sweep(
+            sc, out, samples=args.samples, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+            resume=args.resume, quiet=args.quiet,
+        )  # fmt: skip
+        workers, wall = s["cluster"]["workers"], s["wall_time_this_run"]
     c = s["counts"]
     parts = [f"{name} ε_u p50 {_fmt(v['eps_u']['p50'], 3)}" for name, v in s["statistics"]["controllers"].items()]
     print(
@@ -585,6 +737,22 @@ def run(args: argparse.Namespace) -> int:
         f"{workers} workers in {wall:.1f} s; {', '.join(parts)}; wrote {out}/"
     )
     return 0
+
+
+def _interrupt_note(out: Path, existed: bool) -> str:
+    """What an interrupted ``symheli sweep`` kept, in one line (before the first batch there is no row)."""
+    table = out / _TABLE
+    rows = 0
+    if table.exists():
+        with table.open() as fh:
+            rows = max(0, sum(1 for _ in fh) - 1)
+    if rows:
+        return f"interrupted; {rows} finished rows are kept in {table} — continue with --resume"
+    if (out / _MANIFEST).exists():
+        kept = "its earlier rows" if existed else "no rows yet"
+        return (f"interrupted before a batch finished; {out / _MANIFEST} holds the sweep's definition and {kept} "
+                "— continue with --resume")
+    return "interrupted before the sweep started; nothing was written"
 
 
 def register(sub: argparse._SubParsersAction, name: str) -> argparse.ArgumentParser:
