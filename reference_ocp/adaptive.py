@@ -298,10 +298,11 @@ def solve_to_tolerance(
         sens = _SENSITIVITY[ocp] = _Sensitivity(ocp)
     history: list[dict[str, Any]] = []
     reason, failed_status = "", ""  # failed_status: set when a solve (not a cap) ended the loop
-    he = me = tail = bracket = None  # defined even when the first bisected solve fails
+    he = me = tail = bracket = lower = None  # defined even when the first bisected solve fails
     orders: dict[str, float] = {}
     chunk = float(tail_chunk) if tail_chunk is not None else 0.25 * float(ocp.horizon)
     while True:
+        bracket = lower = None  # this step's (never a previous step's, on another mesh)
         fine_ocp = cur_ocp.refined()
         # from the coarse solution, primal and dual mapped to the bisected mesh (one IPOPT iteration on
         # the helicopter, against two from its own previous solution 1 cm away); without a mapping
@@ -326,7 +327,6 @@ def solve_to_tolerance(
             he, tail = _horizon_estimate(cur_ocp, fine_ocp, fine, opts, guess_fn, sens, pv, prev)
         final = fine
         est_ok = he.success and he.value + me.value <= allowed_v and he.u0 + me.u0 <= allowed_u
-        lower = None
         if opts.bracket and he.success:
             lower = _lower_solve(fine_ocp, fine, pv)
             # the upper bound (a CVODES replay) only where everything else already passes
@@ -334,8 +334,6 @@ def solve_to_tolerance(
             if est_ok and agree:
                 bracket = _bracket(ocp, cur_ocp, cur, fine, lower, pv, orders, opts,
                                    tail_feedback if opts.upper_bound else None, chunk, allowed_v, he)
-            else:
-                bracket = None
         step = {
             "horizon": float(fine_ocp.horizon),
             "intervals": int(fine_ocp.intervals),
@@ -406,6 +404,12 @@ def solve_to_tolerance(
             break
         cur_ocp, cur = nxt_ocp, nxt
     met = not reason
+    if bracket is None and opts.bracket and lower is not None and lower.success and me is not None:
+        # the loop ended before the upper bound was computed: the lower side alone (V* ≤ +inf), its error the
+        # mesh estimate of the same window with Φ (its own coarse solve was not made)
+        floor = ORDER_NOISE[0] * max(1.0, abs(float(lower.value)))
+        bracket = Bracket(float(lower.value), max(floor, me.value), float("inf"), float("inf"),
+                          "upper bound not computed: the estimates or the lower bound had not passed")
     if not met and start is not ocp:
         # the carried mesh did not lead to the tolerance: drop it, the answer is a fresh start's
         _CARRY.pop(ocp, None)

@@ -92,7 +92,7 @@ class Bracket:
         """The largest |value − V*| the bracket allows: max(value − (lower − lower_error), upper + upper_error −
         value); what the tolerance loop compares with tol·|V| (inf if a side is missing)."""
         d = max(value - (self.lower - self.lower_error), (self.upper + self.upper_error) - value)
-        return d if math.isfinite(d) else float("inf")
+        return d if not math.isnan(d) else float("inf")
 
     def contains(self, value: float) -> bool:
         """Whether ``value`` lies in [lower − lower_error, upper + upper_error]."""
