@@ -129,3 +129,18 @@ def test_value_near_the_trim_is_the_riccati_form_of_the_finite_difference_linear
     # the optimal first control is the LQ law from the trim
     K = np.linalg.solve(R, B.T @ P)
     np.testing.assert_allclose(np.asarray(res.u0).ravel() - us, -K @ (eps * d), atol=3e-3 * eps * np.abs(K @ d).max())
+
+
+def test_sweep_samples_the_true_plant_around_its_trim() -> None:
+    """``symheli sweep`` with a [plant] table draws Υ around the true plant's trim state (the state its
+    ground truth is measured from), not around the model's reference state."""
+    from reference_ocp.true_plant import trim_states
+    from symheli.cli.sweep import sample_upsilon
+
+    sc = _hover(_true_hover())
+    t, delta, xa = sample_upsilon(sc, sc.sweep, 5, 3)
+    cl = ClosedLoop(sc)
+    xs = trim_states(cl, true_trim(cl), t)
+    np.testing.assert_allclose(xa[:, :12] - xs[:, :12], delta, atol=1e-13)
+    np.testing.assert_array_equal(xa[:, 12:], xs[:, 12:])
+    assert abs(xs[0, 4] - math.atan2(2.0, 9.84 * 9.81)) < 1e-3  # the trim is tilted into the wind
