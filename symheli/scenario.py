@@ -418,7 +418,7 @@ class PlantSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class RobustSettings:
-    """The robust extensions of the tracking loop (issue 22; extension E8, docs/critic.md).
+    """The robust extensions of the tracking loop (issue 22; extension E10, docs/critic.md).
 
     Parameters
     ----------

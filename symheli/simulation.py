@@ -64,7 +64,7 @@ class SimulationResult:
     success, status, message
         Outcome; on failure the arrays stop before the failing step.
     integral : ndarray (N, 4) or None
-        With integral action (``[robust]``, E8): the integrator state ι(t); None otherwise (not saved).
+        With integral action (``[robust]``, E10): the integrator state ι(t); None otherwise (not saved).
     wall_time : float
         Seconds spent integrating (not part of saved data comparisons).
     """

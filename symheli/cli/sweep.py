@@ -54,7 +54,7 @@ from reference_ocp.sweep import (
 from reference_ocp.true_plant import trim_states, true_trim
 
 from ..closed_loop import ClosedLoop
-from ..cluster import check_scheduler_address
+from ..cluster import check_scheduler_address, connect, local_cluster
 from ..errors import ParameterError, ScenarioError
 from ..io import (
     check_output_target,
@@ -131,7 +131,7 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
                 )
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
-            par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E8: ι too
+            par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E10: ι too
             out.append(Controller("sola", "sola", np.asarray(par, dtype=float)))
         elif name == "feedforward":
             out.append(Controller("feedforward", "zero"))
@@ -142,8 +142,6 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 def _connect(workers: int | None, scheduler: str | None):
     """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
-    from ..cluster import connect, local_cluster  # the Dask cluster is the sweep's only use of distributed
-
     if scheduler is not None:
         return connect(scheduler), None
     return local_cluster(int(workers or 1))
@@ -693,7 +691,7 @@ def system_sweep(
         "set": the_set,
         "seed": seed,
         "tolerance": tolerance,
-        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "command": f"symheli sweep --system {spec.path} --samples {len(X)} --seed {seed}",
         "run": {**cluster, "wall_time": wall, "resumed": resume},
     }
     try:
