@@ -461,7 +461,7 @@ class HelicopterProblem:
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
-        if controller.kind == "sola":  # Γ̂, with integral action (E8) followed by ι
+        if controller.kind == "sola":  # Γ̂, with integral action (E10) followed by ι
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
             if par.shape != (ocp.sola_parameter_size,):
                 raise ValueError(f"weights must have {ocp.sola_parameter_size} entries; got {par.shape}")
@@ -584,7 +584,7 @@ def compute_gap(
         tk = float(sim.t[i])
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
-        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E8): ι(t_k)
+        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E10): ι(t_k)
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the

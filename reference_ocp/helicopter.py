@@ -460,7 +460,7 @@ class HelicopterOCP:
         elif policy == "linear":
             K = ca.reshape(par, 4, 14)
             u = -K @ self._heading_frame_error(xa, t)
-        elif self.closed_loop.integral:  # par = (Γ̂, ι): the critic on (z, ι) (E8)
+        elif self.closed_loop.integral:  # par = (Γ̂, ι): the critic on (z, ι) (E10)
             L = self.closed_loop.L
             u = self.closed_loop.critic_terms(xa, t, par[:L], integral=par[L:]).u_hat
         else:
@@ -469,7 +469,7 @@ class HelicopterOCP:
 
     @property
     def sola_parameter_size(self) -> int:
-        """Entries of a frozen SOLA controller's parameter: Γ̂ (L), with integral action (E8) followed by ι (4)."""
+        """Entries of a frozen SOLA controller's parameter: Γ̂ (L), with integral action (E10) followed by ι (4)."""
         return self.closed_loop.L + (NI if self.closed_loop.integral else 0)
 
     def _rollout_start(self, policy: str, xa0: np.ndarray, par: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

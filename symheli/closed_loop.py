@@ -115,14 +115,14 @@ def _check_stationary(ec: ErrorCoordinates, sc: Scenario) -> None:
 
 
 INTEGRAL_COMPONENTS = (0, 1, 2, 5)
-"""The components of z that integral action (E8) integrates: the heading-frame position error z_ρ and the
+"""The components of z that integral action (E10) integrates: the heading-frame position error z_ρ and the
 heading error z_ψ — one integrator per input channel, so that a steady model error leaves no steady
 position or heading error."""
 NI = len(INTEGRAL_COMPONENTS)
 
 
 def integral_error_system(ec: ErrorCoordinates, weight: float) -> ControlAffine:
-    """The exact error system extended by integral action (E8): state (z, ι) ∈ R¹⁸, p = (t,).
+    """The exact error system extended by integral action (E10): state (z, ι) ∈ R¹⁸, p = (t,).
 
     ż = f_z(z, t) + g_z(z, t) u_e, ι̇ = (z_ρ, z_ψ) (:data:`INTEGRAL_COMPONENTS`), cost
     Q(e(z, t)) + q_ι ιᵀι with q_ι = ``weight``, input weight B_e; (z, ι) = 0 is an equilibrium.
@@ -223,7 +223,7 @@ class ClosedLoop:
             learned = ec.system
             # Lemma 1: J1 = ½ zᵀ P_ε z with P_ε the CARE solution of the linearisation at t = 0 for
             # Q_z + εI, so that J̇1 = −zᵀ(Q_z + εI + P_ε B B_e⁻¹ Bᵀ P_ε)z < 0 near z = 0 under the LQ law
-            if integral:  # integral action (E8): the critic on (z, ι), ι̇ = (z_ρ, z_ψ)
+            if integral:  # integral action (E10): the critic on (z, ι), ι̇ = (z_ρ, z_ψ)
                 learned = integral_error_system(ec, sc.robust.integral_weight)
                 A, B, Qzz = learned.linearize(p=np.zeros(1))
                 P_eps = solve_continuous_are(A, B, Qzz / 2 + J1_REGULARISATION * np.eye(14 + NI), np.diag(cs.B_e))
@@ -335,7 +335,7 @@ class ClosedLoop:
         parameters, ``controller`` (an object with ``expressions(x, xc, t)``,
         e.g. :class:`~symheli.tracking.ParametricLaw`), ``probing_amplitude``
         and ``probing_time`` (the probing signal's own clock) replace the
-        scenario's law, a0 and ``t``. With integral action (E8) ``integral`` is the state ι and the
+        scenario's law, a0 and ``t``. With integral action (E10) ``integral`` is the state ι and the
         dict has ``iota_dot`` = (z_ρ, z_ψ) of the measured state.
         """
         use_critic = self.scenario.critic.enabled if critic is None else critic
@@ -380,7 +380,7 @@ class ClosedLoop:
         Paper formulation: on e = V − V_d(xa, t) with p = (X, V_d), V_d from ``controller`` (default
         the scenario's law); augmented: on z = Ψ(xa, t), p = t, with the scenario's reference and
         gains (the critic's model f_z is built from them). With integral action (``integral``, the
-        state ι (4) of E8; zero when not given) on (z, ι).
+        state ι (4) of E10; zero when not given) on (z, ι).
         """
         if self.error_coordinates is not None:
             z = self.error_coordinates.functions["error_coordinates"](xa, t)

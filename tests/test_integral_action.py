@@ -1,4 +1,4 @@
-"""Integral action in the tracking loop (issue 22, part 4; extension E8).
+"""Integral action in the tracking loop (issue 22, part 4; extension E10).
 
 Oracles: the heading-frame position error and the wrapped heading error recomputed in numpy
 (ι̇); the extended error system
