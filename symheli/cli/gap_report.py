@@ -211,6 +211,14 @@ def _tolerance_line(ro: dict) -> str:
     )
 
 
+def _bracket_cell(r: dict) -> str:
+    """[lower, upper] of W* with the bracket's status, or — (issue 26)."""
+    lo, up = r.get("bracket_lower"), r.get("bracket_upper")
+    if lo is None and up is None:
+        return "—"
+    return f"[{fmt(lo, 10)}, {fmt(up, 10)}] ({r.get('bracket_status')})"
+
+
 def _err(x: object) -> str:
     """An error estimate as an upper bound to one significant digit, rounded up ("≤ 3e-10").
 
@@ -350,7 +358,11 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         "Its own error: the horizon error is the cost of the tail beyond t_k + T (the LQR tail model where it "
         "applies and certifies the tolerance, else a tail solve from x(t_k + T)), the mesh error a Richardson "
         "estimate from the bisected mesh; the horizon and mesh are refined until their sum meets the tolerance. "
-        "Estimates are upper bounds to one digit (they reproduce to ~0.2 % across machines):",
+        "Estimates are upper bounds to one digit (they reproduce to ~0.2 % across machines). The W* bracket is "
+        "its two-sided bound, each side with its discretisation error (lower: the window without terminal cost; "
+        "upper: the cost of a feasible control, or — status 'lower only' — W* plus its estimates; "
+        "docs/reference_ocp.md); *re-solved* names a dominance event (a controller cheaper than W*·(1 − tol): "
+        "the reference was re-solved cold):",
         "",
     ]
     by_k = {r["k"]: r for r in rows}
@@ -359,12 +371,13 @@ def _markdown(data: dict, figs: dict[str, str], timings: dict) -> str:
         r = by_k.get(e["k"], {})
         est_rows.append([e["k"], _err(e["horizon_value"]), _err(e["mesh_value"]), _err(e["horizon_u0"]),
                          _err(e["mesh_u0"]), _met(r.get("tolerance_met")), fmt(r.get("ocp_horizon"), 3),
-                         fmt(r.get("ocp_intervals"))])
+                         fmt(r.get("ocp_intervals")), _bracket_cell(r),
+                         f"yes: {r['resolved']}" if r.get("resolved") else "no"])
     if not ro["error_estimates"]:
-        est_rows.append(["—", "not estimated", "", "", "", "", "", ""])
+        est_rows.append(["—", "not estimated", "", "", "", "", "", "", "", ""])
     lines += [table(["sample", f"horizon error in W* [{_COST}]", f"mesh error in W* [{_COST}]",
                      "horizon error in u_e* [N, N·m]", "mesh error in u_e* [N, N·m]", "tolerance met", "T [s]",
-                     "intervals"], est_rows), ""]
+                     "intervals", f"W* bracket [{_COST}]", "re-solved"], est_rows), ""]
     sample_rows = []
     for r in rows:
         met = _met(r.get("tolerance_met"))

@@ -51,9 +51,10 @@ from reference_ocp.sweep import (
     table_columns,
     tolerance_options,
 )
+from reference_ocp.true_plant import trim_states, true_trim
 
 from ..closed_loop import ClosedLoop
-from ..cluster import check_scheduler_address
+from ..cluster import check_scheduler_address, connect, local_cluster
 from ..errors import ParameterError, ScenarioError
 from ..io import (
     check_output_target,
@@ -104,8 +105,13 @@ def sample_upsilon(
     delta = settings.bounds * (2.0 * U[:, :12] - 1.0)
     ti = np.minimum((U[:, 12] * len(times)).astype(int), len(times) - 1) if d == 13 else np.zeros(samples, int)
     t = np.array([times[i] for i in ti], dtype=float)
-    ctl = ClosedLoop(scenario).controller
-    ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    cl = ClosedLoop(scenario)
+    ctl = cl.controller
+    if scenario.plant is None:
+        ref = {tt: (ctl.state_on_reference(tt), ctl.initial_extension(tt)) for tt in set(t.tolist())}
+    else:  # around the true plant's trim (the state its ground truth is measured from, reference_ocp/true_plant.py)
+        trim = true_trim(cl)
+        ref = {tt: (xs[:12], xs[12:]) for tt in set(t.tolist()) for xs in trim_states(cl, trim, np.array([tt]))}
     xa = np.array([np.concatenate([ref[tk][0] + dk, ref[tk][1]]) for tk, dk in zip(t, delta, strict=True)])
     return t, delta, xa
 
@@ -125,7 +131,8 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
                 )
             flight = {"status": sim.status, "success": bool(sim.success), "final_weights_norm":
                       float(np.linalg.norm(sim.weights[-1]))}  # fmt: skip
-            out.append(Controller("sola", "sola", np.asarray(sim.weights[-1], dtype=float)))
+            par = sim.weights[-1] if sim.integral is None else np.r_[sim.weights[-1], sim.integral[-1]]  # E10: ι too
+            out.append(Controller("sola", "sola", np.asarray(par, dtype=float)))
         elif name == "feedforward":
             out.append(Controller("feedforward", "zero"))
         else:
@@ -135,8 +142,6 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 def _connect(workers: int | None, scheduler: str | None):
     """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
-    from ..cluster import connect, local_cluster  # the Dask cluster is the sweep's only use of distributed
-
     if scheduler is not None:
         return connect(scheduler), None
     return local_cluster(int(workers or 1))
@@ -686,7 +691,7 @@ def system_sweep(
         "set": the_set,
         "seed": seed,
         "tolerance": tolerance,
-        "command": f"symheli sweep --system {spec.path.name} --samples {len(X)} --seed {seed}",
+        "command": f"symheli sweep --system {spec.path} --samples {len(X)} --seed {seed}",
         "run": {**cluster, "wall_time": wall, "resumed": resume},
     }
     try:
