@@ -21,21 +21,25 @@ out of the statistics.
 
 from __future__ import annotations
 
+import hashlib
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import casadi as ca
+import cloudpickle
 import numpy as np
 
 from symheli.closed_loop import closed_loop_for
 from symheli.scenario import Scenario, load_scenario
 from symheli.simulation import SimulationResult, simulate
-from symheli.upsilon import sample_upsilon
 
 from .helicopter import HelicopterOCP, isolated_error_system_check, options_from_report
 from .result import CollocationResult
 from .true_plant import TruePlantOCP, ground_truth_ocp
+from .upsilon import sample_upsilon
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -50,6 +54,11 @@ __all__ = [
 
 SCHEMA_VERSION = "1.1"  # 1.1: "upsilon" (states of Υ off the flight) and "headline"
 CHANNELS = ("thrust", "w1", "w2", "w3")
+CHANNEL_UNITS = ("N", "N·m", "N·m", "N·m")
+
+#: A sample is in the learning transient when ‖Γ̂(t_k)‖ ≤ this fraction of the largest ‖Γ̂‖ of the flight
+#: (Γ̂ ≈ 0: the critic has not learned yet; at t = 0 with Γ̂(0) = 0, û_e = 0 and ε_u = ‖u_e*‖).
+TRANSIENT_FRACTION = 0.01
 
 
 @dataclass
@@ -108,69 +117,161 @@ def _tolerance_fields(res) -> dict:
         "ocp_horizon": float(res["horizon"]),
         "ocp_intervals": int(res["intervals"]),
         "refinements": len(steps) - 1 if steps else 0,
+        **_bracket_fields(res.get("bracket")),
     }
 
 
+def _bracket_fields(bracket: Any) -> dict:
+    """The bracket on W* (issue 26) as the sample's ``bracket_lower``/``bracket_upper`` (each side with its
+    discretisation error included, None where missing) and ``bracket_status``."""
+    if bracket is None:
+        return {"bracket_lower": None, "bracket_upper": None, "bracket_status": None}
+    return {"bracket_lower": _f(bracket.lower - bracket.lower_error),
+            "bracket_upper": _f(bracket.upper + bracket.upper_error), "bracket_status": str(bracket.status)}
+
+
 _TOLERANCE_KEYS = ("tolerance_met", "value_error_estimate", "u0_error_estimate", "ocp_horizon", "ocp_intervals",
-                   "refinements")
+                   "refinements", "bracket_lower", "bracket_upper", "bracket_status", "resolved")
 
 
 # --------------------------------------------------------------------------- one state
-CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola", "albrekht")
+CONTROLLER_KINDS = ("zero", "lqr", "linear", "sola", "albrekht", "function", "callable")
+"""The kinds of :class:`Controller`; a new kind is one entry here (and in :data:`_PARAMETER_KINDS` if it
+takes a parameter) plus its policy in each problem's ``controller_cost``."""
+
 #: the kinds that fly the critic's law (22) with frozen weights Γ̂ (``parameter``)
 WEIGHT_KINDS = ("sola", "albrekht")
+
+_PARAMETER_KINDS = {"linear": "array", "sola": "array", "albrekht": "array", "function": "function",
+                    "callable": "callable"}
+"""Kinds that take a parameter, and what it is: a finite array, a casadi.Function or a Python callable."""
+
+
+def _callable_name(fun: Any) -> str:
+    module = getattr(fun, "__module__", None) or type(fun).__module__
+    name = getattr(fun, "__qualname__", None) or type(fun).__qualname__
+    return f"{module}:{name}"
 
 
 @dataclass(frozen=True, eq=False)
 class Controller:
-    """A feedback u_e = π(x, t) whose cost from a state is compared with the optimum W*.
+    """A feedback u = π(x, t) whose cost from a state is compared with the optimum W*.
 
     Parameters
     ----------
     name : str
         Column prefix in the rows (``J_<name>``, ``u_<name>``, ``eps_u_<name>``,
         ``ratio_<name>``); a Python identifier.
-    kind : {"zero", "lqr", "linear", "sola", "albrekht"}
-        ``"zero"``: u ≡ 0 (for the helicopter: feedforward only); ``"lqr"``:
-        the problem's own LQR of its linearisation (at t0 for a time-varying
-        problem); ``"linear"``: u = −K δx with the given ``parameter`` K;
-        ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (learnt
-        online); ``"albrekht"``: the same law (22) with the offline fixed point of
-        the critic's Taylor-coefficient projection as the frozen weights
-        (:meth:`symheli.closed_loop.ClosedLoop.albrekht_weights`, computed by Newton
-        without flying) — the offline baseline of the same degree.
-    parameter : array_like, optional
-        K (m × n) for ``"linear"``, Γ̂ (L,) for ``"sola"`` and ``"albrekht"``; None otherwise.
+    kind : str, casadi.Function or callable
+        One of :data:`CONTROLLER_KINDS`:
+
+        * ``"zero"``: u ≡ 0 (for the helicopter: feedforward only);
+        * ``"lqr"``: the problem's own LQR of its linearisation (at t0 for a
+          time-varying problem);
+        * ``"linear"``: u = −K δx with the given ``parameter`` K (m × n);
+        * ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (L,), learnt online;
+        * ``"albrekht"``: the same law (22) with the offline fixed point of the critic's
+          Taylor-coefficient projection as the frozen weights Γ̂ (L,)
+          (:meth:`symheli.closed_loop.ClosedLoop.albrekht_weights`, computed by Newton
+          without flying) — the offline baseline of the same degree;
+        * ``"function"``: a ``casadi.Function`` ``parameter`` with inputs (x)
+          or (x, t) and one output u (m × 1) — SX, MX, or C code loaded with
+          ``casadi.external`` (a shared library); its rollouts run inside
+          CasADi (a loop of RK4 steps that calls it), not per step in Python;
+        * ``"callable"``: a Python callable ``parameter(x, t) -> u`` (x an
+          ndarray (n,), t a float, u array-like (m,)); its rollouts call it
+          at each RK4 stage.
+
+        A ``casadi.Function`` or a callable may be passed as ``kind`` itself:
+        ``Controller("mine", policy)`` is ``Controller("mine", "callable", policy)``.
+        The function and callable kinds are for :class:`symheli.ControlAffine`
+        problems (:func:`reference_ocp.sweep.sweep`).
+    parameter : optional
+        As above; None for ``"zero"`` and ``"lqr"``.
+
+    Notes
+    -----
+    Controllers pickle (they are sent to Dask workers): arrays and CasADi
+    Functions as themselves (CasADi serialises a Function), callables with
+    the pickle Dask uses (cloudpickle for functions of ``__main__`` or of a
+    module registered by value, as :func:`symheli.cli.system_file.load_system_file` does).
+    A controller's cost J_π from x0 is ∫₀ᵀ Q(x) + πᵀRπ dt plus the
+    reference problem's terminal cost x(T)ᵀPx(T) (see
+    :class:`reference_ocp.sweep.ControlAffineProblem`).
     """
 
     name: str
-    kind: str
-    parameter: np.ndarray | None = None
+    kind: Any
+    parameter: Any = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier()):
             raise ValueError(f"controller name must be a Python identifier; got {self.name!r}")
+        if not isinstance(self.kind, str):
+            if self.parameter is not None:
+                raise ValueError(
+                    f"controller {self.name!r}: pass a policy either as kind or as parameter, not both"
+                )
+            kind = "function" if isinstance(self.kind, ca.Function) else "callable" if callable(self.kind) else None
+            if kind is None:
+                raise ValueError(
+                    f"controller kind must be one of {CONTROLLER_KINDS}, a casadi.Function or a callable; "
+                    f"got {self.kind!r}"
+                )
+            object.__setattr__(self, "parameter", self.kind)
+            object.__setattr__(self, "kind", kind)
         if self.kind not in CONTROLLER_KINDS:
             raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}; got {self.kind!r}")
-        needs = self.kind in ("linear", *WEIGHT_KINDS)
-        if needs and self.parameter is None:
-            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter (gain or weights)")
-        if not needs and self.parameter is not None:
+        what = _PARAMETER_KINDS.get(self.kind)
+        if what is not None and self.parameter is None:
+            raise ValueError(f"controller {self.name!r} of kind {self.kind!r} needs a parameter")
+        if what is None and self.parameter is not None:
             raise ValueError(f"controller {self.name!r} of kind {self.kind!r} takes no parameter")
-        if needs:
+        if what == "array":
             a = np.array(self.parameter, dtype=float)
             if not np.isfinite(a).all():
                 raise ValueError(f"controller {self.name!r}: parameter must be finite")
             a.setflags(write=False)
             object.__setattr__(self, "parameter", a)
+        elif what == "function":
+            f = self.parameter
+            if not isinstance(f, ca.Function) or f.n_in() not in (1, 2) or f.n_out() != 1:
+                raise ValueError(
+                    f"controller {self.name!r} of kind 'function' needs a casadi.Function (x) -> u or (x, t) -> u; "
+                    f"got {f!r}"
+                )
+            if f.n_in() == 2 and f.numel_in(1) != 1:
+                raise ValueError(f"controller {self.name!r}: the Function's second input t must be scalar")
+        elif what == "callable" and not callable(self.parameter):
+            raise ValueError(f"controller {self.name!r} of kind 'callable' needs a callable (x, t) -> u")
+
+    def __reduce__(self) -> tuple:
+        """Pickle a Python callable with cloudpickle (by value for ``__main__`` and registered modules)."""
+        if self.kind == "callable":
+            return (_callable_controller, (self.name, cloudpickle.dumps(self.parameter)))
+        return (Controller, (self.name, self.kind, self.parameter))
+
+    @property
+    def digest(self) -> str:
+        """A short digest of the controller's definition (same definition, same digest)."""
+        return hashlib.sha256(repr(self.as_dict()).encode()).hexdigest()[:16]
 
     def as_dict(self) -> dict:
-        """JSON-serialisable form."""
-        return {
-            "name": self.name,
-            "kind": self.kind,
-            "parameter": None if self.parameter is None else self.parameter.tolist(),
-        }
+        """JSON-serialisable form (a Function by name and the SHA-256 of its serialisation, a callable by name)."""
+        p = self.parameter
+        if p is None:
+            par: Any = None
+        elif self.kind == "function":
+            par = {"function": p.name(), "sha256": hashlib.sha256(p.serialize().encode()).hexdigest()}
+        elif self.kind == "callable":
+            par = {"callable": _callable_name(p)}
+        else:
+            par = p.tolist()
+        return {"name": self.name, "kind": self.kind, "parameter": par}
+
+
+def _callable_controller(name: str, payload: bytes) -> Controller:
+    return Controller(name, "callable", cloudpickle.loads(payload))
 
 
 class SampleProblem(Protocol):
@@ -257,12 +358,12 @@ def evaluate_state(
         evaluated.append((c.name, u_c, float(J_c)))
         row[f"u_{c.name}"] = u_c.tolist()
         row[f"J_{c.name}"] = float(J_c)
-    try:
-        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
-        ok, status, message = bool(res.success), str(res.status), str(res.message)
-    except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
-        res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
-    row.update(success=ok, status=status, message=message, **_tolerance_fields(res))
+    res, ok, status, message = _solve_sample(problem, state, t0, guess, estimate_error, solve_options)
+    resolved = None
+    if ok:  # dominance guard (issue 26): no controller may cost less than the optimum
+        res, ok, status, message, resolved = _dominance_guard(problem, state, t0, res, evaluated, estimate_error,
+                                                              solve_options)
+    row.update(success=ok, status=status, message=message, **_tolerance_fields(res), resolved=resolved)
     if ok:
         u_star = np.asarray(res.u0, dtype=float).reshape(-1)
         W_star = float(res.value)
@@ -280,6 +381,63 @@ def evaluate_state(
             row[f"eps_u_channels_{name}"] = np.abs(diff).tolist()
             row[f"ratio_{name}"] = J_c / W_star if W_star > 0 else None
     return SampleEvaluation(row=row, result=res)
+
+
+def _solve_sample(problem: SampleProblem, state: np.ndarray, t0: float, guess: Any, estimate_error: bool,
+                  solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str]:
+    """(result, success, status, message) of the reference solve; any exception of the solve is a failed
+    sample (status ``'error'``), never an exception of the sweep or the report (issue 26)."""
+    try:
+        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
+        return res, bool(res.success), str(res.status), str(res.message)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # refused state or a solver crash: a failed sample, with the reason
+        return None, False, "error", f"{type(exc).__name__}: {exc}"
+
+
+#: Relative tolerance of the dominance guard when the reference's own tolerance is not known.
+DOMINANCE_TOL = 1e-8
+
+#: Status of a sample whose reference stays above a controller's cost after the re-solve.
+DOMINATED = "dominated"
+
+
+def _dominance_guard(problem: SampleProblem, state: np.ndarray, t0: float, res: Any,
+                     evaluated: list[tuple[str, np.ndarray, float]], estimate_error: bool,
+                     solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str, str | None]:
+    """No evaluated controller may cost less than W*·(1 − tol): else re-solve and record the event.
+
+    A controller's cost is the cost of an admissible control, so J_π < W*·(1 − tol) means the
+    reference is not the optimum to its tolerance (a worse local minimum, or a carried mesh or warm
+    start that led astray). The reference is then re-solved cold (no guess, the initial mesh) and
+    the lower of the two successful values kept; ``resolved`` describes the event (None: no event).
+    If a controller still costs less, the sample fails with status :data:`DOMINATED`.
+    """
+    tol = (res.get("tolerance") or {}).get("tol") or DOMINANCE_TOL
+    W = float(res.value)
+
+    def beaten(w: float) -> list[tuple[str, float]]:
+        return [(n, J) for n, _, J in evaluated if math.isfinite(J) and J < w * (1.0 - tol)]
+
+    low = beaten(W)
+    if not low:
+        return res, True, str(res.status), str(res.message), None
+    name, J = min(low, key=lambda nj: nj[1])
+    opts = {**dict(solve_options or {}), "warm_start": False}
+    new, ok2, _, _ = _solve_sample(problem, state, t0, None, estimate_error, opts)
+    what = f"dominance: J_{name} = {J:.10g} < W*·(1 − {tol:g}) with W* = {W:.10g}; re-solved cold"
+    if ok2 and float(new.value) < W:
+        res, W = new, float(new.value)
+        what += f": W* = {W:.10g}"
+    else:
+        what += " without a lower W*" if ok2 else " (the re-solve failed)"
+    still = beaten(W)
+    if still:
+        n2, J2 = min(still, key=lambda nj: nj[1])
+        return (res, False, DOMINATED,
+                f"{what}; J_{n2} = {J2:.10g} is still below W*·(1 − tol): the reference is not certified here", what)
+    return res, True, str(res.status), f"{res.message}; {what}", what
 
 
 class HelicopterProblem:
@@ -309,13 +467,15 @@ class HelicopterProblem:
         """
         ocp = self.ocp
         xa0 = ocp.check_state(state)
+        if controller.kind not in ("zero", "lqr", "linear", *WEIGHT_KINDS):
+            raise ValueError(f"controller {controller.name!r}: kind {controller.kind!r} has no helicopter rollout")
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
-        if controller.kind in WEIGHT_KINDS:
+        if controller.kind in WEIGHT_KINDS:  # Γ̂, with integral action (E10) followed by ι
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
-            if par.shape != (ocp.closed_loop.L,):
-                raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
+            if par.shape != (ocp.sola_parameter_size,):
+                raise ValueError(f"weights must have {ocp.sola_parameter_size} entries; got {par.shape}")
         else:
             gain = ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
             if gain.shape != (4, 14):
@@ -323,7 +483,8 @@ class HelicopterProblem:
             policy, par = "linear", np.asarray(gain, dtype=float).reshape(-1, order="F")
         n = round(ocp.horizon / ocp.rollout_dt)
         sim, pol = ocp._rollout_simulator(policy, par.size)
-        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.broadcast_to(par, (n, par.size)))
+        z0, w_par = ocp._rollout_start(policy, xa0, par)
+        res = sim.run(z0, float(t0), n, np.broadcast_to(w_par, (n, w_par.size)))
         u0 = np.asarray(pol(xa0, float(t0), par), dtype=float).reshape(-1)
         return u0, float(res.x[-1, 14]) if res.success else float("nan")
 
@@ -361,6 +522,8 @@ def report_row(evaluation: dict) -> dict:
             eps_u_channels=r["eps_u_channels_sola"],
             eps_u_lqr=r["eps_u_lqr"],
             eps_u_feedforward=r["eps_u_feedforward"],
+            eps_u_channels_lqr=r["eps_u_channels_lqr"],
+            eps_u_channels_feedforward=r["eps_u_channels_feedforward"],
             ratio_sola=r["ratio_sola"],
             ratio_feedforward=r["ratio_feedforward"],
             ratio_lqr=r["ratio_lqr"],
@@ -408,7 +571,7 @@ def upsilon_samples(
 ) -> dict:
     """The report's states off the flight: ``report.upsilon_samples`` states of the scenario's Υ.
 
-    Drawn by :func:`symheli.upsilon.sample_upsilon` with the scenario seed (the same seed gives the
+    Drawn by :func:`reference_ocp.upsilon.sample_upsilon` with the scenario seed (the same seed gives the
     same states: the first K_Υ states of ``symheli sweep`` with that seed), each solved cold with its
     error estimates (the tolerance of ``[report]``); a state whose solve fails or misses the tolerance
     is a row with its status, counted and kept out of the statistics.
@@ -540,26 +703,30 @@ def compute_gap(
         tk = float(sim.t[i])
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
+        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E10): ι(t_k)
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
         # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        cd = cl.critic_diagnostics(xa, tk, Gk)
+        cd = cl.critic_diagnostics(xa, tk, Gk, Ik)
         W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
-        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)
+        sola_par = Gk if Ik is None else np.concatenate([Gk, Ik])
+        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(sola_par), guess=previous,
+                            estimate_error=est)
         solve_times.append(time.perf_counter() - t_s)
         r = report_row(ev.row)
         row.update(
-            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias))
+            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias)),
+            weights_norm=float(np.linalg.norm(Gk)),
         )
         row.update(r)
         if r["success"]:
             res = ev.result
             previous = res
             row["value_gap"] = abs(r["W_star"] - W_hat)
-            tt = np.linspace(tk, tk + min(rs.horizon, 10.0), 400)
+            tt = np.linspace(tk, tk + float(res.get("horizon", rs.horizon)), 400)  # the whole horizon solved
             trajectories.append({"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T})
         else:
             trajectories.append(None)
@@ -574,6 +741,10 @@ def compute_gap(
     transient = learning_transient(sim.weights, [r["k"] for r in rows], idx)
 
     good = [r for r in rows if r["success"]]
+    # the learning transient: samples where the critic has not learned yet (Γ̂ ≈ 0), stated apart
+    w_max = float(np.max(np.linalg.norm(sim.weights, axis=1)))
+    transient = [r["k"] for r in rows if r["weights_norm"] <= TRANSIENT_FRACTION * w_max]
+    learned = [r for r in good if r["k"] not in transient]
     eps = np.array([r["eps_u"] for r in good]) if good else np.zeros(0)
     chans = np.array([r["eps_u_channels"] for r in good]) if good else np.zeros((0, 4))
     half = sim.t >= 0.5 * sim.t[-1]
@@ -627,6 +798,19 @@ def compute_gap(
             "samples_failed": K - len(good),
             "eps_u": summary_statistics(eps),
             "eps_u_channels": {c: summary_statistics(chans[:, j]) for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_lqr": {c: summary_statistics(np.array([r["eps_u_channels_lqr"][j] for r in good]))
+                                   for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_feedforward": {
+                c: summary_statistics(np.array([r["eps_u_channels_feedforward"][j] for r in good]))
+                for j, c in enumerate(CHANNELS)},
+            "learning_transient": {
+                "criterion": f"‖Γ̂(t_k)‖ ≤ {TRANSIENT_FRACTION:g}·max_t ‖Γ̂(t)‖",
+                "samples": transient,
+                "after": {key: summary_statistics(np.array([r[key] or np.nan for r in learned]))
+                          for key in ("eps_u", "ratio_sola", "ratio_feedforward", "ratio_lqr")},
+                "after_channels": {c: summary_statistics(np.array([r["eps_u_channels"][j] for r in learned]))
+                                   for j, c in enumerate(CHANNELS)},
+            },
             "eps_u_lqr": summary_statistics(np.array([r["eps_u_lqr"] for r in good])),
             "eps_u_feedforward": summary_statistics(np.array([r["eps_u_feedforward"] for r in good])),
             "value_gap": summary_statistics(np.array([r["value_gap"] for r in good])),
@@ -641,10 +825,10 @@ def compute_gap(
                 "J_sola_online": j_online,
                 "J_star": good[0]["W_star"] if good and good[0]["k"] == 0 else None,
                 "ratio": (j_online / good[0]["W_star"]) if good and good[0]["k"] == 0 else None,
-                "J_sola_frozen_final_weights_from_start": _f(
-                    ocp.rollout(
-                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola", weights=sim.weights[-1]
-                    ).value
+                "J_sola_frozen_final_weights_from_start": _f(  # the integration only (no u_e(t), e(t) maps)
+                    problem.controller_cost(Controller("sola", "sola", sim.weights[-1] if sim.integral is None
+                                                       else np.r_[sim.weights[-1], np.zeros_like(sim.integral[0])]),
+                                            np.concatenate([sim.x[0], sim.xc[0]]), 0.0)[1]  # ι(0) = 0
                 ),
             },
         },

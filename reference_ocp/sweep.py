@@ -32,10 +32,12 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,10 +46,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from symheli.critic import Sola
 from symheli.errors import ParameterError, ShapeError
 from symheli.integrators import FixedStepSimulator, rk4_step
 from symheli.system import ControlAffine
 
+from .adaptive import ToleranceOptions
 from .gap import WEIGHT_KINDS, Controller, HelicopterProblem, evaluate_state
 from .infinite_horizon import InfiniteHorizonOCP
 from .options import CollocationOptions
@@ -61,11 +65,13 @@ __all__ = [
     "HelicopterBuilder",
     "SweepResult",
     "SweepTable",
+    "check_kept_rows",
     "run_batches",
     "solve_batch",
     "sweep",
     "sweep_statistics",
     "table_columns",
+    "tolerance_options",
 ]
 
 #: States per Dask task: large enough that scheduling overhead (~ms) is negligible
@@ -115,6 +121,7 @@ class ControlAffineProblem:
         self.rollout_steps = rollout_steps
         self.basis = basis
         self._sola_u: ca.Function | None = None
+        self._rhs_xu: ca.Function | None = None
         self._sims: dict[tuple[str, int], FixedStepSimulator] = {}
 
     def solve(
@@ -138,7 +145,10 @@ class ControlAffineProblem:
         return self.ih.solve(state, estimate_error=estimate_error, warm_start=guess is not None, **options)
 
     def policy(self, controller: Controller) -> ca.Function:
-        """π(x) of a controller as a CasADi Function ``x -> u``."""
+        """π(x) of a controller as a CasADi Function ``x -> u`` (at t = 0 for a Function of (x, t)).
+
+        Not available for a ``"callable"`` controller (a Python function has no CasADi form).
+        """
         x, n, m = self.system.x, self.system.n, self.system.m
         if controller.kind == "zero":
             u = ca.SX.zeros(m)
@@ -151,31 +161,61 @@ class ControlAffineProblem:
             if K.shape != (m, n):
                 raise ShapeError(f"controller {controller.name!r}: gain must be {m}x{n}; got {K.shape}")
             u = -ca.DM(K) @ x
+        elif controller.kind == "function":
+            u = self._function_control(controller, x, ca.SX(0.0))
+        elif controller.kind == "callable":
+            raise ParameterError(f"controller {controller.name!r} is a Python callable: it has no CasADi policy")
         else:
             u = self._sola_control()(x, controller.parameter)
         return ca.Function(f"policy_{controller.name}", [x], [u], ["x"], ["u"])
+
+    def _function_control(self, controller: Controller, x: ca.SX, t: ca.SX) -> ca.SX:
+        """u = F(x) or F(x, t) of a ``"function"`` controller, as an SX expression."""
+        f: ca.Function = controller.parameter
+        n, m = self.system.n, self.system.m
+        if f.numel_in(0) != n or f.numel_out(0) != m:
+            raise ShapeError(
+                f"controller {controller.name!r}: the Function must map x ({n}) to u ({m}); "
+                f"got {f.numel_in(0)} -> {f.numel_out(0)}"
+            )
+        args = [ca.reshape(x, f.size_in(0))] + ([t] if f.n_in() == 2 else [])
+        try:
+            out = f(*args)
+        except RuntimeError as exc:
+            raise ParameterError(
+                f"controller {controller.name!r}: the Function cannot be evaluated symbolically (SX): "
+                f"{str(exc).strip().splitlines()[-1] if str(exc).strip() else exc}"
+            ) from None
+        return ca.reshape(out, m, 1)
 
     def _sola_control(self) -> ca.Function:
         if self._sola_u is None:
             if self.basis is None:
                 raise ParameterError("a 'sola' controller needs the problem's basis Φ (basis=None given)")
-            from symheli.critic import Sola
-
             sola = Sola(self.system, self.basis)
             self._sola_u = ca.Function("sola_u", [self.system.x, sola._Gamma], [sola._terms_sx.u_hat])
         return self._sola_u
 
+    def _terminal(self, xT: np.ndarray) -> float:
+        return float(xT @ self.ih.P @ xT) if self.ih.P is not None else 0.0
+
     def controller_cost(self, controller: Controller, state: np.ndarray, t0: float = 0.0) -> tuple[np.ndarray, float]:
-        """(π(x0), J_π(x0)); J is NaN if the rollout leaves the finite numbers."""
+        """(π(x0), J_π(x0)); J is NaN if the rollout leaves the finite numbers.
+
+        J_π = ∫₀ᵀ Q(x) + πᵀRπ dt + x(T)ᵀPx(T) by fixed-step RK4 (``rollout_steps`` steps): inside CasADi
+        (one ``mapaccum`` loop) for every kind but ``"callable"``, whose Python function is called at each stage.
+        """
         x0 = np.asarray(state, dtype=float).reshape(-1)
+        if controller.kind == "callable":
+            return self._callable_cost(controller, x0)
         pol = self.policy(controller)
-        key = (controller.name, hash(controller.parameter.tobytes()) if controller.parameter is not None else 0)
+        key = (controller.name, controller.digest)
         if key not in self._sims:
             sys_, n = self.system, self.system.n
             z = ca.SX.sym("z", n + 1)
             t = ca.SX.sym("t")
             w = ca.SX.sym("w", 0)
-            u = pol(z[:n])
+            u = self._function_control(controller, z[:n], t) if controller.kind == "function" else pol(z[:n])
             rhs = ca.Function(
                 "rollout_rhs",
                 [z, t, w],
@@ -187,9 +227,50 @@ class ControlAffineProblem:
         u0 = np.asarray(pol(x0), dtype=float).reshape(-1)
         if not res.success:
             return u0, float("nan")
-        xT = res.x[-1, :-1]
-        tail = float(xT @ self.ih.P @ xT) if self.ih.P is not None else 0.0
-        return u0, float(res.x[-1, -1]) + tail
+        return u0, float(res.x[-1, -1]) + self._terminal(res.x[-1, :-1])
+
+    def _callable_cost(self, controller: Controller, x0: np.ndarray) -> tuple[np.ndarray, float]:
+        """The rollout of a Python ``π(x, t)``: the same RK4 as the CasADi loop, stepped in Python."""
+        sys_, n, m = self.system, self.system.n, self.system.m
+        if self._rhs_xu is None:
+            x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+            p0 = ca.SX(0, 1)
+            self._rhs_xu = ca.Function(
+                "rollout_rhs_xu", [x, u], [ca.vertcat(sys_.dynamics(x, u, p0), sys_.running_cost(x, u, p0))]
+            )
+        pi = controller.parameter
+        buf, trigger = self._rhs_xu.buffer()  # zero-copy evaluation: microseconds per call, not a DM round trip
+        x_in, u_in, out = np.zeros(n), np.zeros(m), np.zeros(n + 1)
+        buf.set_arg(0, memoryview(x_in))
+        buf.set_arg(1, memoryview(u_in))
+        buf.set_res(0, memoryview(out))
+
+        def control(x: np.ndarray, t: float) -> np.ndarray:
+            u = np.asarray(pi(x.copy(), float(t)), dtype=float).reshape(-1)
+            if u.shape != (m,):
+                raise ShapeError(f"controller {controller.name!r}: π(x, t) must return {m} values; got {u.shape}")
+            return u
+
+        def rhs(z: np.ndarray, t: float) -> np.ndarray:
+            x_in[:] = z[:n]
+            u_in[:] = control(x_in, t)
+            trigger()
+            return out.copy()
+
+        u0 = control(x0, 0.0)
+        h = self.horizon / self.rollout_steps
+        z, t = np.concatenate([x0, [0.0]]), 0.0
+        with np.errstate(all="ignore"):
+            for _ in range(self.rollout_steps):
+                k1 = rhs(z, t)
+                k2 = rhs(z + h / 2 * k1, t + h / 2)
+                k3 = rhs(z + h / 2 * k2, t + h / 2)
+                k4 = rhs(z + h * k3, t + h)
+                z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                t += h
+                if not np.isfinite(z).all():
+                    return u0, float("nan")
+        return u0, float(z[-1]) + self._terminal(z[:n])
 
 
 # ------------------------------------------------------------------ builders (picklable)
@@ -256,6 +337,11 @@ class ControlAffineBuilder:
         for c in controllers:
             if c.kind == "linear" and c.parameter.shape != (self.m, self.n):
                 raise ShapeError(f"controller {c.name!r}: gain must be {self.m}x{self.n}; got {c.parameter.shape}")
+            if c.kind == "function" and (c.parameter.numel_in(0) != self.n or c.parameter.numel_out(0) != self.m):
+                raise ShapeError(
+                    f"controller {c.name!r}: the Function must map x ({self.n}) to u ({self.m}); "
+                    f"got {c.parameter.numel_in(0)} -> {c.parameter.numel_out(0)}"
+                )
             if c.kind in WEIGHT_KINDS:
                 if not self.has_basis:
                     raise ParameterError(f"controller {c.name!r} ({c.kind}) needs basis=Φ(x); got basis=None")
@@ -285,8 +371,11 @@ class HelicopterBuilder:
         return HelicopterProblem(ground_truth_ocp(self.scenario, self.options))  # W*_true with a [plant] table
 
     def check_controllers(self, controllers: Sequence[Controller]) -> None:
-        """Refuse a gain that is not 4×14 (SOLA weight counts are checked by the rollout)."""
+        """Refuse a gain that is not 4×14 and the kinds the helicopter has no rollout for (SOLA weight counts
+        are checked by the rollout)."""
         for c in controllers:
+            if c.kind not in ("zero", "lqr", "linear", *WEIGHT_KINDS):
+                raise ParameterError(f"controller {c.name!r}: kind {c.kind!r} is not available for the helicopter")
             if c.kind == "linear" and c.parameter.shape != (4, 14):
                 raise ShapeError(f"controller {c.name!r}: gain must be 4x14; got {c.parameter.shape}")
 
@@ -381,6 +470,7 @@ def table_columns(n: int, m: int, controllers: Sequence[Controller]) -> list[str
     cols += [f"u_star_{j}" for j in range(m)]
     cols += ["value_error", "u0_error", "horizon_error_value", "horizon_error_u0", "mesh_error_value", "mesh_error_u0"]
     cols += ["tolerance_met", "ocp_horizon", "ocp_intervals", "refinements"]
+    cols += ["bracket_lower", "bracket_upper", "bracket_status", "resolved"]
     for c in controllers:
         cols += [f"J_{c.name}", f"ratio_{c.name}", f"eps_u_{c.name}", *[f"u_{c.name}_{j}" for j in range(m)]]
     return cols
@@ -416,6 +506,10 @@ def flat_row(index: int, t0: float, state: np.ndarray, row: dict, controllers: S
     out["ocp_horizon"] = _num(row.get("ocp_horizon"))
     out["ocp_intervals"] = row.get("ocp_intervals")
     out["refinements"] = row.get("refinements")
+    out["bracket_lower"] = _num(row.get("bracket_lower"))  # W* ∈ [lower, upper] up to the stated errors (issue 26)
+    out["bracket_upper"] = _num(row.get("bracket_upper"))
+    out["bracket_status"] = row.get("bracket_status")
+    out["resolved"] = row.get("resolved")  # the dominance guard's re-solve, None if none
     for c in controllers:
         out[f"J_{c.name}"] = _num(row[f"J_{c.name}"])
         out[f"ratio_{c.name}"] = _num(row.get(f"ratio_{c.name}"))
@@ -437,6 +531,8 @@ def _format(value: Any) -> str:
 def _parse(column: str, text: str) -> Any:
     if column in ("status", "message"):
         return text
+    if column in ("bracket_status", "resolved"):  # text, or None when empty
+        return text or None
     if text == "":
         return None
     if column in ("success", "tolerance_met"):
@@ -453,61 +549,164 @@ class SweepTable:
 
     Loadable in one call: ``pandas.read_csv(path)``
     (empty cells are NaN: a number that does not exist, e.g. W* of a failed solve).
-    Every append is flushed and fsync'ed; a truncated last line (a killed
-    client) is dropped on reading.
+    Every append is one write of whole lines, fsync'ed. Reading trusts nothing: the file must be a
+    regular file (not a link), UTF-8, every line complete (a last line without its newline, cut by a
+    killed run, is dropped), every row parsed completely with the right number of fields, and no
+    sample index twice; anything else is refused in one line naming the file and the line.
+
+    With ``owned=True`` the file lives in a folder claimed through :func:`symheli.io.claim_directory`:
+    it is read, appended and rewritten through that API (its bytes are checked against the digest
+    the folder's manifest records, so an edited, truncated or swapped table is refused).
     """
 
-    def __init__(self, path: str | Path, columns: Sequence[str]) -> None:
+    #: Largest table read back (bytes); 100 000 rows of a few hundred bytes fit many times.
+    MAX_BYTES = 1 << 30
+
+    def __init__(self, path: str | Path, columns: Sequence[str], *, owned: bool = False) -> None:
         self.path = Path(path)
         self.columns = list(columns)
+        self.owned = owned
+        self.lines: dict[int, int] = {}
+
+    def _read_bytes(self) -> bytes | None:
+        from symheli.io import read_owned, read_regular_file
+
+        if self.owned:
+            return read_owned(self.path.parent, self.path.name, limit=self.MAX_BYTES, what=str(self.path))
+        if not os.path.lexists(self.path):
+            return None
+        return read_regular_file(self.path, limit=self.MAX_BYTES, what="sweep table", error=ParameterError,
+                                 follow_symlinks=False)  # fmt: skip
+
+    def exists(self) -> bool:
+        """True if the table file exists (a link counts: it is refused when read)."""
+        return os.path.lexists(self.path)
 
     def read(self) -> dict[int, dict]:
-        """The complete, well-formed rows on disk, by sample index (later duplicates win)."""
-        if not self.path.exists():
+        """The complete rows on disk, by sample index (see the class docstring for what is refused)."""
+        raw = self._read_bytes()
+        self.lines = {}
+        if not raw:
             return {}
+        shown = str(self.path)
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ParameterError(
+                f"sweep table {shown!r} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+            ) from None
+        complete = text[: text.rfind("\n") + 1]  # a last line without its newline was cut by a kill
+        reader = csv.reader(io.StringIO(complete, newline=""))
+        header = next(reader, None)
+        if header is None:
+            return {}
+        if header != self.columns:
+            raise ParameterError(
+                f"table {shown!r} has other columns than this sweep (a different problem or controllers)"
+            )
         rows: dict[int, dict] = {}
-        with self.path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            if header is None:
-                return {}
-            if header != self.columns:
+        for rec in reader:
+            line = reader.line_num
+            if len(rec) != len(self.columns):
                 raise ParameterError(
-                    f"table {str(self.path)!r} has other columns than this sweep (a different problem or controllers)"
+                    f"sweep table {shown!r} line {line}: {len(rec)} fields, expected {len(self.columns)}"
                 )
-            for rec in reader:
-                if len(rec) != len(self.columns):
-                    continue  # a line cut short by an interruption
-                try:
-                    row = {c: _parse(c, v) for c, v in zip(self.columns, rec, strict=True)}
-                except ValueError:
-                    continue
-                rows[row["index"]] = row
+            try:
+                row = {c: _parse(c, v) for c, v in zip(self.columns, rec, strict=True)}
+            except ValueError as exc:
+                raise ParameterError(f"sweep table {shown!r} line {line}: {exc}") from None
+            k = row["index"]
+            if k is None or row["t0"] is None or row["success"] is None:
+                raise ParameterError(f"sweep table {shown!r} line {line}: index, t0 and success must not be empty")
+            if k in rows:
+                raise ParameterError(
+                    f"sweep table {shown!r} line {line} repeats sample index {k} (line {self.lines[k]})"
+                )
+            rows[k] = row
+            self.lines[k] = line
         return rows
 
+    def _text(self, rows: Iterable[dict], header: bool) -> bytes:
+        buf = io.StringIO(newline="")
+        w = csv.writer(buf, lineterminator="\n")
+        if header:
+            w.writerow(self.columns)
+        for r in rows:
+            w.writerow([_format(r.get(c)) for c in self.columns])
+        return buf.getvalue().encode("utf-8")
+
     def append(self, rows: Iterable[dict]) -> None:
-        """Append rows (creating the file with its header), flushed to disk."""
-        new = not self.path.exists() or self.path.stat().st_size == 0
-        with self.path.open("a", newline="") as fh:
-            w = csv.writer(fh)
-            if new:
-                w.writerow(self.columns)
-            for r in rows:
-                w.writerow([_format(r.get(c)) for c in self.columns])
-            fh.flush()
-            os.fsync(fh.fileno())
+        """Append rows (creating the file with its header) in one write, flushed to disk."""
+        from symheli.io import append_bytes
+
+        if self.owned:
+            new = not self.exists() or self.path.stat().st_size == 0
+            append_bytes(self.path.parent, self.path.name, self._text(rows, new))
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+        try:
+            import stat as _stat
+
+            st = os.fstat(fd)
+            if not _stat.S_ISREG(st.st_mode):
+                raise ParameterError(f"sweep table {str(self.path)!r} is not a regular file")
+            size = st.st_size
+            if size > 0:  # a last line cut by a killed run (no newline): drop it, read() ignored it too
+                tail = os.pread(fd, min(size, 1 << 16), max(0, size - (1 << 16)))
+                if not tail.endswith(b"\n"):
+                    keep = tail.rfind(b"\n")
+                    if keep < 0 and size > len(tail):
+                        raise ParameterError(f"sweep table {str(self.path)!r} ends in a line longer than 64 kB")
+                    size = size - len(tail) + keep + 1
+                    os.ftruncate(fd, size)
+            data = memoryview(self._text(rows, size == 0))
+            while data:
+                data = data[os.write(fd, data) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def rewrite_sorted(self, rows: dict[int, dict]) -> None:
         """Replace the file atomically by ``rows`` sorted by index (one row per index)."""
-        tmp = self.path.with_name(f".{self.path.name}.symheli-tmp")  # the temp suffix symheli.io cleans up
-        with tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(self.columns)
-            for k in sorted(rows):
-                w.writerow([_format(rows[k].get(c)) for c in self.columns])
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        from symheli.io import write_owned, write_text
+
+        data = self._text([rows[k] for k in sorted(rows)], True)
+        if self.owned:
+            write_owned(self.path.parent, self.path.name, data)
+        else:
+            write_text(self.path, data.decode("utf-8"))  # unique temporary name, then os.replace
+
+
+def _same_float(a: Any, b: Any) -> bool:
+    """Bit-for-bit equality of two numbers as float64 (0.0 and -0.0 differ)."""
+    return a is not None and b is not None and np.float64(a).tobytes() == np.float64(b).tobytes()
+
+
+def check_kept_rows(table: SweepTable, done: dict[int, dict], items: Sequence[tuple[int, float, Sequence[float]]],
+                    n: int) -> None:  # fmt: skip
+    """Refuse rows on disk that are not this sweep's samples: an index outside the sweep, or a t0 or state
+    that differs (bit for bit) from the one the sweep's definition and seed give for that index."""
+    by_index = {int(it[0]): it for it in items}
+    shown = str(table.path)
+    lo, hi = (min(by_index), max(by_index)) if by_index else (0, -1)
+    for k, row in sorted(done.items()):
+        line = table.lines.get(k, "?")
+        if k not in by_index:
+            raise ParameterError(
+                f"sweep table {shown!r} line {line}: sample index {k} is not one of this sweep's ([{lo}, {hi}])"
+            )
+        _, t0, state = by_index[k]
+        if not _same_float(row["t0"], t0):
+            raise ParameterError(
+                f"sweep table {shown!r} line {line}: t0 of sample {k} is {row['t0']!r}, but this sweep's "
+                f"definition and seed give {float(t0)!r} (a row of another sweep)"
+            )
+        for i in range(n):
+            if not _same_float(row.get(f"x_{i}"), state[i]):
+                raise ParameterError(
+                    f"sweep table {shown!r} line {line}: x_{i} of sample {k} is {row.get(f'x_{i}')!r}, but this "
+                    f"sweep's definition and seed give {float(state[i])!r} (a row of another sweep)"
+                )
 
 
 # ------------------------------------------------------------------ driver
@@ -538,6 +737,7 @@ def run_batches(
     table: SweepTable | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    no_worker_timeout: float | None = None,
 ) -> dict[int, dict]:
     """Evaluate ``items`` in fixed batches, in-process or on a Dask client; rows by sample index.
 
@@ -545,7 +745,11 @@ def run_batches(
     With ``table``, finished batches are appended to it; with ``resume``,
     batches whose rows are all in the table are not recomputed. ``progress(done,
     total)`` is called after each batch. On an interruption the finished
-    batches stay in the table.
+    batches stay in the table. A resumed table's rows must be these items'
+    (index, t0 and state bit for bit, see :func:`check_kept_rows`). On a
+    cluster without any worker for ``no_worker_timeout`` seconds (default
+    :func:`symheli.cluster.no_worker_timeout`, 60 s) the run stops with
+    :class:`symheli.cluster.ClusterError`.
     """
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ParameterError(f"batch_size must be a positive integer; got {batch_size!r}")
@@ -555,7 +759,8 @@ def run_batches(
     if table is not None:
         if resume:
             done = table.read()
-        elif table.path.exists():
+            check_kept_rows(table, done, items, len(items[0][2]) if items else 0)
+        elif table.exists():
             raise ParameterError(f"table {str(table.path)!r} exists; resume=True keeps its rows")
     batches = [items[i : i + batch_size] for i in range(0, len(items), batch_size)]
     todo = [b for b in batches if not all(int(it[0]) in done for it in b)]
@@ -569,12 +774,13 @@ def run_batches(
 
     def finished(batch_rows: list[dict]) -> None:
         nonlocal count
-        batch_rows = [_round_trip(r) for r in batch_rows]
-        if table is not None:
-            table.append(batch_rows)
-        for r in batch_rows:
-            if r["index"] not in rows:
-                count += 1
+        # a batch partly kept from the table is recomputed whole; only its missing rows are new (each index
+        # once in the table: a resumed table never holds a duplicate)
+        new = [r for r in (_round_trip(r) for r in batch_rows) if r["index"] not in rows]
+        if table is not None and new:
+            table.append(new)
+        for r in new:
+            count += 1
             rows[r["index"]] = r
         if progress is not None:
             progress(count, total)
@@ -583,13 +789,10 @@ def run_batches(
         for b in todo:
             finished(solve_batch(builder, b, *args))
     else:
-        from distributed import as_completed
-
         futures = [client.submit(solve_batch, builder, b, *args, key=_task_key(builder, b, args), pure=False)
                    for b in todo]  # fmt: skip
         try:
-            for fut in as_completed(futures):
-                finished(fut.result())
+            _collect(client, futures, finished, no_worker_timeout)
         finally:
             for fut in futures:
                 if not fut.done():
@@ -597,6 +800,54 @@ def run_batches(
     if table is not None:
         table.rewrite_sorted({**table.read(), **rows})
     return rows
+
+
+def _workers(client: Any) -> int:
+    try:
+        return len(client.scheduler_info().get("workers", {}))
+    except Exception:  # the scheduler is going away: no worker either
+        return 0
+
+
+def _collect(
+    client: Any, futures: list, finished: Callable[[list[dict]], None], no_worker_timeout: float | None
+) -> None:
+    """Hand each future's rows to ``finished`` as it completes; give up after ``no_worker_timeout`` s without workers.
+
+    Dask waits silently for ever when a cluster has no worker (e.g. its only worker died): here the
+    cluster is polled while nothing completes, and :class:`symheli.cluster.ClusterError` ends the wait.
+    """
+    from distributed import wait
+
+    from symheli.cluster import ClusterError
+    from symheli.cluster import no_worker_timeout as default_timeout
+
+    limit = default_timeout() if no_worker_timeout is None else no_worker_timeout
+    pending = list(futures)
+    idle_since: float | None = None
+    poll = min(1.0, limit / 4)
+    while pending:
+        try:
+            done, not_done = wait(pending, timeout=poll, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done, not_done = set(), set(pending)
+        for fut in [f for f in pending if f in done]:
+            finished(fut.result())
+        pending = [f for f in pending if f in not_done]
+        if done:
+            idle_since = None
+            continue
+        if _workers(client) > 0:
+            idle_since = None
+            continue
+        now = time.monotonic()
+        idle_since = now if idle_since is None else idle_since
+        if now - idle_since > limit:
+            address = getattr(getattr(client, "scheduler", None), "address", "?")
+            raise ClusterError(
+                f"the Dask cluster at {address!r} has had no worker for {limit:g} s with {len(pending)} "
+                "batches left; the finished rows are kept (start workers and continue with --resume)"
+            )
 
 
 # ------------------------------------------------------------------ statistics
@@ -650,6 +901,16 @@ def sweep_statistics(rows: Iterable[dict], controllers: Sequence[Controller]) ->
 
 
 # ------------------------------------------------------------------ public API
+def tolerance_options(tol: float | None, u_tol: float | None, estimate_error: bool) -> dict:
+    """The ``solve_options`` of a requested tolerance (validated; empty when none is given)."""
+    if tol is None and u_tol is None:
+        return {}
+    if not estimate_error:
+        raise ParameterError("tol and u_tol need estimate_error=True (the tolerance is checked on the error estimates)")
+    ToleranceOptions().with_tolerances(tol, u_tol)  # refuses a bad value, naming it
+    return {k: float(v) for k, v in (("tol", tol), ("u_tol", u_tol)) if v is not None}
+
+
 @dataclass
 class SweepResult:
     """Outcome of :func:`sweep`: one entry per state, in the order of ``states``.
@@ -734,11 +995,14 @@ def sweep(
     controllers: Sequence[Controller] = (),
     basis: ca.SX | None = None,
     estimate_error: bool = True,
+    tol: float | None = None,
+    u_tol: float | None = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     warm_start: bool = False,
     table: str | Path | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    owned_table: bool = False,
 ) -> SweepResult:
     """W*, u* and the controllers' gaps at every state of an array, in-process or on Dask.
 
@@ -749,16 +1013,28 @@ def sweep(
     states : array_like (K, n)
         Initial states.
     client : dask.distributed.Client, optional
-        Run on that cluster; default: in this process.
+        Run on that cluster; default: in this process. A script that starts a
+        ``LocalCluster`` must do so under ``if __name__ == "__main__":`` (Dask
+        starts its workers with ``spawn``, which re-imports the main module;
+        without the guard the first run fails with "Nanny failed to start").
     options : CollocationOptions, optional
         Transcription of the reference problem.
     controllers : sequence of Controller
         E.g. ``Controller("sola", "sola", weights)`` (needs ``basis``),
-        ``Controller("lqr", "lqr")``, ``Controller("zero", "zero")``.
+        ``Controller("lqr", "lqr")``, ``Controller("zero", "zero")``, a CasADi
+        Function ``Controller("mine", F)`` or a Python callable ``Controller("mine", pi)``
+        with ``pi(x, t) -> u`` (see :class:`~reference_ocp.gap.Controller`).
     basis : casadi.SX, optional
         Φ(x) of the SOLA critic whose weights are evaluated.
     estimate_error : bool
-        Horizon and mesh error estimates at every state (default True).
+        Horizon and mesh error estimates at every state (default True), and the
+        refinement of horizon and mesh until they meet the tolerance.
+    tol, u_tol : float, optional
+        Tolerance of each reference solve, as in
+        :func:`~reference_ocp.solve_infinite_horizon`: relative in W* and
+        absolute in u*(x0) (defaults 1e-8 and 1e-6). A state whose estimate
+        misses it is a failed row with status ``tolerance_not_met``. Needs
+        ``estimate_error``.
     batch_size : int
         States per task (the batch layout, hence the result, does not depend on the cluster).
     warm_start : bool
@@ -769,9 +1045,13 @@ def sweep(
     table : path, optional
         CSV file the rows are appended to as batches finish (see :class:`SweepTable`).
     resume : bool
-        Keep the rows already in ``table`` and compute only the missing ones.
+        Keep the rows already in ``table`` and compute only the missing ones (each kept row checked:
+        :func:`check_kept_rows`).
     progress : callable, optional
         ``progress(done, total)`` after each batch.
+    owned_table : bool
+        ``table`` lives in a folder claimed with :func:`symheli.io.claim_directory` (read and written
+        through its digests; see :class:`SweepTable`).
 
     Returns
     -------
@@ -798,11 +1078,13 @@ def sweep(
     names = [c.name for c in controllers]
     if len(set(names)) != len(names):
         raise ParameterError(f"controller names must be distinct; got {names}")
+    solve_options = tolerance_options(tol, u_tol, estimate_error)
     builder = ControlAffineBuilder.from_system(system, options, basis=basis)
     items = [(k, 0.0, X[k].tolist()) for k in range(X.shape[0])]
-    tab = SweepTable(table, table_columns(system.n, system.m, controllers)) if table is not None else None
+    tab = (SweepTable(table, table_columns(system.n, system.m, controllers), owned=owned_table)
+           if table is not None else None)  # fmt: skip
     rows = run_batches(
         builder, items, controllers, client=client, batch_size=batch_size, estimate_error=estimate_error,
-        warm_start=warm_start, table=tab, resume=resume, progress=progress,
+        warm_start=warm_start, solve_options=solve_options, table=tab, resume=resume, progress=progress,
     )  # fmt: skip
     return SweepResult([rows[k] for k in range(X.shape[0])], controllers, system.m)

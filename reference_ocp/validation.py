@@ -10,7 +10,11 @@ Shows how good the ground truth is, and whether its *own* error estimates
   Q = x1² + x2², R = 1, with V* = ½x1² + x2² and u* = −(cos 2x1 + 2)x2;
 * three slowly decaying problems of our own (:func:`slow_decay_problems`,
   converse HJB), from states where the default fixed transcription misses
-  1e-8 and the tolerance-driven refinement has to reach it.
+  1e-8 and the tolerance-driven refinement has to reach it;
+* a 3-state problem whose LQR terminal cost far overprices a logarithmic tail
+  (:func:`biased_terminal_problems`, issue 26), as warm sequences at tol 1e-3
+  and 1e-8: every solve must land within tol of V* or not claim success, and
+  every bracket on V* must contain it.
 
 Everything is solved by :func:`~reference_ocp.infinite_horizon.solve_infinite_horizon`
 with its default transcription. Written as ``report.md`` + ``data.json``
@@ -38,6 +42,7 @@ from .infinite_horizon import DEFAULT_INFINITE_HORIZON_OPTIONS, InfiniteHorizonO
 
 __all__ = [
     "ClosedFormProblem",
+    "biased_terminal_problems",
     "lq_cases",
     "run_validation",
     "slow_decay_problems",
@@ -45,8 +50,11 @@ __all__ = [
     "write_validation_report",
 ]
 
-#: Relative value tolerance of every validation solve.
+#: Relative value tolerance of every validation solve (but the biased-terminal cases).
 TOL = 1e-8
+
+#: (tol, u_tol) of the warm sequences on :func:`biased_terminal_problems` (issue 26).
+BIASED_TOLERANCES = ((1e-3, 1e-2), (1e-8, 1e-6))
 
 
 def lq_cases() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]]]]:
@@ -161,6 +169,36 @@ def slow_decay_problems() -> list[ClosedFormProblem]:
     return out
 
 
+def biased_terminal_problems() -> list[ClosedFormProblem]:
+    """Closed-form problems on which the LQR terminal cost far overprices the tail (issue 26).
+
+    * ``log_slow3``: 3 states, V* = log(1 + x1²) + x2² + x3², g = (0, 1, 0), R = 1, and with
+      a1 = 2x1/(1 + x1²), φ = εx1/(1 + x1²)², b = 1/(1 + x1²), ε = 0.2, c = ½::
+
+          f = (−φ + b·x2,  ½x2 − ½a1·b + c·x3,  −c·x2 − ½x3),   Q = a1·φ + x3²  (semidefinite: no x2)
+
+      so that Q + ∇V*·f − ¼(∇V*g)² = 0 and u* = −x2. Far out the restoring force is weak: the
+      optimal closed loop has ẋ1 ≈ −ε/x1³ − 2/x1⁵, so x1⁴ falls by only ~4ε per second (from
+      x1 = 6 it is still 5.7 after 270 s), V* grows only logarithmically in x1, and the quadratic
+      LQR terminal cost x(T)ᵀPx(T) (P11 ≈ 1) prices a tail of log(1 + x1²) as x1²: the finite
+      window is then solved by driving x1 to 0 at a cost far above V*, while |V_tail − Φ| at that
+      x(T) is small. Only a long horizon (thousands of seconds from x1 = 6) resolves it.
+    """
+    x = ca.SX.sym("x", 3)
+    x1, x2, x3 = x[0], x[1], x[2]
+    eps, c = 0.2, 0.5
+    a1 = 2 * x1 / (1 + x1**2)
+    phi = eps * x1 / (1 + x1**2) ** 2
+    b = 1 / (1 + x1**2)
+    f = ca.vertcat(-phi + b * x2, 0.5 * x2 - 0.5 * a1 * b + c * x3, -c * x2 - 0.5 * x3)
+    return [ClosedFormProblem(
+        "log_slow3", "V* = log(1 + x1²) + x2² + x3², Q = 0.4x1²/(1 + x1²)³ + x3² (semidefinite), ẋ1 ~ −0.2/x1³",
+        ControlAffine(x, f, ca.vertcat(0, 1, 0), a1 * phi + x3**2, [[1.0]], name="log_slow3"),
+        x, ca.log(1 + x1**2) + x2**2 + x3**2, -x2,
+        [[2.0, 0.0, 0.0], [-4.0, 1.0, 0.5], [-3.0, 0.5, 0.5], [6.0, -1.0, 0.0]],
+    )]
+
+
 def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:
     u0 = np.asarray(res.u0, dtype=float).reshape(-1)
     he, me = res.horizon_error, res.mesh_error
@@ -190,7 +228,15 @@ def _row(problem: str, x0, res, V_true: float, u_true: np.ndarray) -> dict:
         "u_tol": (res.get("tolerance") or {}).get("u_tol"),
         "intervals": int(res.get("intervals", 0)),
         "refinements": max(0, len(res.get("refinements") or []) - 1),
+        **_bracket_row(res.get("bracket"), V_true),
     }
+
+
+def _bracket_row(bracket, V_true: float) -> dict:
+    """The bracket on V* (issue 26) and whether it contains the closed-form value."""
+    if bracket is None:
+        return {"bracket": None, "bracket_contains_true": None}
+    return {"bracket": bracket.as_dict(), "bracket_contains_true": bool(bracket.contains(V_true))}
 
 
 def run_validation() -> tuple[dict, dict]:
@@ -238,6 +284,18 @@ def run_validation() -> tuple[dict, dict]:
             )
             rows.append(row)
         timings[cf.name] = time.perf_counter() - t_s
+    for cf in biased_terminal_problems():  # issue 26: tol 1e-3 and 1e-8, each a warm sequence over the states
+        Vf, uf = ca.Function("V", [cf.x], [cf.V]), ca.Function("u", [cf.x], [cf.u])
+        for tol, u_tol in BIASED_TOLERANCES:
+            t_s = time.perf_counter()
+            prob = InfiniteHorizonOCP(cf.system)
+            for x0 in cf.states:
+                x0a = np.asarray(x0, dtype=float)
+                res = prob.solve(x0a, tol=tol, u_tol=u_tol)  # warm: continues the previous solve
+                row = _row(f"biased terminal cost: {cf.name}", x0, res, float(Vf(x0a)), np.array(uf(x0a)).ravel())
+                row["warm_sequence"] = True
+                rows.append(row)
+            timings[f"{cf.name} tol {tol:g}"] = time.perf_counter() - t_s
     timings["total"] = time.perf_counter() - t_all
     o = DEFAULT_INFINITE_HORIZON_OPTIONS
     ok = [r for r in rows if r["success"]]
@@ -268,6 +326,12 @@ def run_validation() -> tuple[dict, dict]:
             "within_tolerance_true": sum(
                 1 for r in ok if r["tol"] is not None and r["value_rel_error_true"] <= r["tol"]
             ),
+            # issue 26: a solve that claims success must be within its tol of V*, and every bracket contain V*
+            "claimed_success_outside_tol": sum(
+                1 for r in ok if r["tol"] is not None and r["value_rel_error_true"] > r["tol"]
+            ),
+            "brackets": sum(1 for r in rows if r["bracket_contains_true"] is not None),
+            "brackets_containing_true": sum(1 for r in rows if r["bracket_contains_true"]),
         },
     }
     return data, timings
@@ -339,7 +403,9 @@ def _markdown(data: dict, timings: dict) -> str:
         f"{sm['estimate_within_10x_or_1e-9']} of {sm['cases'] - sm['failed']} cases the true value error is "
         "within 10× the estimated one (or below 1e-9 relative, the IPOPT tolerance level). "
         f"The tolerance was met in {sm['tolerance_met']} cases, and the true relative error is below the "
-        f"requested tolerance in {sm['within_tolerance_true']}.",
+        f"requested tolerance in {sm['within_tolerance_true']}; successes outside their tolerance: "
+        f"{sm['claimed_success_outside_tol']}. The bracket on V* contains the analytic value in "
+        f"{sm['brackets_containing_true']} of {sm['brackets']} cases.",
         "",
         f"Wall time {timings['total']:.1f} s.",
         "",
@@ -351,7 +417,7 @@ def write_validation_report(out_dir: str | Path = "reports/validation") -> Path:
     """Run the validation and write report.md + data.json (+ timings.json) atomically."""
     out = Path(out_dir)
     data, timings = run_validation()
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, command="validation") as tmp:
         write_json(tmp / "data.json", data)
         write_json(tmp / "timings.json", timings)
         write_text(tmp / "report.md", _markdown(data, timings))

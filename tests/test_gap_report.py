@@ -88,7 +88,7 @@ def test_data_validates_and_is_consistent(data, report_dir):
 def test_report_adds_states_of_upsilon_and_separates_the_headline(data, report_dir):
     """The Υ states are the sweep's first states with the same seed; the headline keeps the learning
     transient (Γ̂ ≈ 0 at sample 0) apart from the along-flight statistics."""
-    from symheli.upsilon import sample_upsilon
+    from reference_ocp.upsilon import sample_upsilon
 
     sc = _scenario(samples=3, error_samples="first")
     up = data["upsilon"]
@@ -198,7 +198,7 @@ def test_report_written_atomically(tmp_path, monkeypatch, cheap_gap):
     assert list(tmp_path.iterdir()) == []  # no partial folder left behind
 
     existing = tmp_path / "old"
-    with output_directory(existing) as tmp:  # a previous symheli output
+    with output_directory(existing, command="report") as tmp:  # a previous symheli report
         (tmp / "report.md").write_text("previous report")
     with pytest.raises(OSError, match="injected"):
         write_report(_scenario(), existing)

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     default_dir = "default" if args.scenario is None else sc.name
     out = out_dir(args, Path("reports") / default_dir)
     check_memory(sc, samples=args.samples)
-    check_output_target(out, what="--out")
+    check_output_target(out, what="--out", command="report")
     t0 = time.perf_counter()
     if not args.quiet:
         sys.stderr.write(f"{sc.name}: flying the scenario, then {args.samples or sc.report.samples} reference solves\n")
