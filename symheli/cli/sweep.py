@@ -208,13 +208,13 @@ def helicopter_sweep(
     definition = json.loads(json.dumps(definition, allow_nan=False))  # as it reads back from sweep.json
     _precheck(out, definition, resume)
     show = not quiet
-    t, delta, xa = sample_upsilon(sc, st, K, seed)
-    controllers, flight = _controllers(sc, st, show)  # a failed learning flight is refused here
     own = None
-    if client is None:
+    if client is None:  # a wrong --scheduler is refused before the (long) learning flight
         client, own = _connect(workers if workers is not None else (os.cpu_count() or 1), scheduler)
     bar = None
     try:
+        t, delta, xa = sample_upsilon(sc, st, K, seed)
+        controllers, flight = _controllers(sc, st, show)  # a failed learning flight is refused here
         _claim(out, definition, json.loads(json.dumps([c.as_dict() for c in controllers], allow_nan=False)), resume)
         table = SweepTable(out / _TABLE, table_columns(14, 4, controllers), owned=True)
         builder = HelicopterBuilder(sc.replace(sweep=SweepSettings()), options)
