@@ -52,7 +52,7 @@ from reference_ocp.sweep import (
 )
 
 from ..closed_loop import ClosedLoop
-from ..cluster import check_scheduler_address
+from ..cluster import check_scheduler_address, connect, local_cluster
 from ..errors import ParameterError, ScenarioError
 from ..io import (
     check_output_target,
@@ -131,8 +131,6 @@ def _controllers(scenario: Scenario, settings: SweepSettings, progress: bool):
 
 def _connect(workers: int | None, scheduler: str | None):
     """A Dask client: on ``scheduler`` (hard deadline) or on a new LocalCluster of ``workers`` processes."""
-    from ..cluster import connect, local_cluster  # the Dask cluster is the sweep's only use of distributed
-
     if scheduler is not None:
         return connect(scheduler), None
     return local_cluster(int(workers or 1))
