@@ -499,3 +499,21 @@ def test_two_sweeps_on_one_out_the_second_is_refused(tmp_path, capsys):
     assert proc.returncode == 0, err
     rows = (out / "table.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(12))
+
+
+def test_sigkill_mid_sweep_then_resume_gives_the_uninterrupted_table(finished, tmp_path, capsys):
+    """A real SIGKILL of the sweep (client and workers) after its first batch: the folder stays symheli's
+    (locked no more, every entry accounted for) and --resume gives the same bytes as an uninterrupted run."""
+    out = tmp_path / "o"
+    sc = finished / "tiny.toml"
+    proc = _spawn_sweep(["--scenario", str(sc), "--workers", "1", "--out", str(out), "--quiet"], tmp_path)
+    _wait_rows(out / "table.csv", proc, 2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=120)
+    kept = (out / "table.csv").read_bytes().count(b"\n") - 1
+    if kept >= 4:
+        pytest.skip("the sweep finished before the kill (machine too fast or too slow)")
+    code, line = _cli(capsys, "--scenario", str(sc), "--workers", "1", "--out", str(out), "--resume", "--quiet")
+    assert code == 0, line
+    assert (out / "table.csv").read_bytes() == (finished / "seed0" / "table.csv").read_bytes()
+    assert not [p for p in out.iterdir() if p.name.endswith(".symheli-tmp")]
