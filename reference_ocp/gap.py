@@ -22,6 +22,7 @@ out of the statistics.
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -51,6 +52,11 @@ __all__ = [
 
 SCHEMA_VERSION = "1.0"
 CHANNELS = ("thrust", "w1", "w2", "w3")
+CHANNEL_UNITS = ("N", "N·m", "N·m", "N·m")
+
+#: A sample is in the learning transient when ‖Γ̂(t_k)‖ ≤ this fraction of the largest ‖Γ̂‖ of the flight
+#: (Γ̂ ≈ 0: the critic has not learned yet; at t = 0 with Γ̂(0) = 0, û_e = 0 and ε_u = ‖u_e*‖).
+TRANSIENT_FRACTION = 0.01
 
 
 @dataclass
@@ -109,11 +115,21 @@ def _tolerance_fields(res) -> dict:
         "ocp_horizon": float(res["horizon"]),
         "ocp_intervals": int(res["intervals"]),
         "refinements": len(steps) - 1 if steps else 0,
+        **_bracket_fields(res.get("bracket")),
     }
 
 
+def _bracket_fields(bracket: Any) -> dict:
+    """The bracket on W* (issue 26) as the sample's ``bracket_lower``/``bracket_upper`` (each side with its
+    discretisation error included, None where missing) and ``bracket_status``."""
+    if bracket is None:
+        return {"bracket_lower": None, "bracket_upper": None, "bracket_status": None}
+    return {"bracket_lower": _f(bracket.lower - bracket.lower_error),
+            "bracket_upper": _f(bracket.upper + bracket.upper_error), "bracket_status": str(bracket.status)}
+
+
 _TOLERANCE_KEYS = ("tolerance_met", "value_error_estimate", "u0_error_estimate", "ocp_horizon", "ocp_intervals",
-                   "refinements")
+                   "refinements", "bracket_lower", "bracket_upper", "bracket_status", "resolved")
 
 
 # --------------------------------------------------------------------------- one state
@@ -149,8 +165,9 @@ class Controller:
         * ``"linear"``: u = −K δx with the given ``parameter`` K (m × n);
         * ``"sola"``: the critic's û (22) with the given frozen weights Γ̂ (L,);
         * ``"function"``: a ``casadi.Function`` ``parameter`` with inputs (x)
-          or (x, t) and one output u (m × 1); its rollouts run inside CasADi
-          (a ``mapaccum`` loop of RK4 steps), not per step in Python;
+          or (x, t) and one output u (m × 1) — SX, MX, or C code loaded with
+          ``casadi.external`` (a shared library); its rollouts run inside
+          CasADi (a loop of RK4 steps that calls it), not per step in Python;
         * ``"callable"``: a Python callable ``parameter(x, t) -> u`` (x an
           ndarray (n,), t a float, u array-like (m,)); its rollouts call it
           at each RK4 stage.
@@ -331,12 +348,12 @@ def evaluate_state(
         evaluated.append((c.name, u_c, float(J_c)))
         row[f"u_{c.name}"] = u_c.tolist()
         row[f"J_{c.name}"] = float(J_c)
-    try:
-        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
-        ok, status, message = bool(res.success), str(res.status), str(res.message)
-    except (ValueError, RuntimeError) as exc:  # refused state or a solver crash: a failed sample
-        res, ok, status, message = None, False, "error", f"{type(exc).__name__}: {exc}"
-    row.update(success=ok, status=status, message=message, **_tolerance_fields(res))
+    res, ok, status, message = _solve_sample(problem, state, t0, guess, estimate_error, solve_options)
+    resolved = None
+    if ok:  # dominance guard (issue 26): no controller may cost less than the optimum
+        res, ok, status, message, resolved = _dominance_guard(problem, state, t0, res, evaluated, estimate_error,
+                                                              solve_options)
+    row.update(success=ok, status=status, message=message, **_tolerance_fields(res), resolved=resolved)
     if ok:
         u_star = np.asarray(res.u0, dtype=float).reshape(-1)
         W_star = float(res.value)
@@ -354,6 +371,63 @@ def evaluate_state(
             row[f"eps_u_channels_{name}"] = np.abs(diff).tolist()
             row[f"ratio_{name}"] = J_c / W_star if W_star > 0 else None
     return SampleEvaluation(row=row, result=res)
+
+
+def _solve_sample(problem: SampleProblem, state: np.ndarray, t0: float, guess: Any, estimate_error: bool,
+                  solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str]:
+    """(result, success, status, message) of the reference solve; any exception of the solve is a failed
+    sample (status ``'error'``), never an exception of the sweep or the report (issue 26)."""
+    try:
+        res = problem.solve(state, t0, guess=guess, estimate_error=estimate_error, **dict(solve_options or {}))
+        return res, bool(res.success), str(res.status), str(res.message)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # refused state or a solver crash: a failed sample, with the reason
+        return None, False, "error", f"{type(exc).__name__}: {exc}"
+
+
+#: Relative tolerance of the dominance guard when the reference's own tolerance is not known.
+DOMINANCE_TOL = 1e-8
+
+#: Status of a sample whose reference stays above a controller's cost after the re-solve.
+DOMINATED = "dominated"
+
+
+def _dominance_guard(problem: SampleProblem, state: np.ndarray, t0: float, res: Any,
+                     evaluated: list[tuple[str, np.ndarray, float]], estimate_error: bool,
+                     solve_options: Mapping[str, Any] | None) -> tuple[Any, bool, str, str, str | None]:
+    """No evaluated controller may cost less than W*·(1 − tol): else re-solve and record the event.
+
+    A controller's cost is the cost of an admissible control, so J_π < W*·(1 − tol) means the
+    reference is not the optimum to its tolerance (a worse local minimum, or a carried mesh or warm
+    start that led astray). The reference is then re-solved cold (no guess, the initial mesh) and
+    the lower of the two successful values kept; ``resolved`` describes the event (None: no event).
+    If a controller still costs less, the sample fails with status :data:`DOMINATED`.
+    """
+    tol = (res.get("tolerance") or {}).get("tol") or DOMINANCE_TOL
+    W = float(res.value)
+
+    def beaten(w: float) -> list[tuple[str, float]]:
+        return [(n, J) for n, _, J in evaluated if math.isfinite(J) and J < w * (1.0 - tol)]
+
+    low = beaten(W)
+    if not low:
+        return res, True, str(res.status), str(res.message), None
+    name, J = min(low, key=lambda nj: nj[1])
+    opts = {**dict(solve_options or {}), "warm_start": False}
+    new, ok2, _, _ = _solve_sample(problem, state, t0, None, estimate_error, opts)
+    what = f"dominance: J_{name} = {J:.10g} < W*·(1 − {tol:g}) with W* = {W:.10g}; re-solved cold"
+    if ok2 and float(new.value) < W:
+        res, W = new, float(new.value)
+        what += f": W* = {W:.10g}"
+    else:
+        what += " without a lower W*" if ok2 else " (the re-solve failed)"
+    still = beaten(W)
+    if still:
+        n2, J2 = min(still, key=lambda nj: nj[1])
+        return (res, False, DOMINATED,
+                f"{what}; J_{n2} = {J2:.10g} is still below W*·(1 − tol): the reference is not certified here", what)
+    return res, True, str(res.status), f"{res.message}; {what}", what
 
 
 class HelicopterProblem:
@@ -387,10 +461,10 @@ class HelicopterProblem:
         if controller.kind == "zero":  # the same run as the cold guess of the solve (kept by zero_run)
             res = ocp.zero_run(xa0, float(t0))
             return np.zeros(4), float(res.x[-1, 14]) if res.success else float("nan")
-        if controller.kind == "sola":
+        if controller.kind == "sola":  # Γ̂, with integral action (E10) followed by ι
             policy, par = "sola", np.asarray(controller.parameter, dtype=float).reshape(-1)
-            if par.shape != (ocp.closed_loop.L,):
-                raise ValueError(f"weights must have {ocp.closed_loop.L} entries; got {par.shape}")
+            if par.shape != (ocp.sola_parameter_size,):
+                raise ValueError(f"weights must have {ocp.sola_parameter_size} entries; got {par.shape}")
         else:
             gain = ocp.lqr_gain(t0)[0] if controller.kind == "lqr" else controller.parameter
             if gain.shape != (4, 14):
@@ -398,7 +472,8 @@ class HelicopterProblem:
             policy, par = "linear", np.asarray(gain, dtype=float).reshape(-1, order="F")
         n = round(ocp.horizon / ocp.rollout_dt)
         sim, pol = ocp._rollout_simulator(policy, par.size)
-        res = sim.run(np.concatenate([xa0, [0.0]]), float(t0), n, np.broadcast_to(par, (n, par.size)))
+        z0, w_par = ocp._rollout_start(policy, xa0, par)
+        res = sim.run(z0, float(t0), n, np.broadcast_to(w_par, (n, w_par.size)))
         u0 = np.asarray(pol(xa0, float(t0), par), dtype=float).reshape(-1)
         return u0, float(res.x[-1, 14]) if res.success else float("nan")
 
@@ -436,6 +511,8 @@ def report_row(evaluation: dict) -> dict:
             eps_u_channels=r["eps_u_channels_sola"],
             eps_u_lqr=r["eps_u_lqr"],
             eps_u_feedforward=r["eps_u_feedforward"],
+            eps_u_channels_lqr=r["eps_u_channels_lqr"],
+            eps_u_channels_feedforward=r["eps_u_channels_feedforward"],
             ratio_sola=r["ratio_sola"],
             ratio_feedforward=r["ratio_feedforward"],
             ratio_lqr=r["ratio_lqr"],
@@ -507,26 +584,30 @@ def compute_gap(
         tk = float(sim.t[i])
         xa = np.concatenate([sim.x[i], sim.xc[i]])
         Gk = sim.weights[i]
+        Ik = sim.integral[i] if sim.integral is not None else None  # integral action (E10): ι(t_k)
         row: dict = {"k": k, "t": tk, "state": xa.tolist()}
         e_k = np.asarray(cl.functions["tracking_error"](xa, tk)).reshape(-1)
         # Ŵ (21) on the critic's own state (e, or z when augmented) and û_e at zero error with the
         # same weights: nonzero when ∇Φ(0) ≠ 0 (the paper basis)
-        cd = cl.critic_diagnostics(xa, tk, Gk)
+        cd = cl.critic_diagnostics(xa, tk, Gk, Ik)
         W_hat, bias = cd["W_hat"], cd["u_hat_zero_error"]
         est = rs.error_samples == "all" or (rs.error_samples == "first" and k == 0)
         t_s = time.perf_counter()
-        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(Gk), guess=previous, estimate_error=est)
+        sola_par = Gk if Ik is None else np.concatenate([Gk, Ik])
+        ev = evaluate_state(problem, xa, tk, controllers=report_controllers(sola_par), guess=previous,
+                            estimate_error=est)
         solve_times.append(time.perf_counter() - t_s)
         r = report_row(ev.row)
         row.update(
-            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias))
+            e=e_k.tolist(), W_hat=W_hat, u_hat_zero_error=bias.tolist(), u_hat_bias_norm=float(np.linalg.norm(bias)),
+            weights_norm=float(np.linalg.norm(Gk)),
         )
         row.update(r)
         if r["success"]:
             res = ev.result
             previous = res
             row["value_gap"] = abs(r["W_star"] - W_hat)
-            tt = np.linspace(tk, tk + min(rs.horizon, 10.0), 400)
+            tt = np.linspace(tk, tk + float(res.get("horizon", rs.horizon)), 400)  # the whole horizon solved
             trajectories.append({"t": tt, "e": ocp.tracking_error(res, tt), "u_e": np.atleast_2d(res.control(tt)).T})
         else:
             trajectories.append(None)
@@ -537,6 +618,10 @@ def compute_gap(
     timings["ocp_solve_each"] = [float(x) for x in solve_times]
 
     good = [r for r in rows if r["success"]]
+    # the learning transient: samples where the critic has not learned yet (Γ̂ ≈ 0), stated apart
+    w_max = float(np.max(np.linalg.norm(sim.weights, axis=1)))
+    transient = [r["k"] for r in rows if r["weights_norm"] <= TRANSIENT_FRACTION * w_max]
+    learned = [r for r in good if r["k"] not in transient]
     eps = np.array([r["eps_u"] for r in good]) if good else np.zeros(0)
     chans = np.array([r["eps_u_channels"] for r in good]) if good else np.zeros((0, 4))
     half = sim.t >= 0.5 * sim.t[-1]
@@ -588,6 +673,19 @@ def compute_gap(
             "samples_failed": K - len(good),
             "eps_u": summary_statistics(eps),
             "eps_u_channels": {c: summary_statistics(chans[:, j]) for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_lqr": {c: summary_statistics(np.array([r["eps_u_channels_lqr"][j] for r in good]))
+                                   for j, c in enumerate(CHANNELS)},
+            "eps_u_channels_feedforward": {
+                c: summary_statistics(np.array([r["eps_u_channels_feedforward"][j] for r in good]))
+                for j, c in enumerate(CHANNELS)},
+            "learning_transient": {
+                "criterion": f"‖Γ̂(t_k)‖ ≤ {TRANSIENT_FRACTION:g}·max_t ‖Γ̂(t)‖",
+                "samples": transient,
+                "after": {key: summary_statistics(np.array([r[key] or np.nan for r in learned]))
+                          for key in ("eps_u", "ratio_sola", "ratio_feedforward", "ratio_lqr")},
+                "after_channels": {c: summary_statistics(np.array([r["eps_u_channels"][j] for r in learned]))
+                                   for j, c in enumerate(CHANNELS)},
+            },
             "eps_u_lqr": summary_statistics(np.array([r["eps_u_lqr"] for r in good])),
             "eps_u_feedforward": summary_statistics(np.array([r["eps_u_feedforward"] for r in good])),
             "value_gap": summary_statistics(np.array([r["value_gap"] for r in good])),
@@ -602,10 +700,10 @@ def compute_gap(
                 "J_sola_online": j_online,
                 "J_star": good[0]["W_star"] if good and good[0]["k"] == 0 else None,
                 "ratio": (j_online / good[0]["W_star"]) if good and good[0]["k"] == 0 else None,
-                "J_sola_frozen_final_weights_from_start": _f(
-                    ocp.rollout(
-                        np.concatenate([sim.x[0], sim.xc[0]]), 0.0, policy="sola", weights=sim.weights[-1]
-                    ).value
+                "J_sola_frozen_final_weights_from_start": _f(  # the integration only (no u_e(t), e(t) maps)
+                    problem.controller_cost(Controller("sola", "sola", sim.weights[-1] if sim.integral is None
+                                                       else np.r_[sim.weights[-1], np.zeros_like(sim.integral[0])]),
+                                            np.concatenate([sim.x[0], sim.xc[0]]), 0.0)[1]  # ι(0) = 0
                 ),
             },
         },

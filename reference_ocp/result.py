@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from .scheme import CollocationScheme, lagrange_basis
 
@@ -136,7 +135,29 @@ class ErrorEstimate:
         return {"value": self.value, "u0": self.u0, "success": self.success, "status": self.status}
 
 
-class CollocationResult(OptimizeResult):
+class _Result(dict):
+    """A dict whose keys are also attributes (the behaviour of ``scipy.optimize.OptimizeResult``,
+    without importing scipy.optimize: ~0.4 s at the start of every CLI command)."""
+
+    def __getattr__(self, name: str):
+        try:
+            return self[name]
+        except KeyError as exc:
+            raise AttributeError(name) from exc
+
+    __setattr__ = dict.__setitem__  # type: ignore[assignment]
+    __delattr__ = dict.__delitem__  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        keys = sorted(k for k in self if not k.startswith("_"))
+        width = max(map(len, keys), default=0) + 1
+        return "\n".join(f"{k.rjust(width)}: {self[k]!r}" for k in keys)
+
+    def __dir__(self) -> list[str]:
+        return list(self.keys())
+
+
+class CollocationResult(_Result):
     """Solution of a :class:`~reference_ocp.collocation.CollocationOCP`.
 
     Keys (also attributes)
@@ -172,6 +193,10 @@ class CollocationResult(OptimizeResult):
         Wall time [s] of this IPOPT call.
     warm_started : bool
         Whether the solve started from a previous primal-dual solution.
+    warm_abandoned : str, optional
+        Present when a warm start did not converge within
+        :data:`~reference_ocp.collocation.WARM_MAX_ITER` iterations and the result is the cold
+        solve's: the warm run's status and iterations.
     """
 
     def state(self, t: float | np.ndarray, *, extrapolate: bool = False) -> np.ndarray:
@@ -200,6 +225,11 @@ class InfiniteHorizonResult(CollocationResult):
         ``tol`` (relative on V), ``u_tol`` (absolute on u0), ``horizon_method``.
     refinements : list of dict
         One entry per step of :func:`~reference_ocp.adaptive.solve_to_tolerance`.
+    bracket : reference_ocp.bracket.Bracket or None
+        Continuous-time bounds lower − lower_error ≤ V* ≤ upper + upper_error (issue 26; None when
+        not computed: the estimates or the lower bound did not pass yet, or ``bracket=False``).
+    observed_order : dict or None
+        The orders the mesh estimate used (``value``, ``u0``) and the declared ones.
     horizon : float
         Horizon T of the reported solution (may exceed the initial one).
     intervals, degree : int
