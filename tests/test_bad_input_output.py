@@ -421,7 +421,8 @@ def test_quick_start_writes_only_untracked_ignored_files():
     for folder in folders:
         assert str(folder / MARKER) in tracked, folder
         kind = json.loads((ROOT / folder / MARKER).read_text())["command"]
-        expected = {"validation": "validation"}.get(folder.name, "sweep" if "examples" in folder.parts else "report")
+        is_sweep = (ROOT / folder / "sweep.json").is_file()
+        expected = {"validation": "validation"}.get(folder.name, "sweep" if is_sweep else "report")
         assert kind == expected, (folder, kind)
         check_output_target(ROOT / folder, command=kind)  # symheli may replace it: every byte is as recorded
         text = (ROOT / folder / "report.md").read_text()
