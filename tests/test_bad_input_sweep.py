@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -273,9 +274,8 @@ _CMD = [sys.executable, "-c", "import sys; from symheli.cli import main; sys.exi
 
 def _tiny(tmp: Path, sweep_table: str = 'samples = 4\nbatch_size = 2\ncontrollers = ["lqr"]\n',
           name: str = "tiny", extra: str = "") -> Path:  # fmt: skip
-    import re
-
     text = SMALL.read_text().replace('name = "small"', f'name = "{name}"').replace("intervals = 30", "intervals = 15")
+    text = text.split("\n[sweep]")[0]  # small's own Υ (its last table), replaced by the test's table
     text = re.sub(r"(?m)^tol = .*$", "tol = 0.01", re.sub(r"(?m)^u_tol = .*$", "u_tol = 0.1", text))
     if extra:  # replaces the scenario's own top-level key
         key = extra.split("=")[0].strip()
@@ -480,8 +480,11 @@ def test_ctrl_c_in_a_sweep_prints_one_line_and_keeps_the_rows(tmp_path):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert proc.returncode == 130, err
     assert len(lines) == 1, err
-    assert lines[0] == (f"symheli sweep: interrupted; the finished rows are kept in {out / 'table.csv'} — "
-                        "continue with --resume")  # fmt: skip
+    kept = re.fullmatch(r"symheli sweep: interrupted; (\d+) finished rows are kept in (.+) — continue with --resume",
+                        lines[0])
+    assert kept and kept.group(2) == str(out / "table.csv"), lines[0]
+    n_rows = sum(1 for _ in (out / "table.csv").open()) - 1
+    assert int(kept.group(1)) == n_rows >= 2  # the count it names is the table's
     assert "Traceback" not in err
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".o.")]
 

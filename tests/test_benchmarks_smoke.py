@@ -57,6 +57,12 @@ def test_fit_exponent():
     assert fit_exponent([1, 2, 4], [3, 12, 48]) == pytest.approx(2.0)
 
 
+def _table_rows(md: str) -> list[list[str]]:
+    """The cells of every Markdown table row in ``md``, stripped (tables are aligned by tabulate)."""
+    return [[c.strip() for c in ln.strip()[1:-1].split("|")] for ln in md.splitlines()
+            if ln.strip().startswith("|") and ln.strip().endswith("|")]
+
+
 def test_runner_writes_report_and_skips_missing(tmp_path, monkeypatch):
     runner = importlib.import_module("benchmarks.__main__")
     monkeypatch.setitem(runner.BENCHMARKS, "absent", ("bench_does_not_exist", ("run",), lambda q, r: {}))
@@ -64,7 +70,8 @@ def test_runner_writes_report_and_skips_missing(tmp_path, monkeypatch):
     data = json.loads((tmp_path / "benchmarks.json").read_text())
     assert "loop" in data["benchmarks"] and data["machine"]["cpu"]
     md = (tmp_path / "benchmarks.md").read_text()
-    assert "**Machine**" in md and "(`loop`)\n" in md and "| run | method | wall: median [min, max] |" in md
+    assert "**Machine**" in md and "(`loop`)\n" in md
+    assert any(c[:3] == ["run", "method", "wall: median [min, max]"] for c in _table_rows(md))
     assert (tmp_path / "bench_loop.png").stat().st_size > 0
     out = runner.run_all(quick=True, only=["absent"])
     assert "skipped" in out["benchmarks"]["absent"]
@@ -97,10 +104,11 @@ def test_codegen_quick():
         assert row["n_instructions"] > 0
     text = cli_text(r)
     assert text.startswith(f"machine: {r['machine']['cpu']}")
+    rows = _table_rows(text)
     for name, row in r["functions"].items():
-        assert f"| `{name}` | {row['n_instructions']} | " in text
+        assert any(c[:2] == [f"`{name}`", str(row["n_instructions"])] for c in rows), name
     for name in r["resources"]:
-        assert f"| `{name}` | " in text
+        assert any(c[0] == f"`{name}`" for c in rows), name
     assert "NAME_step (API)" in r["resources"] and "nan" not in text.lower()
     m = r["mcu"]  # the emulated Cortex-M4F: skipped without arm-none-eabi-gcc/qemu, else counted
     assert "skipped" in m or (m["all_ok"] and 0 < m["controller_tick_instructions"] < m["step_instructions"])
