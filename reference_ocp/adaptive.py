@@ -319,7 +319,7 @@ def solve_to_tolerance(
             coarser = c_ocp.solve(cur.x0, cur.t0, p=pv, guess=c_ocp.transferred_guess(cur) or cur, warm_start=False)
         me, orders = richardson(cur, fine, cur_ocp, opts.safety, coarser)
         V = abs(float(fine.value))
-        allowed_v, allowed_u = opts.tol * V, opts.u_tol
+        allowed_v, allowed_u = allowed_value_error(opts.tol, V), opts.u_tol
         he, tail = None, None
         if opts.horizon_method == "lqr_tail" and tail_model is not None:
             he = _model_estimate(fine, tail_model, sens, me, allowed_v, allowed_u)
@@ -440,7 +440,8 @@ def solve_to_tolerance(
     if met:
         final["message"] = (
             f"{final['message']}; tolerance met after {len(history) - 1} refinement(s): estimated error "
-            f"|ΔV| ≤ {final['value_error']:.2e} (tol {opts.tol:g}·|V|), |Δu0| ≤ {final['u0_error']:.2e} "
+            f"|ΔV| ≤ {final['value_error']:.2e} (max(tol {opts.tol:g}·|V|, {VALUE_ERROR_FLOOR:g})), "
+            f"|Δu0| ≤ {final['u0_error']:.2e} "
             f"(u_tol {opts.u_tol:g})"
             + (f"; bracket on V* {_bracket_text(bracket, final, None)}" if bracket is not None else "")
         )
@@ -450,7 +451,7 @@ def solve_to_tolerance(
         if he is not None and me is not None and he.success:
             final["message"] = (
                 f"tolerance not met: {reason}; estimated error |ΔV| ≤ {final['value_error']:.2e} "
-                f"(allowed {opts.tol * abs(final['value']):.2e}), |Δu0| ≤ {final['u0_error']:.2e} "
+                f"(allowed {allowed_value_error(opts.tol, final['value']):.2e}), |Δu0| ≤ {final['u0_error']:.2e} "
                 f"(allowed {opts.u_tol:g})"
             )
         else:
@@ -531,6 +532,16 @@ def _empty_fields(ocp: CollocationOCP, opts: ToleranceOptions) -> dict[str, Any]
 #: Differences of the value (relative to max(1, |V|)) and of u(t0) (relative to max(1, ‖u0‖∞)) at or
 #: below which two solves are taken to agree to round-off (IPOPT tol 1e-12): no order is observed there.
 ORDER_NOISE = (1e-13, 1e-11)
+
+#: The smallest value error the tolerance loop asks for: ten times the round-off level of a converged
+#: solve (``ORDER_NOISE``). A requested tol·|V| below it (a start on the reference, |V| ~ 1e-7, at
+#: tol 1e-8) cannot be certified by any estimate or bracket, whose own floor is that round-off.
+VALUE_ERROR_FLOOR = 10 * ORDER_NOISE[0]
+
+
+def allowed_value_error(tol: float, value: float) -> float:
+    """The value error the tolerance loop allows: max(tol·|V|, :data:`VALUE_ERROR_FLOOR`)."""
+    return max(float(tol) * abs(float(value)), VALUE_ERROR_FLOOR)
 
 
 def observed_order(e_coarse: float, e_fine: float, declared: float, noise: float) -> float:

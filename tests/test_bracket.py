@@ -17,7 +17,9 @@ from reference_ocp import CollocationOptions, InfiniteHorizonOCP
 from reference_ocp.adaptive import (
     BRACKET_NOT_CLOSED,
     ERROR_ESTIMATE_FAILED,
+    VALUE_ERROR_FLOOR,
     ToleranceOptions,
+    allowed_value_error,
     observed_order,
     richardson,
     solve_to_tolerance,
@@ -100,6 +102,19 @@ def test_bracket_on_scalar_lq_contains_the_riccati_value():
     assert abs(br.lower - V) <= br.lower_error + 1e-12
     assert res.observed_order["declared_value"] == 9.0
     assert "bracket on V*" in res.message
+
+
+def test_a_start_near_the_origin_is_certified_at_the_round_off_floor():
+    """|V*| = (√2 − 1)·1e-8 ≈ 4e-9: tol·|V| = 4e-17 is below what any solve resolves (round-off 1e-13); the loop
+    asks for max(tol·|V|, VALUE_ERROR_FLOOR) instead (a start on the reference used to end bracket_not_closed),
+    and the answer is that close to the Riccati value."""
+    assert allowed_value_error(1e-8, 2.0) == 2e-8 and allowed_value_error(1e-8, 4e-9) == VALUE_ERROR_FLOOR
+    prob = InfiniteHorizonOCP(_scalar_lq())
+    res = prob.solve([1e-4], warm_start=False, tol=1e-8)
+    V = (np.sqrt(2) - 1) * 1e-8
+    assert res.success and res.tolerance_met, res.message
+    assert res.bracket.contains(V) and res.bracket.deviation(res.value) <= VALUE_ERROR_FLOOR
+    assert abs(res.value - V) <= VALUE_ERROR_FLOOR
 
 
 @pytest.mark.parametrize(("name", "x0"), [("sqrt_scalar", [-20.0]),
