@@ -39,6 +39,7 @@ from symheli.scenario import Scenario, available_scenarios, load_scenario
 from symheli.simulation import SimulationResult, simulate
 
 from .machine import machine_line
+from .tables import md_table
 
 
 def _excitation(hb: ca.Function, Z: np.ndarray, G: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -209,27 +210,28 @@ def _markdown(results: list[dict]) -> str:
         "paper formulation's scenario), the whole `simulate()` building the ClosedLoop (first call for a",
         "scenario in a process) and the whole repeated `simulate()`.",
         "",
-        "| scenario | learning loop RTF | simulate() RTF, first call / repeated | "
-        "‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end | ‖K̂−K‖/‖K‖ at end | eig M along the run "
-        "(min, max, #<1e-6 of L) | eig M over the extrapolation box | slowest 1/(α1 λ_min) | |Ĥ| p50 (last half) | "
-        "Γ_R | degree-2 block of Γ_R vs CARE |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    header = ["scenario", "learning loop RTF", "simulate() RTF, first call / repeated",
+              "‖Γ̂−Γ_R‖/‖Γ_R‖ at t = ¼, ½, end", "‖K̂−K‖/‖K‖ at end",
+              "eig M along the run (min, max, #<1e-6 of L)", "eig M over the extrapolation box",
+              "slowest 1/(α1 λ_min)", "|Ĥ| p50 (last half)", "Γ_R", "degree-2 block of Γ_R vs CARE"]
+    rows = []
     for r in results:
         c = r["convergence"]
         ea, eb = r["excitation_along_run"], r["excitation_extrapolation_box"]
-        lines.append(
-            f"| {r['scenario']} | {r['real_time_factor']:.0f} ({_rtf(r)}) | "
-            f"{r['simulate_real_time_factor']['first_call']:.0f} / {r['simulate_real_time_factor']['repeated']:.0f} | "
-            f"{c[1]['weight_error']:.3g}, "
-            f"{c[2]['weight_error']:.3g}, {c[4]['weight_error']:.3g} | {c[4]['gain_error']:.3g} | "
-            f"{ea['min']:.2g}, {ea['max']:.2g}, {ea['below_1e-6']} of {ea['L']} | "
-            f"{eb['min']:.2g}, {eb['max']:.2g}, {eb['below_1e-6']} of {eb['L']} ({eb['points']} points) | "
-            f"{_tau(r['slowest_time_constant_s_along_run'])} | {r['H_hat_abs']['p50']:.3g} "
-            f"({r['H_hat_abs']['last_half_p50']:.3g}) | {r['reference_weights']} | "
-            + ("—" if r["taylor_degree2_vs_care_relative"] is None else f"{r['taylor_degree2_vs_care_relative']:.2g}")
-            + " |"
-        )
+        care = r["taylor_degree2_vs_care_relative"]
+        rows.append([
+            r["scenario"], f"{r['real_time_factor']:.0f} ({_rtf(r)})",
+            f"{r['simulate_real_time_factor']['first_call']:.0f} / {r['simulate_real_time_factor']['repeated']:.0f}",
+            f"{c[1]['weight_error']:.3g}, {c[2]['weight_error']:.3g}, {c[4]['weight_error']:.3g}",
+            f"{c[4]['gain_error']:.3g}",
+            f"{ea['min']:.2g}, {ea['max']:.2g}, {ea['below_1e-6']} of {ea['L']}",
+            f"{eb['min']:.2g}, {eb['max']:.2g}, {eb['below_1e-6']} of {eb['L']} ({eb['points']} points)",
+            _tau(r["slowest_time_constant_s_along_run"]),
+            f"{r['H_hat_abs']['p50']:.3g} ({r['H_hat_abs']['last_half_p50']:.3g})",
+            r["reference_weights"], "—" if care is None else f"{care:.2g}",
+        ])
+    lines += md_table(header, rows)
     return "\n".join(lines) + "\n"
 
 
